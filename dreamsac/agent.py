@@ -1,0 +1,112 @@
+"""One agent = world model + actor-critic + their optimisers. Methods differ by configuration.
+
+`train_step(batch)` is the whole update, every loss in one place:
+    1. world model   L = L_pred + 0.5 L_dyn + 0.1 L_rep          (world_model/model.py)
+    2. actor, critic on imagined trajectories from the posteriors  (behavior.py)
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+import torch
+from torch import nn
+
+from dreamsac.behavior import ActorCritic
+from dreamsac.world_model.model import WorldModel
+
+METHODS = ("dreamerv3",)
+
+
+def obs_shapes(space) -> dict[str, tuple]:
+    """gymnasium Dict space -> {key: shape}."""
+    return {k: tuple(s.shape) for k, s in space.spaces.items()}
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+class Agent(nn.Module):
+    def __init__(self, obs_space: dict[str, tuple], action_dim: int, cfg, device="cpu"):
+        super().__init__()
+        if cfg.method not in METHODS:
+            raise ValueError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
+        self.cfg, self.action_dim = cfg, action_dim
+        self.device = torch.device(device)
+        self.wm = WorldModel(obs_space, action_dim, cfg)
+        self.ac = ActorCritic(self.wm.rssm.feat_dim, action_dim, cfg)
+        self.to(self.device)
+        m, b = cfg.model, cfg.behavior
+        self.wm_opt = torch.optim.AdamW(self.wm.parameters(), m.lr, eps=m.eps, weight_decay=m.weight_decay)
+        self.actor_opt = torch.optim.AdamW(self.ac.actor.parameters(), b.actor_lr, eps=b.eps, weight_decay=0.0)
+        self.critic_opt = torch.optim.AdamW(self.ac.critic.parameters(), b.critic_lr, eps=b.eps, weight_decay=0.0)
+
+    def autocast(self):
+        if self.cfg.precision == "bfloat16":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def to_torch(self, data: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        out = {}
+        for k, v in data.items():
+            t = torch.as_tensor(v)
+            if t.dtype == torch.float64:
+                t = t.float()
+            out[k] = t.to(self.device, non_blocking=True)
+        return out
+
+    # ------------------------------------------------------------------ update
+    def train_step(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+        """One update of world model, actor and critic on a (B, T) replay batch."""
+        data = self.to_torch(batch)
+        with self.autocast():
+            wm_loss, post, metrics = self.wm.loss(data)
+        wm_metrics = _step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
+
+        # Imagination starts from every posterior state of the batch: N = B * T.
+        start = {k: v.detach().reshape(-1, *v.shape[2:]) for k, v in post.items()}
+        start_cont = 1.0 - data["is_terminal"].reshape(-1).float()
+        with self.autocast():
+            actor_loss, critic_loss, ac_metrics = self.ac.loss(self.wm, start, start_cont)
+        actor_metrics = _step(self.actor_opt, actor_loss, self.ac.actor.parameters(), self.cfg.behavior.clip)
+        critic_metrics = _step(self.critic_opt, critic_loss, self.ac.critic.parameters(), self.cfg.behavior.clip)
+        self.ac.update_slow_critic()
+
+        metrics.update(ac_metrics)
+        metrics["wm/grad_norm"] = wm_metrics
+        metrics["ac/actor_grad_norm"] = actor_metrics
+        metrics["ac/critic_grad_norm"] = critic_metrics
+        return {k: float(v) for k, v in metrics.items()}
+
+    # ------------------------------------------------------------------ acting
+    def initial_policy_state(self, n: int):
+        latent = self.wm.rssm.initial(n)
+        return {k: v.detach() for k, v in latent.items()}, torch.zeros(n, self.action_dim, device=self.device)
+
+    @torch.no_grad()
+    def policy(self, obs: dict[str, np.ndarray], state, explore: bool = True):
+        """obs (N, ...) with `is_first` (N,) -> actions (N, A) in [-1, 1], new state."""
+        latent, prev_action = state
+        data = self.to_torch({k: v for k, v in obs.items() if k in self.wm.vector_keys + ["image"]})
+        is_first = torch.as_tensor(obs["is_first"], device=self.device).bool()
+        with self.autocast():
+            embed = self.wm.embed({k: v[:, None] for k, v in data.items()})[:, 0]
+            latent, _ = self.wm.rssm.obs_step(latent, prev_action, embed, is_first)
+            dist = self.ac.actor(self.wm.rssm.feat(latent))
+            action = dist.sample() if explore else dist.base_dist.mean
+        action = action.float().clamp(-1, 1)
+        return action.cpu().numpy(), (latent, action)
+
+
+def _step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, clip: float) -> torch.Tensor:
+    """Backward into `params` only, clip the global grad norm, step; returns the norm."""
+    params = [p for p in params if p.requires_grad]
+    opt.zero_grad(set_to_none=True)
+    torch.autograd.backward(loss, inputs=params)
+    norm = nn.utils.clip_grad_norm_(params, clip)
+    opt.step()
+    return norm.detach()

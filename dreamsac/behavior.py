@@ -1,0 +1,159 @@
+"""Actor-critic learning in imagination (DreamerV3, Sec. 3).
+
+    imagine      s_0 = posterior states of the replay batch, a_t ~ pi(a | s_t), s_{t+1} ~ prior
+    returns      R_t = r_{t+1} + gamma c_{t+1} ((1 - lam) v(s_{t+1}) + lam R_{t+1}),  R_H = v(s_H)
+    critic       twohot regression of sg(R_t) + regulariser toward a slow EMA critic
+    actor        REINFORCE: -log pi(a_t|s_t) sg((R_t - v(s_t)) / max(1, P95 - P5)) - eta H[pi]
+                 (or backprop of the normalised return through the dynamics)
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from dreamsac.nets import TwoHot, mlp, zero_init_last
+
+
+class Actor(nn.Module):
+    """Bounded Gaussian policy: mean tanh(mu), std in [min_std, max_std] (DreamerV3 `normal`)."""
+
+    def __init__(self, feat: int, action: int, units: int, layers: int, min_std: float, max_std: float):
+        super().__init__()
+        self.net = mlp(feat, units, max(layers, 1), 2 * action)
+        self.min_std, self.max_std = min_std, max_std
+
+    def forward(self, feat: torch.Tensor) -> torch.distributions.Distribution:
+        mean, std = self.net(feat).float().chunk(2, -1)            # (..., A) each
+        std = (self.max_std - self.min_std) * torch.sigmoid(std + 2.0) + self.min_std
+        return torch.distributions.Independent(torch.distributions.Normal(torch.tanh(mean), std), 1)
+
+
+class Critic(nn.Module):
+    """State value v(s) as a twohot distribution over symlog bins; zero-initialised output."""
+
+    def __init__(self, feat: int, units: int, layers: int, bins: int):
+        super().__init__()
+        self.net = zero_init_last(mlp(feat, units, max(layers, 1), bins))
+
+    def forward(self, feat: torch.Tensor) -> TwoHot:
+        return TwoHot(self.net(feat))
+
+
+def lambda_return(reward: torch.Tensor, value: torch.Tensor, cont: torch.Tensor,
+                  discount: float, lam: float) -> torch.Tensor:
+    """TD(lambda) targets (DreamerV3, Eq. 7).
+
+    reward (H, N) = r_1..r_H, value (H+1, N) = v_0..v_H, cont (H, N) = c_1..c_H.
+    Returns (H, N) = R_0..R_{H-1}, with R_H = v_H as the bootstrap.
+    """
+    ret = value[-1]
+    out = []
+    for t in reversed(range(reward.shape[0])):
+        ret = reward[t] + discount * cont[t] * ((1 - lam) * value[t + 1] + lam * ret)
+        out.append(ret)
+    return torch.stack(out[::-1])
+
+
+class ReturnNormalizer(nn.Module):
+    """EMA of the 5th and 95th return percentiles; scale = max(limit, P95 - P5) (Eq. 8)."""
+
+    def __init__(self, decay: float = 0.99, limit: float = 1.0, lo: float = 0.05, hi: float = 0.95):
+        super().__init__()
+        self.decay, self.limit, self.q = decay, limit, (lo, hi)
+        self.register_buffer("low", torch.zeros(()))
+        self.register_buffer("high", torch.zeros(()))
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+
+    @torch.no_grad()
+    def update(self, ret: torch.Tensor) -> None:
+        flat = ret.detach().float().flatten()
+        lo, hi = torch.quantile(flat, flat.new_tensor(self.q))
+        self.low.lerp_(lo, 1 - self.decay)            # EMAs start at 0, as in DreamerV3
+        self.high.lerp_(hi, 1 - self.decay)
+        self.count += 1
+
+    def scale(self) -> torch.Tensor:
+        return torch.clamp(self.high - self.low, min=self.limit)
+
+
+class ActorCritic(nn.Module):
+    def __init__(self, feat: int, action: int, cfg):
+        super().__init__()
+        m, b = cfg.model, cfg.behavior
+        self.cfg = b
+        self.actor = Actor(feat, action, m.units, m.layers, b.min_std, b.max_std)
+        self.critic = Critic(feat, m.units, m.layers, m.bins)
+        self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.retnorm = ReturnNormalizer(b.retnorm_decay, b.retnorm_limit, b.retnorm_lo, b.retnorm_hi)
+        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+
+    def imagine(self, wm, start: dict, horizon: int) -> dict:
+        """Roll the prior forward from `start` states (N, ...) with the actor.
+
+        Returns feat (H+1, N, F), action (H, N, A), with gradients through the dynamics
+        only when actor_grad == "dynamics".
+        """
+        grad = self.cfg.actor_grad == "dynamics"
+        state = {k: v.detach() for k, v in start.items()}
+        feats, actions = [wm.rssm.feat(state)], []
+        with torch.set_grad_enabled(grad and torch.is_grad_enabled()):  # REINFORCE needs no graph
+            for _ in range(horizon):
+                dist = self.actor(feats[-1])
+                action = dist.rsample() if grad else dist.sample()
+                state = wm.rssm.img_step(state, action)
+                feats.append(wm.rssm.feat(state))
+                actions.append(action)
+        return {"feat": torch.stack(feats), "action": torch.stack(actions)}
+
+    def loss(self, wm, start: dict, start_cont: torch.Tensor, reward_fn=None):
+        """Actor and critic losses on an imagined trajectory from `start` (N, ...) states.
+
+        start_cont (N,) = 1 - is_terminal of the start states. `reward_fn(feat)` gives r_1..r_H
+        (default: the world model's reward head), so exploration can swap in intrinsic rewards.
+        """
+        b = self.cfg
+        traj = self.imagine(wm, start, b.horizon)
+        feat = traj["feat"]                                             # (H+1, N, F)
+        reward = (reward_fn or (lambda f: wm.reward(f).mean()))(feat[1:])   # (H, N)
+        cont = (wm.cont_logits(feat[1:]) > 0).float()                  # (H, N), mode of Bernoulli
+        value = self.critic(feat).mean()                                # (H+1, N)
+        ret = lambda_return(reward, value, cont, b.discount, b.lam)     # (H, N)
+        # weight_t = prod_{i<=t} gamma c_i / gamma: trajectories past a predicted end count 0
+        conts = torch.cat([start_cont[None].float(), cont], 0)          # (H+1, N)
+        weight = torch.cumprod(b.discount * conts, 0).detach() / b.discount
+
+        self.retnorm.update(ret)
+        scale = self.retnorm.scale()
+        adv = (ret - value[:-1]) / scale                                # (H, N)
+        dist = self.actor(feat[:-1].detach())
+        entropy = dist.entropy()                                        # (H, N)
+        if b.actor_grad == "reinforce":
+            policy_term = dist.log_prob(traj["action"].detach()) * adv.detach()
+        else:  # backprop through the learned dynamics
+            policy_term = (ret - self.retnorm.low) / scale
+        actor_loss = -(weight[:-1] * (policy_term + b.entropy * entropy)).mean()
+
+        sg_feat = feat[:-1].detach()
+        critic_dist = self.critic(sg_feat)
+        slow_mean = self.slow_critic(sg_feat).mean().detach()
+        critic_loss = -(weight[:-1] * (critic_dist.log_prob(ret.detach())
+                                       + b.slow_reg * critic_dist.log_prob(slow_mean))).mean()
+        metrics = {
+            "ac/actor_loss": actor_loss.detach(), "ac/critic_loss": critic_loss.detach(),
+            "ac/entropy": entropy.mean().detach(), "ac/return": ret.mean().detach(),
+            "ac/value": value.mean().detach(), "ac/imag_reward": reward.mean().detach(),
+            "ac/retnorm_scale": scale.detach(), "ac/adv_abs": adv.abs().mean().detach(),
+        }
+        return actor_loss, critic_loss, metrics
+
+    @torch.no_grad()
+    def update_slow_critic(self) -> None:
+        """slow <- (1 - f) slow + f critic, every `slow_critic_every` updates."""
+        self.updates += 1
+        if int(self.updates) % self.cfg.slow_critic_every == 0:
+            f = self.cfg.slow_critic_fraction
+            for slow, fast in zip(self.slow_critic.parameters(), self.critic.parameters()):
+                slow.lerp_(fast, f)

@@ -1,0 +1,107 @@
+"""`dreamsac` command line: train, config, envs.
+
+    dreamsac train --env dmc:walker_walk --method dreamerv3 --logdir runs/x --preset tiny \\
+                   --set train.steps=2000 replay.batch=8
+    dreamsac train --logdir runs/x --resume          # continue where it stopped
+    dreamsac config --preset 12m paper               # print the resolved config
+    dreamsac envs                                    # list environment names
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import yaml
+
+from dreamsac.config import ConfigError, known_presets, load_config, load_saved, merge, parse_overrides
+
+
+def _config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", nargs="*", default=[], metavar="NAME",
+                   help=f"presets from configs.yaml merged in order (known: {', '.join(known_presets())})")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="dotted overrides applied last, e.g. train.steps=1e6 model.size=12m")
+    p.add_argument("--env", help="environment name, e.g. dmc:walker_walk or fetch:reach (= --set env.name=...)")
+    p.add_argument("--method", help="dreamerv3 (= --set method=...)")
+    p.add_argument("--seed", type=int, help="random seed (= --set seed=...)")
+    p.add_argument("--device", help="auto | cpu | cuda (= --set device=...)")
+
+
+def _resolve(args) -> "Config":  # noqa: F821
+    extra = [f"{k}={v}" for k, v in (("env.name", args.env), ("method", args.method),
+                                      ("seed", args.seed), ("device", args.device)) if v is not None]
+    return load_config(args.preset, [*extra, *args.overrides])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dreamsac", description="DreamSAC and DreamerV3 from pixels.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("train", help="train an agent on one environment (from pixels)",
+                       description="Train an agent with the task reward. Writes LOGDIR/config.yaml, "
+                                   "checkpoint.pt, metrics.jsonl, tb/, replay/ and predictions/.")
+    p.add_argument("--logdir", required=True, type=Path, help="run directory (created if missing)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in LOGDIR from its checkpoint, config.yaml and replay; "
+                        "--set may change train.* keys only (e.g. train.steps to extend it)")
+    _config_args(p)
+
+    p = sub.add_parser("config", help="print the resolved configuration as YAML",
+                       description="Resolve presets and overrides and print the result.")
+    _config_args(p)
+
+    sub.add_parser("envs", help="list the environment names make_env knows",
+                   description="List every name accepted by --env.")
+    return parser
+
+
+def cmd_train(args) -> int:
+    from dreamsac.train import Trainer
+
+    saved = args.logdir / "config.yaml"
+    if args.resume:
+        if not (args.logdir / "checkpoint.pt").exists():
+            raise SystemExit(f"dreamsac: nothing to resume: {args.logdir / 'checkpoint.pt'} does not exist")
+        cfg = load_saved(saved)
+        over = parse_overrides(args.overrides)
+        if set(over) - {"train"} or args.preset or args.env or args.method or args.seed is not None:
+            raise SystemExit("dreamsac: with --resume only --set train.* overrides are allowed; "
+                             "the run keeps its saved config.yaml")
+        from dreamsac.config import Config
+        cfg = Config(merge(cfg.to_dict(), over))
+    else:
+        if (args.logdir / "checkpoint.pt").exists():
+            raise SystemExit(f"dreamsac: {args.logdir} already holds a run; pass --resume to continue "
+                             f"it or choose another --logdir")
+        cfg = _resolve(args)
+    trainer = Trainer(cfg, args.logdir, resume=args.resume)
+    summary = trainer.run()
+    keys = [k for k in ("episode/return", "eval/return_mean", "eval/success_rate", "wm/loss") if k in summary]
+    print(f"done: step {trainer.step}, updates {trainer.updates}; "
+          + ", ".join(f"{k} {summary[k]:.3f}" for k in keys) + f"; run directory {args.logdir}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "train":
+            return cmd_train(args)
+        if args.command == "config":
+            print(yaml.safe_dump(_resolve(args).to_dict(), sort_keys=False), end="")
+            return 0
+        if args.command == "envs":
+            from dreamsac.envs import known_envs
+
+            print("\n".join(known_envs()))
+            return 0
+    except ConfigError as err:
+        print(f"dreamsac: config error: {err}", file=sys.stderr)
+        return 2
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,117 @@
+# Every DreamSAC setting lives here. `defaults` is the base; named presets are merged over it
+# in the order given on the command line (`--preset tiny debug`), then `--set key=value`
+# overrides. `model.size` picks a row of `sizes`, which is applied before the presets, so a
+# preset or override may still change a single width. See docs/config.md.
+
+defaults:
+  method: dreamerv3          # dreamerv3 (the baseline); dreamsac arrives with the Hamiltonian
+  seed: 0
+  device: auto               # auto | cpu | cuda | cuda:N
+  precision: float32         # float32 | bfloat16 (autocast; use bfloat16 on GPUs and AMX CPUs)
+  threads: 0                 # torch intra-op threads on CPU; 0 = leave torch's default
+
+  env:
+    name: dmc:walker_walk
+    size: 64                 # square image side
+    repeat: 0                # action repeat; 0 = the suite's default (DMC 2, Fetch 1)
+    time_limit: 0            # agent steps per episode; 0 = the suite's default (DMC 500, Fetch 50)
+    shadows: true            # false renders ~4x faster here, but images differ from standard DMC
+    num_envs: 1              # parallel training environments (one process each when > 1)
+    reward_type: sparse      # Fetch only: sparse | dense
+
+  model:
+    size: tiny               # a row of `sizes` below
+    deter: 64                # GRU state size           } these five are set by the
+    hidden: 64               # RSSM hidden layer width  } `model.size` row; a preset or
+    stoch: 32                # number of categorical latents
+    classes: 32              # classes per latent
+    unimix: 0.01             # uniform mix of latent and action categoricals
+    depth: 8                 # CNN channels, 1st stage  } --set may still change one
+    units: 64                # MLP width (heads, actor, critic)
+    layers: 1                # MLP hidden layers (heads, actor, critic)
+    bins: 255                # twohot bins for reward and critic
+    kl_free: 1.0             # free bits (nats), per time step after summing over latents
+    loss_scales: {image: 1.0, vector: 1.0, reward: 1.0, cont: 1.0, dyn: 0.5, rep: 0.1}
+    lr: 1.0e-4
+    eps: 1.0e-8
+    clip: 1000.0             # global grad-norm clip of the world model
+    weight_decay: 0.0
+
+  behavior:
+    horizon: 15
+    discount: 0.997          # 1 - 1/333
+    lam: 0.95
+    actor_grad: reinforce    # reinforce | dynamics (backprop through the learned dynamics)
+    entropy: 3.0e-4
+    min_std: 0.1
+    max_std: 1.0
+    retnorm_decay: 0.99
+    retnorm_limit: 1.0       # returns are divided by max(limit, P95 - P5)
+    retnorm_lo: 0.05
+    retnorm_hi: 0.95
+    slow_critic_fraction: 0.02
+    slow_critic_every: 1
+    slow_reg: 1.0            # weight of the regulariser toward the slow critic
+    actor_lr: 3.0e-5
+    critic_lr: 3.0e-5
+    eps: 1.0e-5
+    clip: 100.0
+
+  replay:
+    capacity: 1000000        # agent steps kept in memory (oldest episodes evicted)
+    batch: 16
+    length: 64
+
+  train:
+    steps: 1000000           # agent (policy) steps; environment frames = steps x action repeat
+    prefill: 5000            # random-policy agent steps before training starts
+    train_ratio: 512         # replayed steps per agent step (DreamerV3's definition)
+    log_every: 1000
+    eval_every: 10000
+    eval_episodes: 5
+    save_every: 10000
+    video_every: 0           # write an open-loop prediction strip every N steps (0 = at exit only)
+    progress: true
+
+# Model sizes, named by trainable parameters with 32x32 latents and a 6-dim action (printed by
+# benchmarks/bench_update.py). DreamerV3's 2024 12M row (deter 2048, 32x16 latents) relies on a
+# block-diagonal GRU; with the 2023 paper's plain GRU and 32x32 latents, deter 1024 gives 12.8M.
+sizes:
+  tiny: {deter: 64, hidden: 64, depth: 8, units: 64, layers: 1}       # 0.4M (8x8 latents)
+  small: {deter: 512, hidden: 256, depth: 16, units: 256, layers: 2}  # 8.2M
+  12m: {deter: 1024, hidden: 256, depth: 16, units: 256, layers: 2}   # 12.8M
+  18m: {deter: 1024, hidden: 384, depth: 24, units: 384, layers: 2}   # 18.5M
+
+presets:
+  # Tiny everything: CPU tests and the README demo. Not expected to learn much.
+  tiny:
+    model: {size: tiny, stoch: 8, classes: 8, bins: 63}
+    replay: {batch: 4, length: 16}
+    train: {prefill: 100, train_ratio: 64, log_every: 100, eval_every: 0, eval_episodes: 1,
+            save_every: 0}
+    env: {shadows: false}
+
+  # The README demo: a couple of minutes on 2 CPU cores.
+  demo:
+    model: {size: tiny, stoch: 8, classes: 8, bins: 63}
+    replay: {batch: 8, length: 32}
+    train: {steps: 1500, prefill: 500, train_ratio: 64, log_every: 250, eval_every: 1000,
+            eval_episodes: 1, save_every: 500}
+    env: {shadows: false}
+
+  # DreamerV3 12M-parameter model with the paper's batch; for a GPU.
+  12m:
+    model: {size: 12m}
+
+  # The DreamSAC paper's Table 7 settings on top of a size preset.
+  paper:
+    replay: {batch: 50, length: 64}
+
+  # CPU learning check (docs/results): small model, modest train ratio, fast rendering.
+  cpu_learn:
+    model: {size: small, stoch: 32, classes: 32}
+    replay: {batch: 16, length: 64}
+    train: {steps: 60000, prefill: 2500, train_ratio: 64, log_every: 1000, eval_every: 5000,
+            eval_episodes: 5, save_every: 5000}
+    env: {shadows: false, num_envs: 1}
+    precision: bfloat16

@@ -1,0 +1,47 @@
+"""Metrics to `RUN/metrics.jsonl` (one JSON object per log step) and to TensorBoard."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+
+class Logger:
+    def __init__(self, logdir: str | os.PathLike, tensorboard: bool = True):
+        self.dir = Path(logdir)
+        self.jsonl = open(self.dir / "metrics.jsonl", "a", buffering=1)
+        self.tb = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(self.dir / "tb"))
+        self._sums: dict[str, list] = defaultdict(list)
+
+    def add(self, metrics: dict[str, float]) -> None:
+        """Accumulate values; `write` logs their means."""
+        for k, v in metrics.items():
+            self._sums[k].append(float(v))
+
+    def write(self, step: int, extra: dict[str, float] | None = None) -> dict[str, float]:
+        row = {k: float(np.mean(v)) for k, v in self._sums.items()}
+        row.update(extra or {})
+        self._sums.clear()
+        self.jsonl.write(json.dumps({"step": step, **row}) + "\n")
+        if self.tb:
+            for k, v in row.items():
+                self.tb.add_scalar(k, v, step)
+            self.tb.flush()
+        return row
+
+    def image(self, tag: str, image: np.ndarray, step: int) -> None:
+        if self.tb:
+            self.tb.add_image(tag, image, step, dataformats="HWC")
+
+    def close(self) -> None:
+        self.jsonl.close()
+        if self.tb:
+            self.tb.close()

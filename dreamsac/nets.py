@@ -1,0 +1,132 @@
+"""Building blocks shared by every model: symlog, twohot regression, MLP, CNN encoder/decoder.
+
+Symbols (docs/symbols.md): B batch, T time, K latents (`stoch`), C classes, A action size,
+E embedding size, F feature size (deter + K*C).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+# ----------------------------------------------------------------------------- transforms
+def symlog(x: torch.Tensor) -> torch.Tensor:
+    """symlog(x) = sign(x) ln(|x| + 1)   (DreamerV3, Eq. 9)."""
+    return torch.sign(x) * torch.log1p(torch.abs(x))
+
+
+def symexp(x: torch.Tensor) -> torch.Tensor:
+    """symexp(x) = sign(x) (exp(|x|) - 1), the inverse of symlog."""
+    return torch.sign(x) * torch.expm1(torch.abs(x))
+
+
+class TwoHot:
+    """Discrete regression over `bins` equally spaced in symlog space (DreamerV3, Eq. 10-11).
+
+    A target y is encoded as weights on the two bins that bracket symlog(y); the prediction is
+    symexp of the expected bin under softmax(logits). Loss: cross-entropy to the twohot target.
+    """
+
+    def __init__(self, logits: torch.Tensor, low: float = -20.0, high: float = 20.0):
+        self.logits = logits  # (..., bins)
+        self.bins = torch.linspace(low, high, logits.shape[-1], device=logits.device)
+
+    @staticmethod
+    def encode(y: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
+        """(...,) targets -> (..., bins) twohot weights of symlog(y)."""
+        x = symlog(y).clamp(bins[0], bins[-1])
+        hi = torch.searchsorted(bins, x.detach().contiguous(), right=False).clamp(1, len(bins) - 1)
+        lo = hi - 1
+        w_hi = (x - bins[lo]) / (bins[hi] - bins[lo])
+        target = torch.zeros(*x.shape, len(bins), device=x.device, dtype=x.dtype)
+        target.scatter_(-1, lo.unsqueeze(-1), (1 - w_hi).unsqueeze(-1))
+        target.scatter_add_(-1, hi.unsqueeze(-1), w_hi.unsqueeze(-1))
+        return target
+
+    def mean(self) -> torch.Tensor:  # (...,)
+        probs = torch.softmax(self.logits.float(), -1)
+        return symexp((probs * self.bins).sum(-1))
+
+    def log_prob(self, y: torch.Tensor) -> torch.Tensor:  # (...,)
+        target = self.encode(y.float(), self.bins)
+        return (target * torch.log_softmax(self.logits.float(), -1)).sum(-1)
+
+
+# ----------------------------------------------------------------------------- layers
+class ChannelNorm(nn.LayerNorm):
+    """LayerNorm over the channel axis of a (B, C, H, W) tensor."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return super().forward(x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
+
+
+def mlp(inp: int, units: int, layers: int, out: int | None = None) -> nn.Sequential:
+    """`layers` x (Linear -> LayerNorm -> SiLU), then an optional Linear to `out`."""
+    mods: list[nn.Module] = []
+    for i in range(layers):
+        mods += [nn.Linear(inp if i == 0 else units, units, bias=False), nn.LayerNorm(units), nn.SiLU()]
+    if out is not None:
+        mods.append(nn.Linear(units if layers else inp, out))
+    return nn.Sequential(*mods)
+
+
+def zero_init_last(module: nn.Module) -> nn.Module:
+    """Zero the output layer (DreamerV3 does this for the reward head and the critic)."""
+    last = [m for m in module.modules() if isinstance(m, nn.Linear)][-1]
+    nn.init.zeros_(last.weight)
+    if last.bias is not None:
+        nn.init.zeros_(last.bias)
+    return module
+
+
+class ConvEncoder(nn.Module):
+    """64x64 image -> flat embedding: stride-2 4x4 convs, channels depth x (1, 2, 4, 8), to 4x4."""
+
+    def __init__(self, depth: int, size: int = 64, channels: int = 3):
+        super().__init__()
+        stages = int(math.log2(size // 4))
+        layers: list[nn.Module] = []
+        inp = channels
+        for i in range(stages):
+            out = depth * 2**i
+            layers += [nn.Conv2d(inp, out, 4, 2, 1, bias=False), ChannelNorm(out), nn.SiLU()]
+            inp = out
+        self.net = nn.Sequential(*layers)
+        self.out_dim = inp * 4 * 4
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """(..., H, W, 3) uint8 -> (..., E)."""
+        lead = image.shape[:-3]
+        x = image.reshape(-1, *image.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0 - 0.5
+        return self.net(x).reshape(*lead, self.out_dim)
+
+
+class ConvDecoder(nn.Module):
+    """Features -> image mean in [0, 1] space: Linear to 4x4, stride-2 transposed convs to 64x64."""
+
+    def __init__(self, feat: int, depth: int, size: int = 64, channels: int = 3):
+        super().__init__()
+        stages = int(math.log2(size // 4))
+        self.start = depth * 2 ** (stages - 1)
+        self.proj = nn.Linear(feat, self.start * 16)
+        layers: list[nn.Module] = []
+        inp = self.start
+        for i in reversed(range(stages)):
+            last = i == 0
+            out = channels if last else depth * 2 ** (i - 1)
+            layers.append(nn.ConvTranspose2d(inp, out, 4, 2, 1, bias=last))
+            if not last:
+                layers += [ChannelNorm(out), nn.SiLU()]
+            inp = out
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        """(..., F) -> (..., H, W, 3) float, target is image/255."""
+        lead = feat.shape[:-1]
+        x = self.proj(feat.reshape(-1, feat.shape[-1])).reshape(-1, self.start, 4, 4)
+        x = self.net(x) + 0.5
+        return x.permute(0, 2, 3, 1).reshape(*lead, *x.shape[2:], x.shape[1])

@@ -1,0 +1,112 @@
+"""The DreamerV3 world model: encoder -> RSSM -> decoder, reward and continue heads, one loss.
+
+Observations are a dict of `image` (B, T, H, W, 3) uint8 and optional vectors (B, T, n) (the
+Fetch goal); vectors are symlog-squashed in and reconstructed in symlog space (DreamerV3).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from dreamsac.nets import ConvDecoder, ConvEncoder, TwoHot, mlp, symlog, zero_init_last
+from dreamsac.world_model.rssm import RSSM, State
+
+
+class WorldModel(nn.Module):
+    def __init__(self, obs_space: dict[str, tuple], action_dim: int, cfg):
+        super().__init__()
+        m = cfg.model
+        self.cfg = m
+        self.vector_keys = sorted(k for k, shape in obs_space.items() if k != "image")
+        vec_dim = sum(obs_space[k][0] for k in self.vector_keys)
+        size = obs_space["image"][0]
+        self.encoder = ConvEncoder(m.depth, size)
+        embed = self.encoder.out_dim
+        if vec_dim:
+            self.vector_encoder = mlp(vec_dim, m.units, max(m.layers, 1))
+            embed += m.units
+        self.rssm = RSSM(embed, action_dim, m.deter, m.hidden, m.stoch, m.classes, m.unimix)
+        feat = self.rssm.feat_dim
+        self.decoder = ConvDecoder(feat, m.depth, size)
+        if vec_dim:
+            self.vector_decoder = mlp(feat, m.units, m.layers, vec_dim)
+        self.reward_head = zero_init_last(mlp(feat, m.units, m.layers, m.bins))
+        self.cont_head = mlp(feat, m.units, m.layers, 1)
+
+    # ------------------------------------------------------------------ pieces
+    def embed(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(B, T, ...) observations -> (B, T, E)."""
+        parts = [self.encoder(obs["image"])]
+        if self.vector_keys:
+            parts.append(self.vector_encoder(symlog(self._vector(obs))))
+        return torch.cat(parts, -1)
+
+    def _vector(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        return torch.cat([obs[k].float() for k in self.vector_keys], -1)
+
+    def reward(self, feat: torch.Tensor) -> TwoHot:
+        return TwoHot(self.reward_head(feat))
+
+    def cont_logits(self, feat: torch.Tensor) -> torch.Tensor:
+        return self.cont_head(feat).squeeze(-1)
+
+    # ------------------------------------------------------------------ loss
+    def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, State, dict]:
+        """World-model loss of DreamerV3 (Eq. 5): L = L_pred + 0.5 L_dyn + 0.1 L_rep.
+
+        batch: image (B, T, H, W, 3) uint8, action (B, T, A) = a_{t-1}, reward (B, T) = r_t,
+        is_first (B, T), is_terminal (B, T), and any vector observation (B, T, n).
+        Returns the scalar loss, the posterior states (B, T, ...) and metrics.
+        """
+        m, scales = self.cfg, self.cfg.loss_scales
+        embed = self.embed(batch)                                      # (B, T, E)
+        post, prior = self.rssm.observe(embed, batch["action"], batch["is_first"])
+        feat = self.rssm.feat(post)                                    # (B, T, F)
+
+        # L_pred: -log p(x_t | s_t) - log p(r_t | s_t) - log p(c_t | s_t), summed over pixels
+        target = batch["image"].float() / 255.0
+        image_loss = ((self.decoder(feat) - target) ** 2).sum((-3, -2, -1))   # (B, T)
+        reward_loss = -self.reward(feat).log_prob(batch["reward"])             # (B, T)
+        cont = 1.0 - batch["is_terminal"].float()
+        cont_loss = nn.functional.binary_cross_entropy_with_logits(
+            self.cont_logits(feat).float(), cont, reduction="none")           # (B, T)
+        losses = {"image": image_loss, "reward": reward_loss, "cont": cont_loss}
+        if self.vector_keys:
+            vec = self.vector_decoder(feat).float()
+            losses["vector"] = ((vec - symlog(self._vector(batch))) ** 2).sum(-1)
+
+        # L_dyn = max(1, KL[sg(q) || p]),  L_rep = max(1, KL[q || sg(p)])   (free bits)
+        dyn = self.rssm.kl(post["logits"].detach(), prior["logits"])
+        rep = self.rssm.kl(post["logits"], prior["logits"].detach())
+        losses["dyn"] = dyn.clamp(min=m.kl_free)
+        losses["rep"] = rep.clamp(min=m.kl_free)
+
+        total = sum(scales[k] * v.mean() for k, v in losses.items())
+        metrics = {f"wm/{k}_loss": v.mean().detach() for k, v in losses.items()}
+        metrics.update({"wm/kl": dyn.mean().detach(), "wm/loss": total.detach(),
+                        "wm/prior_entropy": _entropy(prior["logits"]).detach(),
+                        "wm/post_entropy": _entropy(post["logits"]).detach()})
+        return total, post, metrics
+
+    # ------------------------------------------------------------------ open-loop prediction
+    @torch.no_grad()
+    def predict_video(self, batch: dict[str, torch.Tensor], context: int = 5) -> torch.Tensor:
+        """Observe `context` frames, then imagine the rest with the recorded actions.
+
+        Returns (B, T, H, W, 3) predicted images in [0, 1]: reconstructions for the context
+        frames, open-loop predictions afterwards.
+        """
+        embed = self.embed({k: v[:, :context] for k, v in batch.items()})
+        post, _ = self.rssm.observe(embed, batch["action"][:, :context], batch["is_first"][:, :context])
+        recon = self.decoder(self.rssm.feat(post))
+        state = {k: v[:, -1] for k, v in post.items()}
+        preds = []
+        for t in range(context, batch["action"].shape[1]):
+            state = self.rssm.img_step(state, batch["action"][:, t], mode=True)
+            preds.append(self.decoder(self.rssm.feat(state)))
+        return torch.cat([recon, *[p[:, None] for p in preds]], 1).clamp(0, 1)
+
+
+def _entropy(logits: torch.Tensor) -> torch.Tensor:
+    return -(logits.exp() * logits).sum((-2, -1)).mean()

@@ -1,0 +1,129 @@
+"""DreamerV3's recurrent state-space model with categorical latents (Hafner et al. 2023, Sec. 2).
+
+    sequence model   h_t = f(h_{t-1}, z_{t-1}, a_{t-1})       block GRU with LayerNorm
+    posterior        z_t ~ q(z_t | h_t, x_t)                   K categoricals of C classes
+    prior            z_t ~ p(z_t | h_t)
+Categoricals mix 1% uniform ("unimix") and are sampled with straight-through gradients.
+
+A state is a dict {"deter": (B, D), "logits": (B, K, C), "stoch": (B, K, C)}; its feature
+vector is concat(deter, flat(stoch)) of size F = D + K*C.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+State = dict[str, torch.Tensor]
+
+
+class NormGRUCell(nn.Module):
+    """GRU cell with LayerNorm on the gates and update bias -1 (DreamerV3's `GRU`)."""
+
+    def __init__(self, inp: int, size: int):
+        super().__init__()
+        self.linear = nn.Linear(inp + size, 3 * size, bias=False)
+        self.norm = nn.LayerNorm(3 * size)
+
+    def forward(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        reset, cand, update = self.norm(self.linear(torch.cat([x, h], -1))).chunk(3, -1)
+        reset = torch.sigmoid(reset)
+        cand = torch.tanh(reset * cand)
+        update = torch.sigmoid(update - 1.0)
+        return update * cand + (1 - update) * h
+
+
+class RSSM(nn.Module):
+    def __init__(self, embed: int, action: int, deter: int, hidden: int, stoch: int,
+                 classes: int, unimix: float = 0.01):
+        super().__init__()
+        self.deter, self.stoch, self.classes, self.unimix = deter, stoch, classes, unimix
+        self.feat_dim = deter + stoch * classes
+        self.img_in = nn.Sequential(nn.Linear(stoch * classes + action, hidden, bias=False),
+                                    nn.LayerNorm(hidden), nn.SiLU())
+        self.gru = NormGRUCell(hidden, deter)
+        self.prior_net = nn.Sequential(nn.Linear(deter, hidden, bias=False), nn.LayerNorm(hidden),
+                                       nn.SiLU(), nn.Linear(hidden, stoch * classes))
+        self.post_net = nn.Sequential(nn.Linear(deter + embed, hidden, bias=False),
+                                      nn.LayerNorm(hidden), nn.SiLU(),
+                                      nn.Linear(hidden, stoch * classes))
+        self.initial_deter = nn.Parameter(torch.zeros(deter))  # learned initial state
+
+    # ------------------------------------------------------------------ distributions
+    def _logits(self, raw: torch.Tensor) -> torch.Tensor:
+        """Raw (B, K*C) -> (B, K, C) log-probabilities of the unimix categorical."""
+        probs = torch.softmax(raw.float().reshape(*raw.shape[:-1], self.stoch, self.classes), -1)
+        probs = (1 - self.unimix) * probs + self.unimix / self.classes
+        return torch.log(probs)
+
+    @staticmethod
+    def sample(logits: torch.Tensor, mode: bool = False) -> torch.Tensor:
+        """One-hot sample with straight-through gradients. (B, K, C) -> (B, K, C)."""
+        probs = logits.exp()
+        if mode:
+            idx = probs.argmax(-1)
+        else:
+            idx = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1).reshape(probs.shape[:-1])
+        onehot = F.one_hot(idx, probs.shape[-1]).to(probs.dtype)
+        return onehot + probs - probs.detach()
+
+    @staticmethod
+    def kl(lhs: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+        """KL(lhs || rhs) of (..., K, C) log-prob tensors, summed over latents -> (...)."""
+        return (lhs.exp() * (lhs - rhs)).sum((-2, -1))
+
+    def feat(self, state: State) -> torch.Tensor:
+        """(..., F) features: concat(deter, flat(stoch))."""
+        stoch = state["stoch"]
+        return torch.cat([state["deter"], stoch.reshape(*stoch.shape[:-2], -1)], -1)
+
+    # ------------------------------------------------------------------ steps
+    def initial(self, batch: int) -> State:
+        deter = torch.tanh(self.initial_deter).expand(batch, -1)
+        logits = self._logits(self.prior_net(deter))
+        return {"deter": deter, "logits": logits, "stoch": self.sample(logits, mode=True)}
+
+    def img_step(self, state: State, action: torch.Tensor, mode: bool = False) -> State:
+        """Prior step: h_t = f(h_{t-1}, z_{t-1}, a_{t-1}); z_t ~ p(z_t | h_t)."""
+        action = action / action.abs().clamp(min=1.0).detach()  # DreamerV3 clips |a| to 1
+        stoch = state["stoch"].reshape(*state["stoch"].shape[:-2], -1)
+        x = self.img_in(torch.cat([stoch, action], -1))
+        deter = self.gru(x, state["deter"])
+        logits = self._logits(self.prior_net(deter))
+        return {"deter": deter, "logits": logits, "stoch": self.sample(logits, mode)}
+
+    def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
+                 is_first: torch.Tensor) -> tuple[State, State]:
+        """Posterior step. `action` is a_{t-1}; rows with is_first start from the initial state."""
+        state, action = self.reset(state, action, is_first)
+        prior = self.img_step(state, action)
+        logits = self._logits(self.post_net(torch.cat([prior["deter"], embed], -1)))
+        post = {"deter": prior["deter"], "logits": logits, "stoch": self.sample(logits)}
+        return post, prior
+
+    def reset(self, state: State, action: torch.Tensor, is_first: torch.Tensor):
+        keep = (~is_first).to(action.dtype)  # (B,)
+        init = self.initial(action.shape[0])
+        state = {k: v * _bcast(keep, v) + init[k] * (1 - _bcast(keep, v)) for k, v in state.items()}
+        return state, action * keep[:, None]
+
+    def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
+                state: State | None = None) -> tuple[State, State]:
+        """Filter a sequence. embed (B, T, E), action (B, T, A) = a_{t-1}, is_first (B, T).
+
+        Returns posterior and prior states stacked over time: each value (B, T, ...).
+        """
+        B, T = embed.shape[:2]
+        state = self.initial(B) if state is None else state
+        posts, priors = [], []
+        for t in range(T):
+            state, prior = self.obs_step(state, action[:, t], embed[:, t], is_first[:, t])
+            posts.append(state)
+            priors.append(prior)
+        stack = lambda xs: {k: torch.stack([x[k] for x in xs], 1) for k in xs[0]}
+        return stack(posts), stack(priors)
+
+
+def _bcast(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    return mask.reshape(-1, *([1] * (like.dim() - 1))).to(like.dtype)

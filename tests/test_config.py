@@ -1,0 +1,52 @@
+import pytest
+
+from dreamsac.config import ConfigError, load_config, parse_overrides
+
+
+def test_defaults_and_size_rows():
+    cfg = load_config()
+    assert cfg.model.size == "tiny" and cfg.model.deter == 64
+    big = load_config(["12m"])
+    assert big.model.deter == 1024 and big.model.units == 256 and big.model.layers == 2
+
+
+def test_presets_merge_in_order_then_overrides():
+    a = load_config(["tiny", "paper"])
+    assert a.replay.batch == 50            # paper after tiny wins
+    b = load_config(["paper", "tiny"])
+    assert b.replay.batch == 4             # tiny after paper wins
+    c = load_config(["paper", "tiny"], ["replay.batch=7", "train.steps=1e6", "model.lr=1"])
+    assert c.replay.batch == 7
+    assert c.train.steps == 1_000_000 and isinstance(c.train.steps, int)
+    assert c.model.lr == 1.0 and isinstance(c.model.lr, float)
+
+
+def test_preset_can_override_a_width_of_its_size_row():
+    cfg = load_config(["12m"], ["model.deter=128"])
+    assert cfg.model.deter == 128 and cfg.model.units == 256
+    cfg = load_config([], ["model.size=12m"])
+    assert cfg.model.deter == 1024
+
+
+def test_unknown_key_names_valid_ones():
+    with pytest.raises(ConfigError, match=r"unknown config key 'train.stepz'.*'steps'"):
+        load_config([], ["train.stepz=3"])
+    with pytest.raises(ConfigError, match=r"unknown config key 'nope'"):
+        load_config([], ["nope=1"])
+
+
+def test_unknown_preset_and_size_name_valid_ones():
+    with pytest.raises(ConfigError, match=r"unknown preset 'huge'.*'tiny'"):
+        load_config(["huge"])
+    with pytest.raises(ConfigError, match=r"unknown model.size '3b'.*'12m'"):
+        load_config([], ["model.size=3b"])
+
+
+def test_type_errors_and_bad_syntax():
+    with pytest.raises(ConfigError, match="expects int"):
+        load_config([], ["train.steps=lots"])
+    with pytest.raises(ConfigError, match="expects bool"):
+        load_config([], ["env.shadows=3"])
+    with pytest.raises(ConfigError, match="key.path=value"):
+        parse_overrides(["train.steps"])
+    assert parse_overrides(["a.b=1", "a.c=x", "d=[1, 2]"]) == {"a": {"b": 1, "c": "x"}, "d": [1, 2]}

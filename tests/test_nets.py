@@ -1,0 +1,43 @@
+import torch
+
+from dreamsac.nets import ConvDecoder, ConvEncoder, TwoHot, symexp, symlog
+
+
+def test_symlog_values_and_inverse():
+    x = torch.tensor([-1e4, -3.0, -1.0, 0.0, 0.5, 1.0, 1e4])
+    assert torch.allclose(symlog(torch.tensor([0.0, 1.0, -1.0])), torch.tensor([0.0, 0.6931472, -0.6931472]))
+    assert torch.allclose(symexp(symlog(x)), x, rtol=1e-5)
+    assert torch.all(torch.diff(symlog(x)) > 0)  # monotone
+
+
+def test_twohot_encode_weights_and_round_trip():
+    bins = torch.linspace(-20, 20, 255)
+    y = torch.tensor([0.0, 1.0, -7.3, 123.4, 1e6])  # 1e6 is beyond symexp(20)? no: clipped below
+    target = TwoHot.encode(y, bins)
+    assert target.shape == (5, 255)
+    assert torch.allclose(target.sum(-1), torch.ones(5))
+    assert ((target > 0).sum(-1) <= 2).all()
+    # expected bin position equals symlog(y): the decode of a perfect prediction is y
+    decoded = symexp((target * bins).sum(-1))
+    assert torch.allclose(decoded, y, rtol=1e-4, atol=1e-5)
+
+
+def test_twohot_mean_of_peaked_logits_and_log_prob_is_max_at_target():
+    bins = torch.linspace(-20, 20, 255)
+    target = TwoHot.encode(torch.tensor([3.0]), bins)
+    dist = TwoHot(torch.log(target + 1e-12))
+    assert torch.allclose(dist.mean(), torch.tensor([3.0]), rtol=1e-3)
+    logits = torch.zeros(1, 255, requires_grad=True)
+    opt = torch.optim.Adam([logits], lr=0.1)
+    for _ in range(300):
+        opt.zero_grad()
+        (-TwoHot(logits).log_prob(torch.tensor([3.0]))).sum().backward()
+        opt.step()
+    assert abs(TwoHot(logits).mean().item() - 3.0) < 0.05
+
+
+def test_conv_encoder_decoder_shapes():
+    enc, dec = ConvEncoder(4), ConvDecoder(10, 4)
+    img = torch.randint(0, 255, (2, 3, 64, 64, 3), dtype=torch.uint8)
+    assert enc(img).shape == (2, 3, enc.out_dim)
+    assert dec(torch.randn(2, 3, 10)).shape == (2, 3, 64, 64, 3)
