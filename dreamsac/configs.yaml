@@ -107,11 +107,13 @@ presets:
   paper:
     replay: {batch: 50, length: 64}
 
-  # CPU learning check (docs/results): small model, modest train ratio, fast rendering.
+  # CPU learning check (docs/results): a ~2.5M-parameter model, 1 update per 8 agent steps.
   cpu_learn:
-    model: {size: small, stoch: 32, classes: 32}
-    replay: {batch: 16, length: 64}
-    train: {steps: 60000, prefill: 2500, train_ratio: 64, log_every: 1000, eval_every: 5000,
+    model: {size: small, deter: 256, hidden: 128, stoch: 16, classes: 16, depth: 16, units: 128,
+            layers: 1}
+    replay: {batch: 16, length: 32}
+    train: {steps: 50000, prefill: 2500, train_ratio: 64, log_every: 1000, eval_every: 5000,
             eval_episodes: 5, save_every: 5000}
     env: {shadows: false, num_envs: 1}
     precision: bfloat16
+    threads: 1

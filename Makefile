@@ -1,0 +1,17 @@
+# The two commands a new user needs:  `make demo`  and  `make test`  (each sets up .venv first).
+.PHONY: setup demo test bench
+PY := .venv/bin/python
+RUN ?= runs/demo-$(shell date +%Y%m%d-%H%M%S)
+
+setup:
+	bash scripts/setup.sh
+
+demo: setup  ## a ~3-minute CPU run: writes $(RUN)/ with logs, checkpoint, prediction strip
+	.venv/bin/dreamsac train --env dmc:cartpole_swingup --preset demo --logdir $(RUN)
+
+test: setup  ## the whole test suite (CI runs exactly this)
+	$(PY) -m pytest -q
+
+bench: setup  ## benchmark scripts (print JSON)
+	$(PY) benchmarks/bench_update.py
+	$(PY) benchmarks/bench_collect.py
