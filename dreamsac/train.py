@@ -67,7 +67,7 @@ class Stream:
             stats = None
             if last:
                 stats = {"return": float(self.returns[i]), "length": int(self.lengths[i])}
-                if "success" in info:
+                if "success" in info and np.asarray(info.get("_success", np.ones(self.n, bool)))[i]:
                     stats["success"] = float(np.asarray(info["success"])[i])
             self.last[i] = last
             yield i, step, stats

@@ -1,0 +1,80 @@
+"""Gymnasium pixel environments for DreamSAC.
+
+Names: ``dmc:<domain>_<task>`` for every dm_control suite task (plus the alias
+``dmc:cup_catch``) and ``fetch:reach`` / ``fetch:push`` / ``fetch:slide``.
+
+Every env returned by :func:`make_env` has
+
+* observation space ``Dict(image=Box(0, 255, (size, size, 3), uint8))``, plus
+  ``goal=Box(-inf, inf, (3,), float32)`` (the desired goal) for Fetch;
+* action space ``Box(-1, 1, (A,), float32)``, linearly rescaled to the task's
+  bounds; out-of-range actions are clipped;
+* action repeat (default 2 for DMC, 1 for Fetch) with rewards summed and one
+  render per agent step;
+* a time limit in agent steps (default: DMC ceil(1000 / repeat), i.e. 500;
+  Fetch ceil(50 / repeat)), ending episodes with ``truncated=True``;
+* info: ``success`` (float) at every step for Fetch only (DMC has no such key),
+  and ``episode_return`` (float) / ``episode_length`` (int, agent steps) on the
+  step that ends an episode.
+
+Nothing here imports torch; dm_control and gymnasium_robotics are imported only
+when an env is built, after :func:`ensure_gl` has picked ``MUJOCO_GL``.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from .gl import RendererUnavailable, ensure_gl
+from .wrappers import EpisodeStats, TimeLimit
+
+__all__ = ["make_env", "make_vector_env", "known_envs", "ensure_gl", "RendererUnavailable"]
+
+
+def _registry() -> dict[str, tuple[str, dict]]:
+    """Map env name -> (family, constructor args)."""
+    from .dmc import dmc_tasks
+    from .fetch import FETCH_TASKS
+
+    names = {f"dmc:{n}": ("dmc", {"domain": d, "task": t}) for n, (d, t) in dmc_tasks().items()}
+    names.update({f"fetch:{t}": ("fetch", {"task": t}) for t in FETCH_TASKS})
+    return names
+
+
+def known_envs() -> list[str]:
+    """Sorted list of every name accepted by :func:`make_env`."""
+    return sorted(_registry())
+
+
+def make_env(name: str, seed: int | None = 0, *, size: int = 64, repeat: int | None = None,
+             time_limit: int | None = None, shadows: bool = True, **kwargs) -> gym.Env:
+    """Build the pixel environment ``name`` (see the module docstring for the contract).
+
+    Args:
+        name: e.g. ``"dmc:walker_walk"`` or ``"fetch:push"``; see :func:`known_envs`.
+        seed: seeds the task's randomness for the first ``reset()``; ``reset(seed=s)``
+            reseeds later.
+        size: image height and width in pixels.
+        repeat: action repeat (default 2 for DMC, 1 for Fetch).
+        time_limit: episode length in agent steps (default: ceil(1000 / repeat) for
+            DMC, i.e. 1000 dm_control steps; ceil(50 / repeat) for Fetch).
+        shadows: False turns off shadow casting: faster rendering, different images.
+        **kwargs: DMC: ``camera`` (int); Fetch: ``reward_type`` ("sparse" | "dense").
+    """
+    registry = _registry()
+    if name not in registry:
+        raise ValueError(f"unknown environment {name!r}; known: {', '.join(sorted(registry))}")
+    family, args = registry[name]
+    ensure_gl()  # before dm_control / gymnasium_robotics import mujoco
+    if repeat is not None:
+        kwargs["repeat"] = repeat
+    if family == "dmc":
+        from .dmc import DMCEnv as cls
+    else:
+        from .fetch import FetchEnv as cls
+    env = cls(**args, seed=seed, size=size, shadows=shadows, **kwargs)
+    env = TimeLimit(env, env.default_time_limit if time_limit is None else time_limit)
+    return EpisodeStats(env)
+
+
+from .vector import make_vector_env  # noqa: E402  (vector.py imports make_env lazily)

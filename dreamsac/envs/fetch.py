@@ -1,0 +1,102 @@
+"""Gymnasium-Robotics Fetch tasks as pixel environments with a goal vector.
+
+gymnasium_robotics is imported lazily (inside :class:`FetchEnv`), after the GL
+backend has been chosen by :func:`dreamsac.envs.gl.ensure_gl`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+
+import gymnasium as gym
+import numpy as np
+
+from .gl import close_at_exit
+from .wrappers import rescale_action, unit_action_space
+
+FETCH_TASKS = {"reach": "FetchReach", "push": "FetchPush", "slide": "FetchSlide"}
+VERSION = "v4"
+DEFAULT_REPEAT = 1
+
+
+def _register_robotics() -> None:
+    # Importing gymnasium_robotics registers its envs and prints a notice about
+    # Adroit reward changes to stderr; it does not concern Fetch, so hide it.
+    with contextlib.redirect_stderr(io.StringIO()):
+        import gymnasium_robotics
+    gym.register_envs(gymnasium_robotics)
+
+
+class FetchEnv(gym.Env):
+    """FetchReach/Push/Slide-v4 with observations ``{"image": uint8 (size, size, 3),
+    "goal": float32 (3,) = desired_goal}``; no other state is exposed.
+
+    ``reward_type="dense"`` selects the ``Fetch*Dense-v4`` variant. Rewards are
+    summed over ``repeat`` simulator steps and the frame is rendered once per agent
+    step. Info at every step: ``success`` (float, ``is_success`` after the last
+    repeat). Never terminates; ``default_time_limit`` = ceil(50 / repeat).
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+    render_mode = "rgb_array"
+
+    def __init__(self, task: str, seed: int | None = 0, *, size: int = 64,
+                 repeat: int = DEFAULT_REPEAT, shadows: bool = True,
+                 reward_type: str = "sparse"):
+        if reward_type not in ("sparse", "dense"):
+            raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
+        if repeat < 1:
+            raise ValueError(f"repeat must be >= 1, got {repeat}")
+        _register_robotics()
+        env_id = f"{FETCH_TASKS[task]}{'Dense' if reward_type == 'dense' else ''}-{VERSION}"
+        self._env = gym.make(env_id, render_mode="rgb_array", width=size, height=size,
+                             disable_env_checker=True).unwrapped  # no TimeLimit: ours is outside
+        if not shadows:  # the Fetch scenes already disable shadows, so this changes nothing today
+            self._env.model.light_castshadow[:] = 0
+        self.repeat = repeat
+        self._low = self._env.action_space.low.astype(np.float64)  # (4,)
+        self._high = self._env.action_space.high.astype(np.float64)  # (4,)
+        self.action_space = unit_action_space(self._low.shape[0])
+        self.observation_space = gym.spaces.Dict({
+            "image": gym.spaces.Box(0, 255, (size, size, 3), np.uint8),
+            "goal": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32),
+        })
+        self.default_time_limit = math.ceil(gym.spec(env_id).max_episode_steps / repeat)
+        self._pending_seed = seed  # used by the first reset() that gets no seed
+        self._image = None  # (size, size, 3) uint8, last rendered frame
+        self._closed = False
+
+    def reset(self, *, seed: int | None = None, options=None):
+        super().reset(seed=seed)
+        if seed is None:
+            seed, self._pending_seed = self._pending_seed, None
+        obs, _ = self._env.reset(seed=seed)
+        return self._observe(obs), {}
+
+    def step(self, action):
+        action = rescale_action(action, self._low, self._high)  # (4,) float64
+        reward = 0.0
+        for _ in range(self.repeat):
+            obs, r, terminated, truncated, info = self._env.step(action)
+            reward += float(r)
+            if terminated or truncated:
+                break
+        info = {"success": float(info["is_success"])}
+        return self._observe(obs), reward, bool(terminated), bool(truncated), info
+
+    def render(self):
+        return self._image
+
+    def close(self):
+        if not self._closed:
+            self._closed = True
+            self._env.close()  # frees the renderer's GL context
+
+    def _observe(self, obs: dict) -> dict:
+        first = self._image is None
+        self._image = np.array(self._env.render(), np.uint8)  # copy: (size, size, 3)
+        if first:
+            close_at_exit(self)
+        return {"image": self._image, "goal": obs["desired_goal"].astype(np.float32)}

@@ -1,0 +1,309 @@
+"""Tests for dreamsac.envs (pixel DMC / Fetch envs, GL selection, vector envs).
+
+Rendering uses shadows=False and few steps so the file runs in well under a minute.
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from anywhere without installing the package
+
+from dreamsac.envs import (  # noqa: E402
+    RendererUnavailable, ensure_gl, known_envs, make_env, make_vector_env)
+from dreamsac.envs import gl  # noqa: E402
+from dreamsac.envs.wrappers import rescale_action  # noqa: E402
+
+DMC = "dmc:cartpole_swingup"
+
+
+@pytest.fixture
+def make():
+    """make_env that closes every env it built at the end of the test."""
+    envs = []
+
+    def _make(*args, **kwargs):
+        kwargs.setdefault("shadows", False)
+        envs.append(make_env(*args, **kwargs))
+        return envs[-1]
+
+    yield _make
+    for env in envs:
+        env.close()
+
+
+def run(env, actions):
+    """Step through ``actions``; return lists of images, rewards and the step tuples."""
+    images, rewards, steps = [], [], []
+    for action in actions:
+        step = env.step(action)
+        images.append(step[0]["image"])
+        rewards.append(step[1])
+        steps.append(step)
+    return images, rewards, steps
+
+
+# --- names --------------------------------------------------------------------------
+
+def test_known_envs_cover_suite_and_required_names():
+    ensure_gl()
+    from dm_control import suite
+
+    names = known_envs()
+    assert names == sorted(names)
+    assert {f"dmc:{d}_{t}" for d, t in suite.ALL_TASKS} <= set(names)
+    required = """cheetah_run acrobot_swingup hopper_hop hopper_stand walker_walk walker_stand
+        walker_run humanoid_walk quadruped_run quadruped_escape reacher_hard reacher_easy
+        cartpole_swingup cartpole_balance finger_spin pendulum_swingup cup_catch""".split()
+    assert {f"dmc:{n}" for n in required} <= set(names)
+    assert {"fetch:reach", "fetch:push", "fetch:slide"} <= set(names)
+
+
+def test_unknown_name_lists_known_names():
+    with pytest.raises(ValueError) as err:
+        make_env("dmc:foo_bar")
+    message = str(err.value)
+    assert "unknown environment 'dmc:foo_bar'" in message
+    assert "known:" in message and "dmc:cheetah_run" in message and "fetch:push" in message
+    with pytest.raises(ValueError, match="known:"):
+        make_vector_env("fetch:nope", 2)
+
+
+# --- spaces ---------------------------------------------------------------------------
+
+def test_dmc_spaces(make):
+    env = make(DMC)
+    image_space = env.observation_space["image"]
+    assert list(env.observation_space.keys()) == ["image"]
+    assert image_space.shape == (64, 64, 3) and image_space.dtype == np.uint8
+    assert (image_space.low == 0).all() and (image_space.high == 255).all()
+    assert env.action_space.shape == (1,) and env.action_space.dtype == np.float32
+    assert (env.action_space.low == -1).all() and (env.action_space.high == 1).all()
+    obs, info = env.reset()
+    assert obs["image"].shape == (64, 64, 3) and obs["image"].dtype == np.uint8
+    assert env.observation_space.contains(obs)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs) and isinstance(reward, float)
+    assert not terminated and not truncated and "success" not in info
+    assert env.physics.model.nu == 1 and type(env.unwrapped).__name__ == "DMCEnv"
+    assert make("dmc:cartpole_swingup", size=32).reset()[0]["image"].shape == (32, 32, 3)
+
+
+def test_fetch_spaces_and_goal(make):
+    env = make("fetch:reach")
+    assert set(env.observation_space.keys()) == {"image", "goal"}
+    assert env.observation_space["image"].shape == (64, 64, 3)
+    assert env.observation_space["goal"].shape == (3,)
+    assert env.observation_space["goal"].dtype == np.float32
+    assert env.action_space.shape == (4,) and env.action_space.dtype == np.float32
+    obs, _ = env.reset()
+    assert env.observation_space.contains(obs)
+    assert obs["goal"].dtype == np.float32
+    np.testing.assert_allclose(obs["goal"], env.unwrapped._env.goal, rtol=1e-6)
+    obs, reward, _, _, info = env.step(np.ones(4, np.float32))
+    assert env.observation_space.contains(obs) and reward in (-1.0, 0.0)
+    assert isinstance(info["success"], float)
+
+
+# --- actions ----------------------------------------------------------------------------
+
+def test_rescale_action():
+    low, high = np.array([0.0, -2.0, -np.inf]), np.array([1.0, 2.0, np.inf])
+    np.testing.assert_allclose(rescale_action([-1, -1, -1], low, high), [0, -2, -1])
+    np.testing.assert_allclose(rescale_action([1, 0, 0.5], low, high), [1, 0, 0.5])
+    np.testing.assert_allclose(rescale_action([7, -9, 3], low, high), [1, -2, 1])  # clipped
+
+
+@pytest.mark.filterwarnings("ignore:`in1d` is deprecated:DeprecationWarning")  # dm_control quadruped
+def test_out_of_range_actions_are_clipped(make):
+    a, b = make(DMC, seed=1), make(DMC, seed=1)
+    a.reset(), b.reset()
+    for big, unit in [([5.0], [1.0]), ([-3.0], [-1.0])]:
+        obs_a, r_a, *_ = a.step(np.array(big, np.float32))
+        obs_b, r_b, *_ = b.step(np.array(unit, np.float32))
+        assert r_a == r_b and np.array_equal(obs_a["image"], obs_b["image"])
+    quadruped = make("dmc:quadruped_run")  # bounds are not all [-1, 1]: [-1, 1.1] etc.
+    quadruped.reset()
+    quadruped.step(np.ones(12, np.float32))
+    np.testing.assert_allclose(quadruped.physics.data.ctrl, quadruped.physics.model.actuator_ctrlrange[:, 1])
+
+
+def test_dense_reward_variant(make):
+    env = make("fetch:reach", reward_type="dense")
+    env.reset()
+    _, reward, *_ = env.step(np.zeros(4, np.float32))
+    assert reward < 0 and reward not in (-1.0, 0.0)
+    with pytest.raises(ValueError):
+        make("fetch:reach", reward_type="shaped")
+
+
+# --- repeat, time limit, episode stats ---------------------------------------------------
+
+def test_repeat_sums_rewards_and_renders_last_frame(make):
+    env1, env2 = make(DMC, seed=3, repeat=1), make(DMC, seed=3)  # default repeat is 2
+    first1, first2 = env1.reset()[0]["image"], env2.reset()[0]["image"]
+    assert np.array_equal(first1, first2)
+    actions = [np.array([a], np.float32) for a in (1.0, -0.5, 0.7)]
+    images1, rewards1, _ = run(env1, [a for a in actions for _ in range(2)])
+    images2, rewards2, _ = run(env2, actions)
+    np.testing.assert_allclose(rewards2, np.add(rewards1[0::2], rewards1[1::2]), rtol=1e-12)
+    assert all(np.array_equal(i1, i2) for i1, i2 in zip(images1[1::2], images2))
+    assert not np.array_equal(images2[0], images2[-1])
+
+
+def test_default_time_limits(make):
+    assert make(DMC).time_limit == 500
+    assert make(DMC, repeat=4).time_limit == 250
+    assert make("fetch:reach").time_limit == 50
+    assert make(DMC, time_limit=7).time_limit == 7
+
+
+def test_dmc_truncates_at_500_steps_with_episode_stats(make):
+    env = make(DMC)
+    env.reset(seed=0)
+    rewards = []
+    for step in range(1, 501):
+        _, reward, terminated, truncated, info = env.step(np.array([0.3], np.float32))
+        rewards.append(reward)
+        assert not terminated and truncated == (step == 500)
+        assert ("episode_return" in info) == (step == 500)
+    assert info["episode_length"] == 500
+    assert info["episode_return"] == pytest.approx(sum(rewards), rel=1e-12)
+
+
+def test_time_limit_override_and_stats_reset(make):
+    env = make(DMC, time_limit=5)
+    for _ in range(2):  # stats restart with each episode
+        env.reset()
+        _, rewards, steps = run(env, [np.zeros(1, np.float32)] * 5)
+        assert [s[3] for s in steps] == [False] * 4 + [True]
+        assert steps[-1][4]["episode_length"] == 5
+        assert steps[-1][4]["episode_return"] == pytest.approx(sum(rewards))
+
+
+def test_fetch_success_info(make):
+    env = make("fetch:reach", time_limit=30)
+    raw = env.unwrapped._env
+    obs, _ = env.reset(seed=0)
+    successes = []
+    for _ in range(30):  # proportional controller towards the goal (privileged state)
+        delta = obs["goal"] - raw._get_obs()["achieved_goal"]
+        obs, reward, terminated, truncated, info = env.step(
+            np.append(np.clip(10 * delta, -1, 1), 0).astype(np.float32))
+        assert info["success"] in (0.0, 1.0) and info["success"] == float(reward == 0.0)
+        successes.append(info["success"])
+    assert successes[0] == 0.0 and successes[-1] == 1.0
+    assert truncated and info["episode_length"] == 30 and not terminated
+
+
+# --- seeding, shadows -----------------------------------------------------------------------
+
+def test_seeding_is_deterministic(make):
+    def first_image(seed, **kw):
+        return make("dmc:reacher_easy", seed=seed, **kw).reset()[0]["image"]
+
+    assert np.array_equal(first_image(3), first_image(3))
+    assert not np.array_equal(first_image(3), first_image(4))
+    env = make("dmc:reacher_easy", seed=0)
+    env.reset()
+    assert np.array_equal(env.reset(seed=3)[0]["image"], first_image(3))
+
+    def goal(seed):
+        return make("fetch:reach", seed=seed).reset()[0]["goal"]
+
+    assert np.array_equal(goal(5), goal(5)) and not np.array_equal(goal(5), goal(6))
+
+
+def test_shadows_change_dmc_images(make):
+    on = make("dmc:walker_walk", shadows=True).reset()[0]["image"]
+    off = make("dmc:walker_walk", shadows=False).reset()[0]["image"]
+    assert not np.array_equal(on, off)
+
+
+# --- OpenGL ----------------------------------------------------------------------------------
+
+def _python(code, **env_overrides):
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", gl.CACHE_VAR)}
+    env.update(env_overrides)
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_ensure_gl_bogus_backend_error():
+    proc = _python("from dreamsac.envs import ensure_gl; ensure_gl()", MUJOCO_GL="bogus")
+    assert proc.returncode != 0
+    assert "RendererUnavailable" in proc.stderr and "MUJOCO_GL=bogus" in proc.stderr
+    assert "apt-get install libegl1 libgl1-mesa-dri" in proc.stderr
+    assert "libosmesa6" in proc.stderr
+
+
+def test_ensure_gl_uses_cache(monkeypatch):
+    def no_probe(backend):
+        raise AssertionError("probed despite cache")
+
+    monkeypatch.setattr(gl, "_probe", no_probe)
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setenv(gl.CACHE_VAR, "egl")
+    assert ensure_gl() == "egl" and os.environ["MUJOCO_GL"] == "egl"
+    monkeypatch.setattr(gl, "_probe", lambda backend: "it broke")
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")  # differs from the cache: probed again
+    with pytest.raises(RendererUnavailable, match="MUJOCO_GL=osmesa: it broke"):
+        ensure_gl()
+
+
+def test_no_egl_noise_at_exit_without_close():
+    code = ("from dreamsac.envs import make_env\n"
+            "for name in ['dmc:cartpole_swingup', 'fetch:reach']:\n"
+            "    make_env(name, shadows=False).reset()\n"
+            "print('ok')\n")
+    proc = _python(code)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+    assert "Error" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+# --- vector envs --------------------------------------------------------------------------------
+
+def test_vector_env_parallel_autoreset_next_step():
+    venv = make_vector_env("fetch:reach", 2, seed=10, time_limit=3, shadows=False)
+    try:
+        assert type(venv).__name__ == "AsyncVectorEnv" and venv.num_envs == 2
+        obs, _ = venv.reset()
+        assert obs["image"].shape == (2, 64, 64, 3) and obs["image"].dtype == np.uint8
+        assert obs["goal"].shape == (2, 3)
+        for i in range(2):  # env i is seeded with seed + i
+            single = make_env("fetch:reach", seed=10 + i, shadows=False)
+            np.testing.assert_array_equal(obs["goal"][i], single.reset()[0]["goal"])
+            single.close()
+        actions = venv.action_space.sample()  # (2, 4)
+        returns = np.zeros(2)
+        for t in range(3):
+            obs, reward, terminated, truncated, infos = venv.step(actions)
+            returns += reward
+            assert infos["_success"].all() and infos["success"].shape == (2,)
+            assert list(truncated) == [t == 2] * 2 and not terminated.any()
+        assert infos["_episode_return"].all()
+        np.testing.assert_allclose(infos["episode_return"], returns)
+        np.testing.assert_array_equal(infos["episode_length"], [3, 3])
+        last_goal = obs["goal"]
+        obs, reward, terminated, truncated, infos = venv.step(actions)  # the autoreset step
+        assert list(reward) == [0, 0] and not terminated.any() and not truncated.any()
+        assert "episode_return" not in infos and not infos.get("_success", np.zeros(2)).any()
+        assert not np.array_equal(obs["goal"], last_goal)  # new episode, new goal
+        obs, reward, *_ , infos = venv.step(actions)
+        assert (reward != 0).all() and infos["_success"].all()
+    finally:
+        venv.close()
+
+
+def test_vector_env_sequential():
+    venv = make_vector_env(DMC, 1, shadows=False)
+    try:
+        assert type(venv).__name__ == "SyncVectorEnv"
+        assert venv.reset()[0]["image"].shape == (1, 64, 64, 3)
+    finally:
+        venv.close()
