@@ -91,11 +91,11 @@ presets:
             save_every: 0}
     env: {shadows: false}
 
-  # The README demo: a couple of minutes on 2 CPU cores.
+  # The README demo: about two minutes on 2 idle CPU cores.
   demo:
     model: {size: tiny, stoch: 8, classes: 8, bins: 63}
     replay: {batch: 8, length: 32}
-    train: {steps: 1500, prefill: 500, train_ratio: 64, log_every: 250, eval_every: 1000,
+    train: {steps: 1000, prefill: 300, train_ratio: 64, log_every: 250, eval_every: 500,
             eval_episodes: 1, save_every: 500}
     env: {shadows: false}
 
