@@ -1,0 +1,89 @@
+import numpy as np
+import torch
+
+from dreamsac.agent import Agent
+from dreamsac.config import load_config
+
+
+def batch(B=4, T=16, A=2, seed=0):
+    rng = np.random.default_rng(seed)
+    # a smooth, learnable video: a bright square moving right, one position per step
+    image = np.zeros((B, T, 64, 64, 3), np.uint8)
+    for b in range(B):
+        for t in range(T):
+            x = (4 * t + 8 * b) % 56
+            image[b, t, 20:28, x:x + 8] = 255
+    data = {"image": image, "action": rng.uniform(-1, 1, (B, T, A)).astype(np.float32),
+            "reward": np.ones((B, T), np.float32), "is_first": np.zeros((B, T), bool),
+            "is_terminal": np.zeros((B, T), bool)}
+    data["is_first"][:, 0] = True
+    return data
+
+
+def make(overrides=()):
+    torch.manual_seed(0)
+    return Agent({"image": (64, 64, 3)}, 2, load_config(["tiny"], list(overrides)))
+
+
+def test_world_model_fits_a_fixed_batch():
+    agent, data = make(["model.lr=1e-3"]), batch()
+    first = agent.train_step(data)
+    for _ in range(40):
+        last = agent.train_step(data)
+    assert last["wm/image_loss"] < 0.5 * first["wm/image_loss"]
+    assert last["wm/reward_loss"] < first["wm/reward_loss"]
+    with torch.no_grad():
+        feat = agent.wm.rssm.feat(agent.wm.rssm.initial(1))
+        assert abs(agent.wm.reward(feat).mean().item() - 1.0) < abs(0.0 - 1.0)  # moved toward r=1
+
+
+def test_heads_start_at_zero_and_all_parts_get_gradients():
+    agent, data = make(), batch()
+    with torch.no_grad():
+        feat = agent.wm.rssm.feat(agent.wm.rssm.initial(3))
+        assert agent.wm.reward(feat).mean().abs().max() < 1e-5
+        assert agent.ac.critic(feat).mean().abs().max() < 1e-5
+    before = {k: v.clone() for k, v in agent.state_dict().items()}
+    agent.train_step(data)
+    after = agent.state_dict()
+    for prefix in ("wm.encoder", "wm.rssm.gru", "wm.decoder", "wm.reward_head", "ac.actor", "ac.critic"):
+        moved = [k for k in after if k.startswith(prefix) and not torch.equal(before[k], after[k])]
+        assert moved, prefix
+    slow = [k for k in after if k.startswith("ac.slow_critic")]
+    assert any(not torch.equal(before[k], after[k]) for k in slow)   # EMA moved ...
+    for k in slow:                                                    # ... but only 2% of the way
+        fast = k.replace("slow_critic", "critic")
+        assert torch.allclose(after[k], before[k] + 0.02 * (after[fast] - before[k]), atol=1e-6)
+
+
+def test_backprop_actor_option_trains():
+    agent, data = make(["behavior.actor_grad=dynamics"]), batch()
+    before = [p.clone() for p in agent.ac.actor.parameters()]
+    metrics = agent.train_step(data)
+    assert np.isfinite(metrics["ac/actor_loss"])
+    assert any(not torch.equal(a, b) for a, b in zip(before, agent.ac.actor.parameters()))
+
+
+def test_rssm_resets_at_is_first_within_a_sequence():
+    agent, data = make(), batch(B=1, T=8)
+    data["is_first"][0, 5] = True
+    d = agent.to_torch(data)
+    with torch.no_grad():
+        post, _ = agent.wm.rssm.observe(agent.wm.embed(d), d["action"], d["is_first"])
+        tail = {k: v[:, 5:] for k, v in d.items()}
+        fresh, _ = agent.wm.rssm.observe(agent.wm.embed(tail), tail["action"], tail["is_first"])
+    # the deterministic state after a reset depends only on the initial state, not the past
+    assert torch.allclose(post["deter"][:, 5], fresh["deter"][:, 0], atol=1e-6)
+    assert not torch.allclose(post["deter"][:, 4], post["deter"][:, 5])
+
+
+def test_policy_actions_bounded_and_reproducible_under_a_seed():
+    agent = make()
+    obs = {"image": batch()["image"][:, 0], "is_first": np.ones(4, bool)}
+    acts = []
+    for explore in (False, False, True):
+        torch.manual_seed(1)  # latents are sampled in both modes, as in DreamerV3
+        acts.append(agent.policy(obs, agent.initial_policy_state(4), explore=explore)[0])
+    assert acts[0].shape == (4, 2) and np.abs(acts[2]).max() <= 1
+    np.testing.assert_array_equal(acts[0], acts[1])
+    assert not np.array_equal(acts[0], acts[2])      # exploration adds action noise
