@@ -14,9 +14,7 @@ import torch
 from torch import nn
 
 from dreamsac.behavior import ActorCritic
-from dreamsac.world_model.model import WorldModel
-
-METHODS = ("dreamerv3",)
+from dreamsac.world_model.model import METHODS, WorldModel
 
 
 def obs_shapes(space) -> dict[str, tuple]:
@@ -38,7 +36,7 @@ class Agent(nn.Module):
         self.cfg, self.action_dim = cfg, action_dim
         self.device = torch.device(device)
         self.wm = WorldModel(obs_space, action_dim, cfg)
-        self.ac = ActorCritic(self.wm.rssm.feat_dim, action_dim, cfg)
+        self.ac = ActorCritic(self.wm.dynamics.feat_dim, action_dim, cfg)
         self.to(self.device)
         m, b = cfg.model, cfg.behavior
         self.wm_opt = torch.optim.AdamW(self.wm.parameters(), m.lr, eps=m.eps, weight_decay=m.weight_decay)
@@ -84,7 +82,7 @@ class Agent(nn.Module):
 
     # ------------------------------------------------------------------ acting
     def initial_policy_state(self, n: int):
-        latent = self.wm.rssm.initial(n)
+        latent = self.wm.dynamics.initial(n)
         return {k: v.detach() for k, v in latent.items()}, torch.zeros(n, self.action_dim, device=self.device)
 
     @torch.no_grad()
@@ -95,8 +93,8 @@ class Agent(nn.Module):
         is_first = torch.as_tensor(obs["is_first"], device=self.device).bool()
         with self.autocast():
             embed = self.wm.embed({k: v[:, None] for k, v in data.items()})[:, 0]
-            latent, _ = self.wm.rssm.obs_step(latent, prev_action, embed, is_first)
-            dist = self.ac.actor(self.wm.rssm.feat(latent))
+            latent, _ = self.wm.dynamics.obs_step(latent, prev_action, embed, is_first)
+            dist = self.ac.actor(self.wm.dynamics.feat(latent))
             action = dist.sample() if explore else dist.base_dist.mean
         action = action.float().clamp(-1, 1)
         return action.cpu().numpy(), (latent, action)

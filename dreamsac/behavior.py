@@ -98,13 +98,13 @@ class ActorCritic(nn.Module):
         """
         grad = self.cfg.actor_grad == "dynamics"
         state = {k: v.detach() for k, v in start.items()}
-        feats, actions = [wm.rssm.feat(state)], []
+        feats, actions = [wm.dynamics.feat(state)], []
         with torch.set_grad_enabled(grad and torch.is_grad_enabled()):  # REINFORCE needs no graph
             for _ in range(horizon):
                 dist = self.actor(feats[-1])
                 action = dist.rsample() if grad else dist.sample()
-                state = wm.rssm.img_step(state, action)
-                feats.append(wm.rssm.feat(state))
+                state = wm.dynamics.img_step(state, action)
+                feats.append(wm.dynamics.feat(state))
                 actions.append(action)
         return {"feat": torch.stack(feats), "action": torch.stack(actions)}
 

@@ -106,9 +106,12 @@ class ConvEncoder(nn.Module):
 
 
 class ConvDecoder(nn.Module):
-    """Features -> image mean in [0, 1] space: Linear to 4x4, stride-2 transposed convs to 64x64."""
+    """Features -> image mean in [0, 1] space: Linear to 4x4, stride-2 transposed convs to 64x64.
 
-    def __init__(self, feat: int, depth: int, size: int = 64, channels: int = 3):
+    act="silu": LayerNorm + SiLU between layers (DreamerV3); act="elu": ELU only (DreamSAC, Supp. C.2).
+    """
+
+    def __init__(self, feat: int, depth: int, size: int = 64, channels: int = 3, act: str = "silu"):
         super().__init__()
         stages = int(math.log2(size // 4))
         self.start = depth * 2 ** (stages - 1)
@@ -120,7 +123,7 @@ class ConvDecoder(nn.Module):
             out = channels if last else depth * 2 ** (i - 1)
             layers.append(nn.ConvTranspose2d(inp, out, 4, 2, 1, bias=last))
             if not last:
-                layers += [ChannelNorm(out), nn.SiLU()]
+                layers += [ChannelNorm(out), nn.SiLU()] if act == "silu" else [nn.ELU()]
             inp = out
         self.net = nn.Sequential(*layers)
 

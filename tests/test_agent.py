@@ -33,20 +33,20 @@ def test_world_model_fits_a_fixed_batch():
     assert last["wm/image_loss"] < 0.5 * first["wm/image_loss"]
     assert last["wm/reward_loss"] < first["wm/reward_loss"]
     with torch.no_grad():
-        feat = agent.wm.rssm.feat(agent.wm.rssm.initial(1))
+        feat = agent.wm.dynamics.feat(agent.wm.dynamics.initial(1))
         assert abs(agent.wm.reward(feat).mean().item() - 1.0) < abs(0.0 - 1.0)  # moved toward r=1
 
 
 def test_heads_start_at_zero_and_all_parts_get_gradients():
     agent, data = make(), batch()
     with torch.no_grad():
-        feat = agent.wm.rssm.feat(agent.wm.rssm.initial(3))
+        feat = agent.wm.dynamics.feat(agent.wm.dynamics.initial(3))
         assert agent.wm.reward(feat).mean().abs().max() < 1e-5
         assert agent.ac.critic(feat).mean().abs().max() < 1e-5
     before = {k: v.clone() for k, v in agent.state_dict().items()}
     agent.train_step(data)
     after = agent.state_dict()
-    for prefix in ("wm.encoder", "wm.rssm.gru", "wm.decoder", "wm.reward_head", "ac.actor", "ac.critic"):
+    for prefix in ("wm.encoder", "wm.dynamics.gru", "wm.decoder", "wm.reward_head", "ac.actor", "ac.critic"):
         moved = [k for k in after if k.startswith(prefix) and not torch.equal(before[k], after[k])]
         assert moved, prefix
     slow = [k for k in after if k.startswith("ac.slow_critic")]
@@ -69,9 +69,9 @@ def test_rssm_resets_at_is_first_within_a_sequence():
     data["is_first"][0, 5] = True
     d = agent.to_torch(data)
     with torch.no_grad():
-        post, _ = agent.wm.rssm.observe(agent.wm.embed(d), d["action"], d["is_first"])
+        post, _ = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
         tail = {k: v[:, 5:] for k, v in d.items()}
-        fresh, _ = agent.wm.rssm.observe(agent.wm.embed(tail), tail["action"], tail["is_first"])
+        fresh, _ = agent.wm.dynamics.observe(agent.wm.embed(tail), tail["action"], tail["is_first"])
     # the deterministic state after a reset depends only on the initial state, not the past
     assert torch.allclose(post["deter"][:, 5], fresh["deter"][:, 0], atol=1e-6)
     assert not torch.allclose(post["deter"][:, 4], post["deter"][:, 5])

@@ -41,7 +41,7 @@ def test_train_checkpoint_resume_continues_counters(tmp_path, env):
     c2 = second["counters"]
     assert c2["step"] == 300 and c2["updates"] > c1["updates"]
     # the resumed run trained from where it stopped: weights moved on from the first checkpoint
-    w1, w2 = first["agent"]["wm.rssm.initial_deter"], second["agent"]["wm.rssm.initial_deter"]
+    w1, w2 = first["agent"]["wm.dynamics.initial_deter"], second["agent"]["wm.dynamics.initial_deter"]
     assert not torch.equal(w1, w2)
     log = rows(logdir)
     steps = [r["step"] for r in log]

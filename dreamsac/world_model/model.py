@@ -12,23 +12,51 @@ from torch import nn
 from dreamsac.nets import ConvDecoder, ConvEncoder, TwoHot, mlp, symlog, zero_init_last
 from dreamsac.world_model.rssm import RSSM, State
 
+METHODS = ("dreamerv3", "dreamsac")
+
 
 class WorldModel(nn.Module):
+    """`method` picks encoder and dynamics; decoder, heads and the loss are shared.
+
+    dreamerv3: CNN encoder -> categorical RSSM.
+    dreamsac:  SAVi (or CNN, `dreamsac.encoder: cnn`) slots -> Hamiltonian state-space model.
+    """
+
     def __init__(self, obs_space: dict[str, tuple], action_dim: int, cfg):
         super().__init__()
+        if cfg.method not in METHODS:
+            raise ValueError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
         m = cfg.model
-        self.cfg = m
+        self.cfg, self.method = m, cfg.method
         self.vector_keys = sorted(k for k, shape in obs_space.items() if k != "image")
         vec_dim = sum(obs_space[k][0] for k in self.vector_keys)
         size = obs_space["image"][0]
-        self.encoder = ConvEncoder(m.depth, size)
-        embed = self.encoder.out_dim
-        if vec_dim:
-            self.vector_encoder = mlp(vec_dim, m.units, max(m.layers, 1))
-            embed += m.units
-        self.rssm = RSSM(embed, action_dim, m.deter, m.hidden, m.stoch, m.classes, m.unimix)
-        feat = self.rssm.feat_dim
-        self.decoder = ConvDecoder(feat, m.depth, size)
+        if cfg.method == "dreamerv3":
+            self.encoder = ConvEncoder(m.depth, size)
+            embed = self.encoder.out_dim
+            if vec_dim:
+                self.vector_encoder = mlp(vec_dim, m.units, max(m.layers, 1))
+                embed += m.units
+            self.dynamics = RSSM(embed, action_dim, m.deter, m.hidden, m.stoch, m.classes, m.unimix)
+            act = "silu"
+        else:
+            from dreamsac.world_model.hssm import HamiltonianSSM
+            from dreamsac.world_model.slots import CNNSlotEncoder, SAViEncoder
+
+            d = cfg.dreamsac
+            zdim = 2 * d.coord_dim
+            if d.encoder == "savi":
+                self.encoder = SAViEncoder(d.slots, zdim, d.slot_dim, m.deter, d.slot_iters,
+                                           d.backbone_width, vec_dim, d.post_min_std, size)
+            elif d.encoder == "cnn":
+                self.encoder = CNNSlotEncoder(d.slots, zdim, m.deter, m.depth, m.units, vec_dim,
+                                              d.post_min_std, size)
+            else:
+                raise ValueError(f"unknown dreamsac.encoder '{d.encoder}'; valid: ['cnn', 'savi']")
+            self.dynamics = HamiltonianSSM(self.encoder, action_dim, cfg)
+            act = "elu"
+        feat = self.dynamics.feat_dim
+        self.decoder = ConvDecoder(feat, m.depth, size, act=act)
         if vec_dim:
             self.vector_decoder = mlp(feat, m.units, m.layers, vec_dim)
         self.reward_head = zero_init_last(mlp(feat, m.units, m.layers, m.bins))
@@ -36,7 +64,10 @@ class WorldModel(nn.Module):
 
     # ------------------------------------------------------------------ pieces
     def embed(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        """(B, T, ...) observations -> (B, T, E)."""
+        """(B, T, ...) observations -> (B, T, E) (dreamerv3) or (B, T, L, D) tokens (dreamsac)."""
+        if self.method == "dreamsac":
+            vec = symlog(self._vector(obs)) if self.vector_keys else None
+            return self.encoder.embed(obs["image"], vec)
         parts = [self.encoder(obs["image"])]
         if self.vector_keys:
             parts.append(self.vector_encoder(symlog(self._vector(obs))))
@@ -61,8 +92,8 @@ class WorldModel(nn.Module):
         """
         m, scales = self.cfg, self.cfg.loss_scales
         embed = self.embed(batch)                                      # (B, T, E)
-        post, prior = self.rssm.observe(embed, batch["action"], batch["is_first"])
-        feat = self.rssm.feat(post)                                    # (B, T, F)
+        post, prior = self.dynamics.observe(embed, batch["action"], batch["is_first"])
+        feat = self.dynamics.feat(post)                                    # (B, T, F)
 
         # L_pred: -log p(x_t | s_t) - log p(r_t | s_t) - log p(c_t | s_t), summed over pixels
         target = batch["image"].float() / 255.0
@@ -77,16 +108,16 @@ class WorldModel(nn.Module):
             losses["vector"] = ((vec - symlog(self._vector(batch))) ** 2).sum(-1)
 
         # L_dyn = max(1, KL[sg(q) || p]),  L_rep = max(1, KL[q || sg(p)])   (free bits)
-        dyn = self.rssm.kl(post["logits"].detach(), prior["logits"])
-        rep = self.rssm.kl(post["logits"], prior["logits"].detach())
+        dyn = self.dynamics.kl(_sg(post), prior)
+        rep = self.dynamics.kl(post, _sg(prior))
         losses["dyn"] = dyn.clamp(min=m.kl_free)
         losses["rep"] = rep.clamp(min=m.kl_free)
 
         total = sum(scales[k] * v.mean() for k, v in losses.items())
         metrics = {f"wm/{k}_loss": v.mean().detach() for k, v in losses.items()}
         metrics.update({"wm/kl": dyn.mean().detach(), "wm/loss": total.detach(),
-                        "wm/prior_entropy": _entropy(prior["logits"]).detach(),
-                        "wm/post_entropy": _entropy(post["logits"]).detach()})
+                        "wm/prior_entropy": self.dynamics.entropy(prior).detach(),
+                        "wm/post_entropy": self.dynamics.entropy(post).detach()})
         return total, post, metrics
 
     # ------------------------------------------------------------------ open-loop prediction
@@ -98,15 +129,15 @@ class WorldModel(nn.Module):
         frames, open-loop predictions afterwards.
         """
         embed = self.embed({k: v[:, :context] for k, v in batch.items()})
-        post, _ = self.rssm.observe(embed, batch["action"][:, :context], batch["is_first"][:, :context])
-        recon = self.decoder(self.rssm.feat(post))
+        post, _ = self.dynamics.observe(embed, batch["action"][:, :context], batch["is_first"][:, :context])
+        recon = self.decoder(self.dynamics.feat(post))
         state = {k: v[:, -1] for k, v in post.items()}
         preds = []
         for t in range(context, batch["action"].shape[1]):
-            state = self.rssm.img_step(state, batch["action"][:, t], mode=True)
-            preds.append(self.decoder(self.rssm.feat(state)))
+            state = self.dynamics.img_step(state, batch["action"][:, t], mode=True)
+            preds.append(self.decoder(self.dynamics.feat(state)))
         return torch.cat([recon, *[p[:, None] for p in preds]], 1).clamp(0, 1)
 
 
-def _entropy(logits: torch.Tensor) -> torch.Tensor:
-    return -(logits.exp() * logits).sum((-2, -1)).mean()
+def _sg(state: State) -> State:
+    return {k: v.detach() for k, v in state.items()}

@@ -69,9 +69,15 @@ class RSSM(nn.Module):
         return onehot + probs - probs.detach()
 
     @staticmethod
-    def kl(lhs: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
-        """KL(lhs || rhs) of (..., K, C) log-prob tensors, summed over latents -> (...)."""
-        return (lhs.exp() * (lhs - rhs)).sum((-2, -1))
+    def kl(lhs: State, rhs: State) -> torch.Tensor:
+        """KL(lhs || rhs) of two states' categoricals, summed over latents -> (...)."""
+        a, b = lhs["logits"], rhs["logits"]                     # (..., K, C) log-probabilities
+        return (a.exp() * (a - b)).sum((-2, -1))
+
+    @staticmethod
+    def entropy(state: State) -> torch.Tensor:
+        logits = state["logits"]
+        return -(logits.exp() * logits).sum((-2, -1)).mean()
 
     def feat(self, state: State) -> torch.Tensor:
         """(..., F) features: concat(deter, flat(stoch))."""
