@@ -4,7 +4,7 @@
 # preset or override may still change a single width. See docs/config.md.
 
 defaults:
-  method: dreamerv3          # dreamerv3 (the baseline); dreamsac arrives with the Hamiltonian
+  method: dreamerv3          # dreamerv3 (the baseline) | dreamsac (Hamiltonian slot world model)
   seed: 0
   device: auto               # auto | cpu | cuda | cuda:N
   precision: float32         # float32 | bfloat16 (autocast; use bfloat16 on GPUs and AMX CPUs)
@@ -36,6 +36,28 @@ defaults:
     eps: 1.0e-8
     clip: 1000.0             # global grad-norm clip of the world model
     weight_decay: 0.0
+
+  # The DreamSAC world model (method: dreamsac); paper Supp. C.2, SPEC section 2.
+  dreamsac:
+    slots: 6                 # N object slots
+    coord_dim: 64            # q and p each; a slot is z = [q, p] of 2 x coord_dim
+    slot_dim: 128            # Slot Attention width (D_slot)
+    slot_iters: 3
+    encoder: savi            # savi | cnn ("w/o SAVi" ablation)
+    backbone_width: 64       # truncated ResNet-18 stem width (stage 2 has twice this)
+    post_min_std: 0.1
+    dynamics: hamiltonian    # hamiltonian | mlp (a black-box prior, for comparison)
+    hamiltonian: lie         # lie (SE(3)-invariant Lie Transformer) | mlp ("w/o H_phi" ablation)
+    separable: false         # H = K(p) + V(q) (leapfrog is symplectic only then)
+    h_layers: 4
+    h_heads: 4
+    h_width: 128
+    g_hidden: 128            # input matrix g(q): 3-layer MLP
+    dt: 0.1
+    train_integrator: euler  # euler | leapfrog, inside the posterior filter (world-model training)
+    imag_integrator: leapfrog  # euler | leapfrog, in imagination and evaluation
+    prior_init_std: 1.0      # initial value of the learned prior std Sigma_phi
+    prior_min_std: 0.01
 
   behavior:
     horizon: 15
@@ -86,6 +108,8 @@ presets:
   # Tiny everything: CPU tests and the README demo. Not expected to learn much.
   tiny:
     model: {size: tiny, stoch: 8, classes: 8, bins: 63}
+    dreamsac: {slots: 3, coord_dim: 16, slot_dim: 32, backbone_width: 8, h_layers: 1, h_heads: 2,
+               h_width: 32, g_hidden: 32}
     replay: {batch: 4, length: 16}
     train: {prefill: 100, train_ratio: 64, log_every: 100, eval_every: 0, eval_episodes: 1,
             save_every: 0}
