@@ -73,6 +73,8 @@ class Agent(nn.Module):
         actor_metrics = _step(self.actor_opt, actor_loss, self.ac.actor.parameters(), self.cfg.behavior.clip)
         critic_metrics = _step(self.critic_opt, critic_loss, self.ac.critic.parameters(), self.cfg.behavior.clip)
         self.ac.update_slow_critic()
+        if hasattr(self.wm.dynamics, "energy_metrics"):  # dreamsac: |dH| and energy drift
+            metrics.update(self.wm.dynamics.energy_metrics(start, self.ac.actor))
 
         metrics.update(ac_metrics)
         metrics["wm/grad_norm"] = wm_metrics

@@ -22,31 +22,38 @@ def run_cli(*args):
     assert main(["train", "--preset", "tiny", "--set", "train.progress=false", *args]) == 0
 
 
-@pytest.mark.parametrize("env", ["dmc:cartpole_swingup", "fetch:reach"])
-def test_train_checkpoint_resume_continues_counters(tmp_path, env):
+@pytest.mark.parametrize("env,method,steps", [("dmc:cartpole_swingup", "dreamerv3", 200),
+                                              ("fetch:reach", "dreamerv3", 200),
+                                              ("dmc:cartpole_swingup", "dreamsac", 120),
+                                              ("fetch:reach", "dreamsac", 120)])
+def test_train_checkpoint_resume_continues_counters(tmp_path, env, method, steps):
     logdir = tmp_path / "run"
-    run_cli("--env", env, "--logdir", str(logdir), "--set", "train.steps=200", "train.log_every=50")
+    run_cli("--env", env, "--method", method, "--logdir", str(logdir), "--set", f"train.steps={steps}",
+            "train.log_every=50")
     for name in ("config.yaml", "checkpoint.pt", "metrics.jsonl", "tb"):
         assert (logdir / name).exists(), name
     assert list((logdir / "predictions").glob("*.png"))
     first = ckpt.load_checkpoint(logdir / "checkpoint.pt")
     c1 = first["counters"]
-    assert c1["step"] == 200 and c1["updates"] > 50
+    assert first["method"] == method
+    assert c1["step"] == steps and c1["updates"] == steps - 99  # tiny: prefill 100, then 1 update/step
     steps_on_disk = sum(len(np.load(f)["is_first"]) for f in (logdir / "replay").glob("*.npz"))
-    assert steps_on_disk == 201                       # 200 steps + the first reset observation
+    assert steps_on_disk == steps + 1                 # the steps + the first reset observation
 
-    assert main(["train", "--logdir", str(logdir), "--resume", "--set", "train.steps=300",
+    assert main(["train", "--logdir", str(logdir), "--resume", "--set", f"train.steps={steps + 20}",
                  "train.progress=false"]) == 0
     second = ckpt.load_checkpoint(logdir / "checkpoint.pt")
     c2 = second["counters"]
-    assert c2["step"] == 300 and c2["updates"] > c1["updates"]
+    assert c2["step"] == steps + 20 and c2["updates"] == c1["updates"] + 20
     # the resumed run trained from where it stopped: weights moved on from the first checkpoint
     w1, w2 = first["agent"]["wm.dynamics.initial_deter"], second["agent"]["wm.dynamics.initial_deter"]
     assert not torch.equal(w1, w2)
     log = rows(logdir)
-    steps = [r["step"] for r in log]
-    assert steps == sorted(steps) and steps[-1] == 300 and max(s for s in steps if s <= 200) == 200
+    logged = [r["step"] for r in log]
+    assert logged == sorted(logged) and logged[-1] == steps + 20 and steps in logged
     assert "wm/loss" in log[-1] and "perf/env_steps_per_s" in log[-1]
+    if method == "dreamsac":
+        assert "dyn/energy_drift" in log[-1] and "dyn/abs_delta_h" in log[-1]
     if env.startswith("fetch"):
         assert any("episode/success" in r for r in log)   # 50-step episodes finish here
 

@@ -1,0 +1,242 @@
+"""Hamiltonian H_phi(Z) and input matrix g_phi(q) of the Hamiltonian world model (§3.2, Supp. C.2).
+
+InvariantHamiltonian: an SE(3)- and permutation-invariant Lie Transformer (paper Eq. 2),
+    H(g . Z) = H(Z) for every g in SE(3) exactly up to rounding, by a deterministic lift
+    u_i = (R_i, x^i) (se3.lift), pair features log(u_i^{-1} u_j) and frame-relative content.
+MLPHamiltonian: the unconstrained H of the "w/o H_phi" ablation.
+InputMatrix: g_phi(q^i) in R^{D x A}, shared across slots (Supp. C.2).
+
+Shapes: B batch, N slots, D slot size (64), A action size, W width (128), h heads, d = W / h.
+Every activation inside H is smooth (SiLU): the dynamics need dH/dq, dH/dp and training
+differentiates through them again (create_graph=True), so H must be twice differentiable.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from dreamsac.world_model.se3 import FRAME_EPS, SlotLayout, lift, log_se3, relative
+
+PAIR_DIM = 6  # log map of u_i^{-1} u_j in se(3)
+
+
+def exists(x) -> bool:
+    return x is not None
+
+
+def mlp(inp: int, hidden: int, out: int, layers: int = 2, act: type[nn.Module] = nn.SiLU) -> nn.Sequential:
+    """`layers` hidden Linear + act, then a Linear to `out`."""
+    dims = [inp] + [hidden] * layers
+    mods: list[nn.Module] = []
+    for a, b in zip(dims[:-1], dims[1:]):
+        mods += [nn.Linear(a, b), act()]
+    return nn.Sequential(*mods, nn.Linear(dims[-1], out))
+
+
+# ----------------------------------------------------------------------------- features
+def pair_features(frames: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """log(u_i^{-1} u_j) in se(3) for every pair (LieTransformer's location input): (B, N, N, 6).
+
+    Exactly invariant under g in SE(3): u_i -> g u_i gives (g u_i)^{-1} g u_j = u_i^{-1} u_j.
+    Diagonal pairs get the constant log(identity) = 0 rather than the computed value (which is
+    0 only up to the Gram-Schmidt epsilon), so i = j never touches the log map's derivatives.
+    """
+    rot, trans = relative(frames, points)  # (B, N, N, 3, 3), (B, N, N, 3)
+    feats = log_se3(rot, trans)  # (B, N, N, 6)
+    n = frames.shape[-3]
+    off_diag = 1.0 - torch.eye(n, dtype=feats.dtype, device=feats.device)
+    return feats * off_diag[..., None]
+
+
+def in_frame(frames: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
+    """R_i^T v for each of slot i's vectors: (B, N, 3, 3), (B, N, m, 3) -> (B, N, m * 3)."""
+    return torch.einsum("bnka,bnmk->bnma", frames, vectors).flatten(-2)
+
+
+def content_features(
+    q: torch.Tensor, p: torch.Tensor | None, frames: torch.Tensor, layout: SlotLayout
+) -> torch.Tensor:
+    """Invariant per-slot content: all vector channels in the slot's own frame, plus scalars.
+
+    q vectors (k) and, with p, the momentum pi^i and p's k vectors, each as R_i^T v; then q's and
+    p's scalars. Positions are left out: they enter through the pair features only.
+    (B, N, D) x2 -> (B, N, 3k + S) without p, (B, N, 6k + 3 + 2S) with p (125 at D=64, k=4).
+    """
+    _, qv, qs = layout.split(q)
+    if not exists(p):
+        return torch.cat((in_frame(frames, qv), qs), dim=-1)
+    pi, pv, ps = layout.split(p)
+    p_vectors = torch.cat((pi.unsqueeze(-2), pv), dim=-2)  # (B, N, k + 1, 3)
+    return torch.cat((in_frame(frames, qv), in_frame(frames, p_vectors), qs, ps), dim=-1)
+
+
+def content_dim(layout: SlotLayout, with_p: bool) -> int:
+    k, s = layout.num_vectors, layout.num_scalars
+    return 3 * k + s + (3 * (k + 1) + s if with_p else 0)
+
+
+# ----------------------------------------------------------------------------- layers
+class LieSelfAttention(nn.Module):
+    """Lie self-attention (Hutchinson et al. 2021): logits = content dot product + MLP(location).
+
+    logit_ij^h = <W_q f_i, W_k f_j>_h / sqrt(d) + MLP(log(u_i^{-1} u_j))_h, softmax over j,
+    output sum_j alpha_ij^h W_v f_j, heads merged by W_o. Invariant features in, invariant out.
+    """
+
+    def __init__(self, width: int, heads: int, pair_hidden: int = 64):
+        super().__init__()
+        assert width % heads == 0, "width must be divisible by heads"
+        self.heads = heads
+        self.scale = (width // heads) ** -0.5
+        self.to_qkv = nn.Linear(width, 3 * width, bias=False)
+        self.to_out = nn.Linear(width, width)
+        self.pair_bias = mlp(PAIR_DIM, pair_hidden, heads, layers=1)
+
+    def forward(self, x: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
+        """(B, N, W), (B, N, N, 6) -> (B, N, W)."""
+        q, k, v = self.to_qkv(x).unflatten(-1, (3, self.heads, -1)).unbind(-3)  # (B, N, h, d) each
+        logits = torch.einsum("bihd,bjhd->bhij", q, k) * self.scale  # (B, h, N, N)
+        logits = logits + self.pair_bias(pair).permute(0, 3, 1, 2)  # (B, h, N, N)
+        attn = logits.softmax(dim=-1)
+        out = torch.einsum("bhij,bjhd->bihd", attn, v).flatten(-2)  # (B, N, W)
+        return self.to_out(out)
+
+
+class FeedForward(nn.Module):
+    def __init__(self, width: int, mult: int = 4):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(width, width * mult), nn.SiLU(), nn.Linear(width * mult, width))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class LieTransformer(nn.Module):
+    """Invariant set function: embed content, `layers` pre-norm blocks, mean-pool, MLP -> scalar.
+
+    Block: x = x + Attn(LN(x), pair); x = x + FF(LN(x)). Mean over slots is permutation
+    invariant, and every input is SE(3) invariant, so the output is too. (B, N, C) -> (B,).
+    """
+
+    def __init__(self, in_dim: int, width: int = 128, layers: int = 4, heads: int = 4):
+        super().__init__()
+        self.embed = nn.Linear(in_dim, width)
+        self.blocks = nn.ModuleList(
+            nn.ModuleList(
+                (nn.LayerNorm(width), LieSelfAttention(width, heads), nn.LayerNorm(width), FeedForward(width))
+            )
+            for _ in range(layers)
+        )
+        self.norm = nn.LayerNorm(width)
+        self.head = mlp(width, width, 1, layers=1)
+
+    def forward(self, content: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
+        x = self.embed(content)  # (B, N, W)
+        for norm_attn, attn, norm_ff, ff in self.blocks:
+            x = x + attn(norm_attn(x), pair)
+            x = x + ff(norm_ff(x))
+        pooled = self.norm(x).mean(dim=-2)  # (B, W)
+        return self.head(pooled).squeeze(-1)  # (B,)
+
+
+class MomentumEnergy(nn.Module):
+    """Invariant kinetic term K(p) = sum_i MLP(Gram(pi^i, p vectors^i), scalars^i) (separable H).
+
+    The Gram matrix of slot i's k + 1 momentum vectors is rotation invariant and p carries no
+    translation, so K is SE(3) invariant; the sum over slots makes it permutation invariant.
+    (B, N, D) -> (B,).
+    """
+
+    def __init__(self, layout: SlotLayout, width: int = 128):
+        super().__init__()
+        self.layout = layout
+        m = layout.num_vectors + 1
+        self.register_buffer("triu", torch.triu_indices(m, m), persistent=False)
+        self.net = mlp(self.triu.shape[1] + layout.num_scalars, width, 1, layers=2)
+
+    def forward(self, p: torch.Tensor) -> torch.Tensor:
+        pi, pv, ps = self.layout.split(p)
+        vectors = torch.cat((pi.unsqueeze(-2), pv), dim=-2)  # (B, N, k + 1, 3)
+        gram = vectors @ vectors.transpose(-1, -2)  # (B, N, k + 1, k + 1)
+        gram = gram[..., self.triu[0], self.triu[1]]  # (B, N, (k + 1)(k + 2) / 2)
+        return self.net(torch.cat((gram, ps), dim=-1)).squeeze(-1).sum(-1)  # (B,)
+
+
+# ----------------------------------------------------------------------------- Hamiltonians
+class InvariantHamiltonian(nn.Module):
+    """H_phi(q, p): SE(3)- and permutation-invariant Lie Transformer (paper Eq. 2, Supp. C.2).
+
+    Defaults are the paper's: 4 Lie self-attention layers, 4 heads, width 128, N = 6 slots of
+    D = 64, k = 4 vector channels per q^i and p^i (se3.SlotLayout).
+    separable=False: H(q, p) = LieTransformer(content(q, p), pair(q))           (paper)
+    separable=True:  H(q, p) = K(p) + V(q), K = MomentumEnergy, V = LieTransformer(content(q), pair(q)),
+                     for which the leapfrog step is symplectic (SPEC §2 notes).
+    (B, N, D), (B, N, D) -> (B,). num_slots is not a constraint: any N works.
+    """
+
+    def __init__(
+        self,
+        num_slots: int = 6,
+        dim: int = 64,
+        layers: int = 4,
+        heads: int = 4,
+        width: int = 128,
+        separable: bool = False,
+        *,
+        num_vectors: int = 4,
+        frame_eps: float = FRAME_EPS,
+    ):
+        super().__init__()
+        self.num_slots = num_slots
+        self.layout = SlotLayout(dim, num_vectors)
+        self.separable = separable
+        self.frame_eps = frame_eps
+        self.potential = LieTransformer(content_dim(self.layout, not separable), width, layers, heads)
+        self.kinetic = MomentumEnergy(self.layout, width) if separable else None
+
+    def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        frames, points = lift(q, self.layout, self.frame_eps)  # (B, N, 3, 3), (B, N, 3)
+        pair = pair_features(frames, points)  # (B, N, N, 6)
+        if not self.separable:
+            return self.potential(content_features(q, p, frames, self.layout), pair)  # (B,)
+        potential = self.potential(content_features(q, None, frames, self.layout), pair)
+        return self.kinetic(p) + potential  # (B,)
+
+
+class MLPHamiltonian(nn.Module):
+    """Unconstrained H(q, p) = MLP(flatten(q, p)) for the "w/o H_phi" ablation (not invariant).
+
+    `layers` hidden layers of `width` units with SiLU. (B, N, D), (B, N, D) -> (B,).
+    """
+
+    def __init__(self, num_slots: int = 6, dim: int = 64, width: int = 512, layers: int = 3):
+        super().__init__()
+        self.net = mlp(2 * num_slots * dim, width, 1, layers=layers)
+
+    def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        z = torch.cat((q, p), dim=-1).flatten(-2)  # (B, N * 2D)
+        return self.net(z).squeeze(-1)  # (B,)
+
+
+class InputMatrix(nn.Module):
+    """g_phi(q^i) in R^{D x A}: 3-layer MLP, 128 hidden, ELU, shared across slots (Supp. C.2).
+
+    The last layer's weight and bias are drawn from U(-init_scale, init_scale), init_scale = 1e-3,
+    so the initial dynamics are nearly autonomous. (B, N, D) -> (B, N, D, A); contracted with the
+    action (B, A) over A it gives the generalised force on p (integrators.control_force).
+    """
+
+    def __init__(
+        self, dim: int = 64, action_dim: int | None = None, hidden: int = 128, init_scale: float = 1e-3
+    ):
+        super().__init__()
+        if not exists(action_dim):
+            raise TypeError("InputMatrix needs action_dim")
+        self.dim, self.action_dim = dim, action_dim
+        self.net = mlp(dim, hidden, dim * action_dim, layers=2, act=nn.ELU)
+        nn.init.uniform_(self.net[-1].weight, -init_scale, init_scale)
+        nn.init.uniform_(self.net[-1].bias, -init_scale, init_scale)
+
+    def forward(self, q: torch.Tensor) -> torch.Tensor:
+        return self.net(q).unflatten(-1, (self.dim, self.action_dim))  # (B, N, D, A)

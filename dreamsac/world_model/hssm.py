@@ -1,0 +1,180 @@
+"""The DreamSAC state-space model: object slots with Hamiltonian dynamics (paper §3.2, Eq. 1-4).
+
+    slots        Z_t = {z^i_t}, z^i = [q^i, p^i] in R^{64+64}                      (B, N, Z)
+    prior        p(Z_{t+1} | Z_t, a_t) = prod_i N(z^i_{t+1}; mu^i_{t+1}, Sigma_phi)     (Eq. 3)
+                 mu_{t+1} = integrator(H_phi, g, q_t, p_t, a_t, dt)   Euler in training,
+                 leapfrog in imagination (Supp. B.2); Sigma_phi learned, state-independent
+    deter        h_{t+1} = GRU(h_t, Z_t, a_t)
+    posterior    q(Z_t | x_t, h_t): SAVi slots started from mu_t and corrected by x_t
+The interface matches `RSSM` (initial, img_step, obs_step, observe, feat, kl), so the world
+model, imagination and actor-critic are shared between methods.
+State: {"deter": (B, D), "mean": (B, N, Z), "std": (B, N, Z), "stoch": (B, N, Z)}.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dreamsac.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian, euler_step, leapfrog_step
+from dreamsac.nets import mlp
+from dreamsac.world_model.rssm import NormGRUCell, State, _bcast
+
+INTEGRATORS = {"euler": euler_step, "leapfrog": leapfrog_step}
+
+
+class MLPDynamics(nn.Module):
+    """Black-box prior mean for comparison (`dynamics: mlp`): mu = Z + MLP(Z, a)."""
+
+    def __init__(self, slots: int, zdim: int, action: int, units: int):
+        super().__init__()
+        self.net = mlp(slots * zdim + action, units, 2, slots * zdim)
+
+    def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return z + self.net(torch.cat([z.flatten(1), action], -1)).reshape(z.shape).float()
+
+
+class HamiltonianSSM(nn.Module):
+    def __init__(self, encoder: nn.Module, action: int, cfg):
+        super().__init__()
+        m, d = cfg.model, cfg.dreamsac
+        self.posterior = encoder.posterior  # a bound method: the encoder is registered in WorldModel
+        self.slots, self.half = d.slots, d.coord_dim
+        self.zdim = 2 * d.coord_dim
+        self.deter, self.dt = m.deter, d.dt
+        self.train_integrator, self.imag_integrator = d.train_integrator, d.imag_integrator
+        for name in (d.train_integrator, d.imag_integrator):
+            if name not in INTEGRATORS:
+                raise ValueError(f"unknown integrator '{name}'; valid: {sorted(INTEGRATORS)}")
+        self.feat_dim = m.deter + d.slots * self.zdim
+        if d.dynamics == "hamiltonian":
+            if d.hamiltonian == "lie":
+                self.hamiltonian = InvariantHamiltonian(d.slots, d.coord_dim, d.h_layers, d.h_heads,
+                                                        d.h_width, separable=d.separable)
+            elif d.hamiltonian == "mlp":
+                self.hamiltonian = MLPHamiltonian(d.slots, d.coord_dim, d.h_width, d.h_layers)
+            else:
+                raise ValueError(f"unknown dreamsac.hamiltonian '{d.hamiltonian}'; valid: ['lie', 'mlp']")
+            self.input_matrix = InputMatrix(d.coord_dim, action, d.g_hidden)
+            self.mlp_dynamics = None
+        elif d.dynamics == "mlp":
+            self.hamiltonian = self.input_matrix = None
+            self.mlp_dynamics = MLPDynamics(d.slots, self.zdim, action, m.units)
+        else:
+            raise ValueError(f"unknown dreamsac.dynamics '{d.dynamics}'; valid: ['hamiltonian', 'mlp']")
+        # Sigma_phi: one learned diagonal shared by all slots and states (Eq. 3)
+        self.prior_std_raw = nn.Parameter(torch.full((self.zdim,), _softplus_inv(d.prior_init_std)))
+        self.prior_min_std = d.prior_min_std
+        self.gru_in = nn.Sequential(nn.Linear(d.slots * self.zdim + action, m.hidden, bias=False),
+                                    nn.LayerNorm(m.hidden), nn.SiLU())
+        self.gru = NormGRUCell(m.hidden, m.deter)
+        self.initial_deter = nn.Parameter(torch.zeros(m.deter))
+        self.initial_z = nn.Parameter(0.5 * torch.randn(d.slots, self.zdim))  # distinct learned slots
+
+    # ------------------------------------------------------------------ helpers
+    def prior_std(self) -> torch.Tensor:
+        return F.softplus(self.prior_std_raw) + self.prior_min_std         # (Z,)
+
+    def feat(self, state: State) -> torch.Tensor:
+        """(..., F) = concat(h, flat(Z))."""
+        z = state["stoch"]
+        return torch.cat([state["deter"], z.reshape(*z.shape[:-2], -1).to(state["deter"].dtype)], -1)
+
+    def energy(self, z: torch.Tensor) -> torch.Tensor:
+        """H_phi(Z): (B, N, Z) -> (B,)."""
+        q, p = z.float().split(self.half, -1)
+        with torch.autocast(z.device.type, enabled=False):
+            return self.hamiltonian(q, p)
+
+    def step_mean(self, z: torch.Tensor, action: torch.Tensor, integrator: str) -> torch.Tensor:
+        """mu_{t+1} from Z_t and a_t with the named integrator (Eq. 1 discretised)."""
+        if self.mlp_dynamics is not None:
+            return self.mlp_dynamics(z, action)
+        q, p = z.float().split(self.half, -1)                              # (B, N, 64) each
+        create_graph = torch.is_grad_enabled()  # the world-model loss differentiates through it
+        with torch.autocast(z.device.type, enabled=False):  # Hamiltonian gradients in fp32
+            qn, pn = INTEGRATORS[integrator](self.hamiltonian, self.input_matrix, q, p,
+                                             action.float(), self.dt, create_graph=create_graph)
+        return torch.cat([qn, pn], -1)
+
+    # ------------------------------------------------------------------ steps
+    def initial(self, batch: int) -> State:
+        deter = torch.tanh(self.initial_deter).expand(batch, -1)
+        z = self.initial_z.expand(batch, -1, -1)
+        std = self.prior_std().expand_as(z)
+        return {"deter": deter, "mean": z, "std": std, "stoch": z}
+
+    def img_step(self, state: State, action: torch.Tensor, mode: bool = False,
+                 integrator: str | None = None) -> State:
+        """Prior step: h_{t+1} = f(h_t, Z_t, a_t), Z_{t+1} ~ N(integrator(Z_t, a_t), Sigma)."""
+        action = action / action.abs().clamp(min=1.0).detach()
+        z = state["stoch"]
+        deter = self.gru(self.gru_in(torch.cat([z.flatten(1).to(action.dtype), action], -1)), state["deter"])
+        mean = self.step_mean(z, action, integrator or self.imag_integrator)
+        std = self.prior_std().expand_as(mean)
+        stoch = mean if mode else mean + std * torch.randn_like(mean)
+        return {"deter": deter, "mean": mean, "std": std, "stoch": stoch}
+
+    def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
+                 is_first: torch.Tensor) -> tuple[State, State]:
+        """Posterior step: the prior (training integrator) seeds the slots, the frame corrects them."""
+        keep = (~is_first).to(action.dtype)
+        init = self.initial(action.shape[0])
+        state = {k: v * _bcast(keep, v) + init[k] * (1 - _bcast(keep, v)) for k, v in state.items()}
+        action = action * keep[:, None]
+        prior = self.img_step(state, action, integrator=self.train_integrator)
+        mean, std = self.posterior(embed, prior["mean"], prior["deter"])
+        post = {"deter": prior["deter"], "mean": mean, "std": std, "stoch": mean + std * torch.randn_like(std)}
+        return post, prior
+
+    def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
+                state: State | None = None) -> tuple[State, State]:
+        """embed (B, T, ...), action (B, T, A) = a_{t-1}, is_first (B, T) -> states (B, T, ...)."""
+        B, T = action.shape[:2]
+        state = self.initial(B) if state is None else state
+        posts, priors = [], []
+        for t in range(T):
+            state, prior = self.obs_step(state, action[:, t], embed[:, t], is_first[:, t])
+            posts.append(state)
+            priors.append(prior)
+        stack = lambda xs: {k: torch.stack([x[k] for x in xs], 1) for k in xs[0]}
+        return stack(posts), stack(priors)
+
+    @torch.no_grad()
+    def energy_metrics(self, start: State, actor, steps: int = 10, n: int = 64) -> dict:
+        """Logged every update: mean |H(Z_1) - H(Z_0)| over one imagined step with the actor's
+        actions, and the energy drift sigma_H (std over time of H, averaged over starts) of a
+        `steps`-step zero-action rollout with the imagination integrator (paper Supp. F)."""
+        if self.hamiltonian is None:
+            return {}
+        start = {k: v[:n] for k, v in start.items()}
+        z = start["stoch"].float()
+        h0 = self.energy(z)                                                # (n,)
+        action = actor(self.feat(start)).sample()
+        z1 = self.step_mean(z, action, self.imag_integrator)
+        energies, zt = [h0], z
+        for _ in range(steps):
+            zt = self.step_mean(zt, torch.zeros_like(action), self.imag_integrator)
+            energies.append(self.energy(zt))
+        drift = torch.stack(energies).std(0).mean()
+        return {"dyn/abs_delta_h": (self.energy(z1) - h0).abs().mean(), "dyn/energy_drift": drift,
+                "dyn/energy": h0.mean(), "dyn/prior_std": self.prior_std().mean()}
+
+    @staticmethod
+    def kl(lhs: State, rhs: State) -> torch.Tensor:
+        """KL(lhs || rhs) between diagonal Gaussians, summed over slot dims and slots -> (...)."""
+        m1, s1, m2, s2 = lhs["mean"].float(), lhs["std"].float(), rhs["mean"].float(), rhs["std"].float()
+        kl = torch.log(s2 / s1) + (s1 ** 2 + (m1 - m2) ** 2) / (2 * s2 ** 2) - 0.5
+        return kl.sum((-2, -1))
+
+    @staticmethod
+    def entropy(state: State) -> torch.Tensor:
+        s = state["std"].float()
+        return (torch.log(s) + 0.5 * math.log(2 * math.pi * math.e)).sum((-2, -1)).mean()
+
+
+def _softplus_inv(x: float) -> float:
+    return math.log(math.expm1(x))

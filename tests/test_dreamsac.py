@@ -1,0 +1,107 @@
+"""The DreamSAC world model inside the shared agent: shapes, gradient flow, slot identity."""
+
+import numpy as np
+import pytest
+import torch
+
+from dreamsac.agent import Agent
+from dreamsac.config import load_config
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def batch(B=2, T=6, A=2, seed=0, goal=False):
+    rng = np.random.default_rng(seed)
+    data = {"image": rng.integers(0, 256, (B, T, 64, 64, 3), dtype=np.uint8),
+            "action": rng.uniform(-1, 1, (B, T, A)).astype(np.float32),
+            "reward": rng.normal(size=(B, T)).astype(np.float32),
+            "is_first": np.zeros((B, T), bool), "is_terminal": np.zeros((B, T), bool)}
+    data["is_first"][:, 0] = True
+    if goal:
+        data["goal"] = rng.normal(size=(B, T, 3)).astype(np.float32)
+    return data
+
+
+def make(overrides=(), goal=False):
+    torch.manual_seed(0)
+    space = {"image": (64, 64, 3), **({"goal": (3,)} if goal else {})}
+    return Agent(space, 2, load_config(["tiny"], ["method=dreamsac", *overrides]))
+
+
+@pytest.mark.parametrize("overrides", [[], ["dreamsac.encoder=cnn"], ["dreamsac.hamiltonian=mlp"],
+                                       ["dreamsac.dynamics=mlp"], ["dreamsac.separable=true"]])
+def test_one_update_shapes_and_gradient_flow(overrides):
+    agent, data = make(overrides, goal=True), batch(goal=True)
+    d = agent.to_torch(data)
+    post, prior = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
+    cfg = agent.cfg.dreamsac
+    assert post["stoch"].shape == (2, 6, cfg.slots, 2 * cfg.coord_dim)
+    assert prior["std"].shape == post["mean"].shape
+    before = {k: v.clone() for k, v in agent.state_dict().items()}
+    metrics = agent.train_step(data)
+    assert all(np.isfinite(v) for v in metrics.values()), metrics
+    after = agent.state_dict()
+    moved = lambda prefix: any(not torch.equal(before[k], after[k]) for k in after if k.startswith(prefix))
+    for prefix in ("wm.encoder", "wm.dynamics.gru", "wm.dynamics.prior_std_raw", "wm.decoder",
+                   "wm.reward_head", "ac.actor", "ac.critic"):
+        assert moved(prefix), prefix
+    if "dreamsac.dynamics=mlp" in overrides:
+        assert moved("wm.dynamics.mlp_dynamics")
+    else:  # the dynamics loss reaches H and g through the Euler step (second-order graph)
+        assert moved("wm.dynamics.hamiltonian") and moved("wm.dynamics.input_matrix")
+        assert "dyn/abs_delta_h" in metrics and "dyn/energy_drift" in metrics
+
+
+def test_slot_order_is_stable_across_time_steps():
+    """Slot i at t+1 is computed from slot i at t: the prior step and the SAVi correction are
+    both permutation-equivariant in the slots, so a slot keeps its index (and object) over time."""
+    agent = make()
+    dyn, enc = agent.wm.dynamics, agent.wm.encoder
+    d = agent.to_torch(batch(B=2, T=1))
+    perm = torch.tensor([2, 0, 1])
+    with torch.no_grad():
+        tokens = agent.wm.embed(d)[:, 0]                            # (B, L, D)
+        z = torch.randn(2, 3, 32)
+        deter = torch.randn(2, agent.cfg.model.deter)
+        mean, std = enc.posterior(tokens, z, deter)
+        mean_p, std_p = enc.posterior(tokens, z[:, perm], deter)
+    assert torch.allclose(mean_p, mean[:, perm], atol=1e-5) and torch.allclose(std_p, std[:, perm], atol=1e-5)
+    assert not torch.allclose(mean[:, 0], mean[:, 1], atol=1e-3)  # slots are not interchangeable
+    action = torch.randn(2, 2)
+    with torch.no_grad():
+        nxt = dyn.step_mean(z, action, "euler")
+        nxt_p = dyn.step_mean(z[:, perm], action, "euler")
+    assert torch.allclose(nxt_p, nxt[:, perm], atol=1e-5)
+
+
+def test_integrators_are_selected_by_config():
+    agent = make()
+    dyn = agent.wm.dynamics
+    assert (dyn.train_integrator, dyn.imag_integrator) == ("euler", "leapfrog")
+    state = dyn.initial(3)
+    action = torch.ones(3, 2)
+    with torch.no_grad():
+        euler = dyn.img_step(state, action, mode=True, integrator="euler")["mean"]
+        leap = dyn.img_step(state, action, mode=True)["mean"]
+    assert not torch.allclose(euler, leap)
+    with pytest.raises(ValueError, match="unknown integrator 'rk4'.*euler"):
+        make(["dreamsac.imag_integrator=rk4"])
+    with pytest.raises(ValueError, match="unknown dreamsac.hamiltonian 'gnn'"):
+        make(["dreamsac.hamiltonian=gnn"])
+
+
+def test_kl_of_diagonal_gaussians_hand_computed():
+    from dreamsac.world_model.hssm import HamiltonianSSM
+
+    a = {"mean": torch.zeros(1, 1, 2), "std": torch.ones(1, 1, 2)}
+    b = {"mean": torch.tensor([[[1.0, 0.0]]]), "std": torch.tensor([[[1.0, 2.0]]])}
+    # KL(N(0,1) || N(1,1)) = 0.5 ; KL(N(0,1) || N(0,4)) = ln 2 + 1/8 - 1/2
+    expected = 0.5 + (np.log(2.0) + 1 / 8 - 0.5)
+    assert torch.allclose(HamiltonianSSM.kl(a, b), torch.tensor([expected], dtype=torch.float32))
+    assert HamiltonianSSM.kl(a, a).item() == 0.0
