@@ -1,10 +1,15 @@
-"""Seconds per training update (world model + actor-critic) on synthetic replay batches.
+"""Seconds per training update (world model + actor-critic) and peak memory, per method and size.
 
-    python benchmarks/bench_update.py --sizes tiny 12m --batch 16 --length 64 --repeats 5
+    python benchmarks/bench_update.py --methods dreamerv3 dreamsac --sizes tiny 12m \\
+        --batch 16 --length 64 --repeats 5
 
-Prints one JSON object: per size and precision, the median, min and max seconds per update
-over `--repeats` timed updates (after `--warmup` untimed ones), trainable parameters, and the
-bf16/fp32 ratio measured in the same run. Nothing is asserted: this is a measurement.
+Each (method, size, precision) runs in its own subprocess on synthetic replay batches, so peak
+memory is that variant's alone: peak resident set size on CPU, `torch.cuda.max_memory_allocated`
+on GPU. Reported per variant: median, min and max seconds per update over `--repeats` timed
+updates (after `--warmup`), trainable parameters, peak memory, and for dreamsac the share of
+one profiled update spent inside `hamiltonian_grads` (forward and input-gradient of H in the
+integrators; the backward through those graphs is not included). Ratios dreamsac / dreamerv3
+and bf16 / fp32 are computed from medians of the same run. Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -12,14 +17,14 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import resource
 import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
 import torch
-
-from dreamsac.agent import Agent
-from dreamsac.config import load_config
 
 
 def synthetic_batch(B: int, T: int, A: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -34,46 +39,85 @@ def synthetic_batch(B: int, T: int, A: int, rng: np.random.Generator) -> dict[st
     return batch
 
 
-def time_updates(size: str, precision: str, B: int, T: int, warmup: int, repeats: int, device: str) -> dict:
-    cfg = load_config([], [f"model.size={size}", f"precision={precision}", f"device={device}",
-                           f"replay.batch={B}", f"replay.length={T}"])
+def run_variant(method: str, size: str, precision: str, B: int, T: int, warmup: int, repeats: int,
+                device: str, preset: str) -> dict:
+    from dreamsac.agent import Agent
+    from dreamsac.config import load_config
+
+    presets = [preset] if preset else []
+    cfg = load_config(presets, [f"method={method}", f"model.size={size}", f"precision={precision}",
+                                f"device={device}", f"replay.batch={B}", f"replay.length={T}"])
     agent = Agent({"image": (64, 64, 3)}, 6, cfg, device)
     batch = synthetic_batch(B, T, 6, np.random.default_rng(0))
     times = []
     for i in range(warmup + repeats):
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
         start = time.perf_counter()
         agent.train_step(batch)  # returns python floats: includes the device sync
         if i >= warmup:
             times.append(time.perf_counter() - start)
-    return {"size": size, "precision": precision, "batch": [B, T],
-            "params_M": round(sum(p.numel() for p in agent.parameters() if p.requires_grad) / 1e6, 2),
-            "sec_per_update_median": statistics.median(times), "sec_per_update_min": min(times),
-            "sec_per_update_max": max(times), "repeats": repeats}
+    out = {"method": method, "size": size, "precision": precision, "batch": [B, T], "preset": preset,
+           "params_M": round(sum(p.numel() for p in agent.parameters() if p.requires_grad) / 1e6, 2),
+           "sec_per_update_median": statistics.median(times), "sec_per_update_min": min(times),
+           "sec_per_update_max": max(times), "repeats": repeats}
+    if device.startswith("cuda"):
+        out["peak_memory_MB"] = torch.cuda.max_memory_allocated() / 2**20
+    else:
+        out["peak_memory_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if method == "dreamsac":
+        from torch.profiler import ProfilerActivity, profile
+
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            start = time.perf_counter()
+            agent.train_step(batch)
+            total = time.perf_counter() - start
+        h = sum(e.cpu_time_total for e in prof.key_averages() if e.key == "hamiltonian_grads") / 1e6
+        out["hamiltonian_grads_share"] = h / total
+    return out
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--methods", nargs="+", default=["dreamerv3", "dreamsac"])
     p.add_argument("--sizes", nargs="+", default=["tiny", "12m"])
     p.add_argument("--precisions", nargs="+", default=["float32", "bfloat16"])
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--length", type=int, default=64)
-    p.add_argument("--warmup", type=int, default=2)
-    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--warmup", type=int, default=1)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--preset", default="", help="a preset applied first (e.g. tiny for tiny dreamsac slots)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.single:  # child process: one variant, one JSON line
+        print(json.dumps(run_variant(args.methods[0], args.sizes[0], args.precisions[0], args.batch,
+                                     args.length, args.warmup, args.repeats, args.device, args.preset)))
+        return
     results = []
-    for size in args.sizes:
-        for prec in args.precisions:
-            results.append(time_updates(size, prec, args.batch, args.length, args.warmup, args.repeats, args.device))
+    for method in args.methods:
+        for size in args.sizes:
+            for prec in args.precisions:
+                cmd = [sys.executable, __file__, "--single", "--methods", method, "--sizes", size,
+                       "--precisions", prec, "--batch", str(args.batch), "--length", str(args.length),
+                       "--warmup", str(args.warmup), "--repeats", str(args.repeats),
+                       "--device", args.device, "--preset", args.preset]
+                proc = subprocess.run(cmd, capture_output=True, text=True)
+                if proc.returncode:
+                    results.append({"method": method, "size": size, "precision": prec,
+                                    "error": proc.stderr.strip().splitlines()[-1:]})
+                else:
+                    results.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    med = {(r["method"], r["size"], r["precision"]): r for r in results if "error" not in r}
     ratios = {}
-    for size in args.sizes:
-        by = {r["precision"]: r["sec_per_update_median"] for r in results if r["size"] == size}
-        if "float32" in by and "bfloat16" in by:
-            ratios[f"{size}_bf16_over_fp32"] = by["bfloat16"] / by["float32"]
+    for (method, size, prec), r in med.items():
+        if method == "dreamsac" and ("dreamerv3", size, prec) in med:
+            base = med[("dreamerv3", size, prec)]
+            ratios[f"{size}_{prec}_time_dreamsac_over_dreamerv3"] = r["sec_per_update_median"] / base["sec_per_update_median"]
+            ratios[f"{size}_{prec}_memory_dreamsac_over_dreamerv3"] = r["peak_memory_MB"] / base["peak_memory_MB"]
+        if prec == "bfloat16" and (method, size, "float32") in med:
+            ratios[f"{method}_{size}_time_bf16_over_fp32"] = r["sec_per_update_median"] / med[(method, size, "float32")]["sec_per_update_median"]
     print(json.dumps({"benchmark": "update", "device": args.device, "torch": torch.__version__,
                       "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine(),
+                      "paper": {"time_ratio": 1.35, "memory_ratio": 1.12},
                       "results": results, "ratios": ratios}, indent=2))
 
 

@@ -1,4 +1,4 @@
-"""`dreamsac` command line: train, config, envs.
+"""`dreamsac` command line: train, config, envs (methods: dreamerv3, dreamsac).
 
     dreamsac train --env dmc:walker_walk --method dreamerv3 --logdir runs/x --preset tiny \\
                    --set train.steps=2000 replay.batch=8
@@ -24,7 +24,7 @@ def _config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", dest="overrides",
                    help="dotted overrides applied last, e.g. train.steps=1e6 model.size=12m")
     p.add_argument("--env", help="environment name, e.g. dmc:walker_walk or fetch:reach (= --set env.name=...)")
-    p.add_argument("--method", help="dreamerv3 (= --set method=...)")
+    p.add_argument("--method", help="dreamerv3 | dreamsac (= --set method=...)")
     p.add_argument("--seed", type=int, help="random seed (= --set seed=...)")
     p.add_argument("--device", help="auto | cpu | cuda (= --set device=...)")
 

@@ -35,7 +35,8 @@ def _grads(
     hamiltonian: Hamiltonian, q: torch.Tensor, p: torch.Tensor, wrt: tuple[int, ...], create_graph: bool
 ) -> tuple[torch.Tensor, ...]:
     """Partial derivatives of sum_b H(q, p)_b w.r.t. the inputs listed in wrt (0: q, 1: p)."""
-    with torch.enable_grad():
+    # the label lets benchmarks/bench_update.py report the share of an update spent here
+    with torch.enable_grad(), torch.profiler.record_function("hamiltonian_grads"):
         inputs = [q, p]
         for i in wrt:
             x = inputs[i]
