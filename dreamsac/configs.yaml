@@ -31,7 +31,8 @@ defaults:
     layers: 1                # MLP hidden layers (heads, actor, critic)
     bins: 255                # twohot bins for reward and critic
     kl_free: 1.0             # free bits (nats), per time step after summing over latents
-    loss_scales: {image: 1.0, vector: 1.0, reward: 1.0, cont: 1.0, dyn: 0.5, rep: 0.1}
+    loss_scales: {image: 1.0, vector: 1.0, reward: 1.0, cont: 1.0, dyn: 0.5, rep: 0.1,
+                  vr: 1.0}           # vr = gamma of L_vr (dreamsac only; 0 = "w/o L_vr")
     lr: 1.0e-4
     eps: 1.0e-8
     clip: 1000.0             # global grad-norm clip of the world model
@@ -58,6 +59,9 @@ defaults:
     imag_integrator: leapfrog  # euler | leapfrog, in imagination and evaluation
     prior_init_std: 1.0      # initial value of the learned prior std Sigma_phi
     prior_min_std: 0.01
+    vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)
+    vr_temperature: 0.07     # InfoNCE temperature tau
+    vr_dim: 128              # projection-head width of the slot embedding
 
   behavior:
     horizon: 15

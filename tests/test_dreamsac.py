@@ -49,13 +49,20 @@ def test_one_update_shapes_and_gradient_flow(overrides):
     after = agent.state_dict()
     moved = lambda prefix: any(not torch.equal(before[k], after[k]) for k in after if k.startswith(prefix))
     for prefix in ("wm.encoder", "wm.dynamics.gru", "wm.dynamics.prior_std_raw", "wm.decoder",
-                   "wm.reward_head", "ac.actor", "ac.critic"):
+                   "wm.reward_head", "wm.vr_head", "ac.actor", "ac.critic"):
         assert moved(prefix), prefix
+    assert metrics["wm/vr_loss"] > 0
     if "dreamsac.dynamics=mlp" in overrides:
         assert moved("wm.dynamics.mlp_dynamics")
     else:  # the dynamics loss reaches H and g through the Euler step (second-order graph)
         assert moved("wm.dynamics.hamiltonian") and moved("wm.dynamics.input_matrix")
         assert "dyn/abs_delta_h" in metrics and "dyn/energy_drift" in metrics
+
+
+def test_gamma_zero_removes_the_view_loss():
+    agent = make(["model.loss_scales.vr=0"])
+    assert not hasattr(agent.wm, "vr_head")
+    assert "wm/vr_loss" not in agent.train_step(batch())
 
 
 def test_slot_order_is_stable_across_time_steps():

@@ -55,6 +55,12 @@ class WorldModel(nn.Module):
                 raise ValueError(f"unknown dreamsac.encoder '{d.encoder}'; valid: ['cnn', 'savi']")
             self.dynamics = HamiltonianSSM(self.encoder, action_dim, cfg)
             act = "elu"
+            if m.loss_scales.vr > 0:  # L_vr (gamma = 0 is the "w/o L_vr" ablation)
+                from dreamsac.contrastive import SlotProjection, ViewAugment
+
+                self.augment = ViewAugment(size)
+                self.vr_head = SlotProjection(zdim, d.vr_dim)
+                self.vr_frames, self.vr_temperature = d.vr_frames, d.vr_temperature
         feat = self.dynamics.feat_dim
         self.decoder = ConvDecoder(feat, m.depth, size, act=act)
         if vec_dim:
@@ -107,6 +113,9 @@ class WorldModel(nn.Module):
             vec = self.vector_decoder(feat).float()
             losses["vector"] = ((vec - symlog(self._vector(batch))) ** 2).sum(-1)
 
+        if hasattr(self, "vr_head"):
+            losses["vr"] = self.view_loss(batch, prior)
+
         # L_dyn = max(1, KL[sg(q) || p]),  L_rep = max(1, KL[q || sg(p)])   (free bits)
         dyn = self.dynamics.kl(_sg(post), prior)
         rep = self.dynamics.kl(post, _sg(prior))
@@ -119,6 +128,29 @@ class WorldModel(nn.Module):
                         "wm/prior_entropy": self.dynamics.entropy(prior).detach(),
                         "wm/post_entropy": self.dynamics.entropy(post).detach()})
         return total, post, metrics
+
+    def view_loss(self, batch: dict[str, torch.Tensor], prior: State) -> torch.Tensor:
+        """L_vr (paper Eq. 4, Supp. B.3): InfoNCE between two augmented views of K replay frames.
+
+        Only the posterior encoder runs again (2K frames, one step each): each view is corrected
+        from the same prior slots and h_t as its frame in the sequence pass (detached), so no
+        second pass of the sequence model is needed.
+        """
+        B, T = batch["image"].shape[:2]
+        K = min(self.vr_frames, B * T)
+        idx = torch.randperm(B * T, device=batch["image"].device)[:K]
+        frames = batch["image"].reshape(B * T, *batch["image"].shape[2:])[idx]       # (K, H, W, 3)
+        x = frames.permute(0, 3, 1, 2).float() / 255.0                              # (K, 3, H, W)
+        views = torch.cat([self.augment(x), self.augment(x)]).permute(0, 2, 3, 1) * 255.0
+        vec = symlog(self._vector(batch)).reshape(B * T, -1)[idx].repeat(2, 1) if self.vector_keys else None
+        embed = self.encoder.embed(views, vec)                                        # (2K, ...)
+        mean = prior["mean"].reshape(B * T, *prior["mean"].shape[2:])[idx].detach().repeat(2, 1, 1)
+        deter = prior["deter"].reshape(B * T, -1)[idx].detach().repeat(2, 1)
+        slots, _ = self.encoder.posterior(embed, mean, deter)                         # (2K, N, Z)
+        z = self.vr_head(slots)                                                       # (2K, D)
+        from dreamsac.contrastive import info_nce
+
+        return info_nce(z[:K], z[K:], self.vr_temperature)
 
     # ------------------------------------------------------------------ open-loop prediction
     @torch.no_grad()
