@@ -2,6 +2,10 @@
 
     python benchmarks/bench_update.py --methods dreamerv3 dreamsac --sizes tiny 12m \\
         --batch 16 --length 64 --repeats 5
+    python benchmarks/bench_update.py --methods dreamsac dreamsac@model.loss_scales.vr=0 ...
+
+A method may carry overrides after `@` (comma-separated), e.g. `dreamsac@model.loss_scales.vr=0`
+to measure the cost of L_vr; ratios are then also given against that variant.
 
 Each (method, size, precision) runs in its own subprocess on synthetic replay batches, so peak
 memory is that variant's alone: peak resident set size on CPU, `torch.cuda.max_memory_allocated`
@@ -39,14 +43,16 @@ def synthetic_batch(B: int, T: int, A: int, rng: np.random.Generator) -> dict[st
     return batch
 
 
-def run_variant(method: str, size: str, precision: str, B: int, T: int, warmup: int, repeats: int,
+def run_variant(variant: str, size: str, precision: str, B: int, T: int, warmup: int, repeats: int,
                 device: str, preset: str) -> dict:
     from dreamsac.agent import Agent
     from dreamsac.config import load_config
 
+    method, _, extra = variant.partition("@")
     presets = [preset] if preset else []
     cfg = load_config(presets, [f"method={method}", f"model.size={size}", f"precision={precision}",
-                                f"device={device}", f"replay.batch={B}", f"replay.length={T}"])
+                                f"device={device}", f"replay.batch={B}", f"replay.length={T}",
+                                *[o for o in extra.split(",") if o]])
     agent = Agent({"image": (64, 64, 3)}, 6, cfg, device)
     batch = synthetic_batch(B, T, 6, np.random.default_rng(0))
     times = []
@@ -55,7 +61,7 @@ def run_variant(method: str, size: str, precision: str, B: int, T: int, warmup: 
         agent.train_step(batch)  # returns python floats: includes the device sync
         if i >= warmup:
             times.append(time.perf_counter() - start)
-    out = {"method": method, "size": size, "precision": precision, "batch": [B, T], "preset": preset,
+    out = {"method": variant, "size": size, "precision": precision, "batch": [B, T], "preset": preset,
            "params_M": round(sum(p.numel() for p in agent.parameters() if p.requires_grad) / 1e6, 2),
            "sec_per_update_median": statistics.median(times), "sec_per_update_min": min(times),
            "sec_per_update_max": max(times), "repeats": repeats}
@@ -63,7 +69,7 @@ def run_variant(method: str, size: str, precision: str, B: int, T: int, warmup: 
         out["peak_memory_MB"] = torch.cuda.max_memory_allocated() / 2**20
     else:
         out["peak_memory_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    if method == "dreamsac":
+    if method == "dreamsac" and cfg.dreamsac.dynamics == "hamiltonian":
         from torch.profiler import ProfilerActivity, profile
 
         with profile(activities=[ProfilerActivity.CPU]) as prof:
@@ -109,10 +115,14 @@ def main() -> None:
     med = {(r["method"], r["size"], r["precision"]): r for r in results if "error" not in r}
     ratios = {}
     for (method, size, prec), r in med.items():
-        if method == "dreamsac" and ("dreamerv3", size, prec) in med:
-            base = med[("dreamerv3", size, prec)]
-            ratios[f"{size}_{prec}_time_dreamsac_over_dreamerv3"] = r["sec_per_update_median"] / base["sec_per_update_median"]
-            ratios[f"{size}_{prec}_memory_dreamsac_over_dreamerv3"] = r["peak_memory_MB"] / base["peak_memory_MB"]
+        bases = ["dreamerv3"] if method != "dreamerv3" else []
+        if "@" in method:  # a variant against its plain method, e.g. the cost of L_vr
+            bases.append(method.partition("@")[0])
+        for base_name in bases:
+            if (base_name, size, prec) in med:
+                base = med[(base_name, size, prec)]
+                ratios[f"{size}_{prec}_time_{method}_over_{base_name}"] = r["sec_per_update_median"] / base["sec_per_update_median"]
+                ratios[f"{size}_{prec}_memory_{method}_over_{base_name}"] = r["peak_memory_MB"] / base["peak_memory_MB"]
         if prec == "bfloat16" and (method, size, "float32") in med:
             ratios[f"{method}_{size}_time_bf16_over_fp32"] = r["sec_per_update_median"] / med[(method, size, "float32")]["sec_per_update_median"]
     print(json.dumps({"benchmark": "update", "device": args.device, "torch": torch.__version__,
