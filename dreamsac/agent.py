@@ -37,11 +37,30 @@ class Agent(nn.Module):
         self.device = torch.device(device)
         self.wm = WorldModel(obs_space, action_dim, cfg)
         self.ac = ActorCritic(self.wm.dynamics.feat_dim, action_dim, cfg)
+        self.explorer = None
+        if cfg.explore.kind != "none":  # unsupervised pretraining (dreamsac pretrain)
+            from dreamsac.intrinsic import IntrinsicBehavior
+
+            self.explorer = IntrinsicBehavior(self.wm, action_dim, cfg)
         self.to(self.device)
         m, b = cfg.model, cfg.behavior
         self.wm_opt = torch.optim.AdamW(self.wm.parameters(), m.lr, eps=m.eps, weight_decay=m.weight_decay)
         self.actor_opt = torch.optim.AdamW(self.ac.actor.parameters(), b.actor_lr, eps=b.eps, weight_decay=0.0)
         self.critic_opt = torch.optim.AdamW(self.ac.critic.parameters(), b.critic_lr, eps=b.eps, weight_decay=0.0)
+        if self.explorer is not None:
+            self.explorer.make_optimizers(cfg)
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        """Every optimiser by name (checkpointed together)."""
+        out = {"wm_opt": self.wm_opt, "actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
+        if self.explorer is not None:
+            out.update(self.explorer.optimizers())
+        return out
+
+    @property
+    def random_behavior(self) -> bool:
+        """explore.kind=random: the behaviour policy is uniform noise throughout."""
+        return self.cfg.explore.kind == "random"
 
     def autocast(self):
         if self.cfg.precision == "bfloat16":
@@ -58,8 +77,12 @@ class Agent(nn.Module):
         return out
 
     # ------------------------------------------------------------------ update
-    def train_step(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
-        """One update of world model, actor and critic on a (B, T) replay batch."""
+    def train_step(self, batch: dict[str, np.ndarray], env_step: int = 0) -> dict[str, float]:
+        """One update of world model, actor and critic on a (B, T) replay batch.
+
+        When pretraining (explore.kind != none) the intrinsic behaviour is trained instead of
+        the task actor-critic (unless explore.train_task_actor); `env_step` drives w_t.
+        """
         data = self.to_torch(batch)
         with self.autocast():
             wm_loss, post, metrics = self.wm.loss(data)
@@ -68,21 +91,29 @@ class Agent(nn.Module):
         # Imagination starts from every posterior state of the batch: N = B * T.
         start = {k: v.detach().reshape(-1, *v.shape[2:]) for k, v in post.items()}
         start_cont = 1.0 - data["is_terminal"].reshape(-1).float()
-        with self.autocast():
-            actor_loss, critic_loss, ac_metrics = self.ac.loss(self.wm, start, start_cont)
-        actor_metrics = _step(self.actor_opt, actor_loss, self.ac.actor.parameters(), self.cfg.behavior.clip)
-        critic_metrics = _step(self.critic_opt, critic_loss, self.ac.critic.parameters(), self.cfg.behavior.clip)
-        self.ac.update_slow_critic()
-        if hasattr(self.wm.dynamics, "energy_metrics"):  # dreamsac: |dH| and energy drift
-            metrics.update(self.wm.dynamics.energy_metrics(start, self.ac.actor))
-
-        metrics.update(ac_metrics)
         metrics["wm/grad_norm"] = wm_metrics
-        metrics["ac/actor_grad_norm"] = actor_metrics
-        metrics["ac/critic_grad_norm"] = critic_metrics
+        if self.explorer is not None:
+            with self.autocast():
+                metrics.update(self.explorer.train_step(self.wm, data, post, start, start_cont, env_step))
+        if self.explorer is None or self.cfg.explore.train_task_actor:
+            with self.autocast():
+                actor_loss, critic_loss, ac_metrics = self.ac.loss(self.wm, start, start_cont)
+            metrics["ac/actor_grad_norm"] = _step(self.actor_opt, actor_loss, self.ac.actor.parameters(), self.cfg.behavior.clip)
+            metrics["ac/critic_grad_norm"] = _step(self.critic_opt, critic_loss, self.ac.critic.parameters(), self.cfg.behavior.clip)
+            self.ac.update_slow_critic()
+            metrics.update(ac_metrics)
+        if hasattr(self.wm.dynamics, "energy_metrics"):  # dreamsac: |dH| and energy drift
+            metrics.update(self.wm.dynamics.energy_metrics(start, self.behavior_actor))
         return {k: float(v) for k, v in metrics.items()}
 
     # ------------------------------------------------------------------ acting
+    @property
+    def behavior_actor(self) -> nn.Module:
+        """The actor that acts: the intrinsic one while pretraining, else the task actor."""
+        if self.explorer is not None and self.explorer.ac is not None:
+            return self.explorer.ac.actor
+        return self.ac.actor
+
     def initial_policy_state(self, n: int):
         latent = self.wm.dynamics.initial(n)
         return {k: v.detach() for k, v in latent.items()}, torch.zeros(n, self.action_dim, device=self.device)
@@ -96,7 +127,7 @@ class Agent(nn.Module):
         with self.autocast():
             embed = self.wm.embed({k: v[:, None] for k, v in data.items()})[:, 0]
             latent, _ = self.wm.dynamics.obs_step(latent, prev_action, embed, is_first)
-            dist = self.ac.actor(self.wm.dynamics.feat(latent))
+            dist = self.behavior_actor(self.wm.dynamics.feat(latent))
             action = dist.sample() if explore else dist.base_dist.mean
         action = action.float().clamp(-1, 1)
         return action.cpu().numpy(), (latent, action)

@@ -111,13 +111,17 @@ class ActorCritic(nn.Module):
     def loss(self, wm, start: dict, start_cont: torch.Tensor, reward_fn=None):
         """Actor and critic losses on an imagined trajectory from `start` (N, ...) states.
 
-        start_cont (N,) = 1 - is_terminal of the start states. `reward_fn(feat)` gives r_1..r_H
-        (default: the world model's reward head), so exploration can swap in intrinsic rewards.
+        start_cont (N,) = 1 - is_terminal of the start states. `reward_fn(feat, action)` maps the
+        imagined feat (H+1, N, F) and actions (H, N, A) to r_1..r_H (H, N); the default is the
+        world model's reward head on feat[1:]; exploration swaps in intrinsic rewards.
         """
         b = self.cfg
         traj = self.imagine(wm, start, b.horizon)
         feat = traj["feat"]                                             # (H+1, N, F)
-        reward = (reward_fn or (lambda f: wm.reward(f).mean()))(feat[1:])   # (H, N)
+        if reward_fn is None:
+            reward = wm.reward(feat[1:]).mean()                         # (H, N)
+        else:
+            reward = reward_fn(feat, traj["action"])                    # (H, N)
         cont = (wm.cont_logits(feat[1:]) > 0).float()                  # (H, N), mode of Bernoulli
         value = self.critic(feat).mean()                                # (H+1, N)
         ret = lambda_return(reward, value, cont, b.discount, b.lam)     # (H, N)

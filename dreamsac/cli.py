@@ -3,6 +3,7 @@
     dreamsac train --env dmc:walker_walk --method dreamerv3 --logdir runs/x --preset tiny \\
                    --set train.steps=2000 replay.batch=8
     dreamsac train --logdir runs/x --resume          # continue where it stopped
+    dreamsac pretrain --env dmc:walker_walk --method dreamsac --explore symmetry --logdir runs/p
     dreamsac config --preset 12m paper               # print the resolved config
     dreamsac envs                                    # list environment names
 """
@@ -29,9 +30,16 @@ def _config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", help="auto | cpu | cuda (= --set device=...)")
 
 
+def _explore(args) -> str | None:
+    if args.command != "pretrain":
+        return None
+    return args.explore or "symmetry"
+
+
 def _resolve(args) -> "Config":  # noqa: F821
     extra = [f"{k}={v}" for k, v in (("env.name", args.env), ("method", args.method),
-                                      ("seed", args.seed), ("device", args.device)) if v is not None]
+                                      ("seed", args.seed), ("device", args.device),
+                                      ("explore.kind", _explore(args))) if v is not None]
     return load_config(args.preset, [*extra, *args.overrides])
 
 
@@ -46,6 +54,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true",
                    help="continue the run in LOGDIR from its checkpoint, config.yaml and replay; "
                         "--set may change train.* keys only (e.g. train.steps to extend it)")
+    _config_args(p)
+
+    p = sub.add_parser("pretrain", help="unsupervised pretraining with an intrinsic reward",
+                       description="Pretrain world model and an intrinsic actor-critic without the "
+                                   "task reward (it is only logged). The checkpoint in LOGDIR is what "
+                                   "adaptation loads. Same run directory and resume as `train`.")
+    p.add_argument("--logdir", required=True, type=Path, help="run directory (created if missing)")
+    p.add_argument("--resume", action="store_true", help="continue the run in LOGDIR (see train --resume)")
+    from dreamsac.exploration import EXPLORATIONS
+
+    p.add_argument("--explore", choices=EXPLORATIONS, default=None,
+                   help="intrinsic reward: symmetry (RND annealed into |dH|, needs --method dreamsac), "
+                        "rnd, icm, plan2explore, or a random policy (default: symmetry)")
     _config_args(p)
 
     p = sub.add_parser("config", help="print the resolved configuration as YAML",
@@ -66,7 +87,8 @@ def cmd_train(args) -> int:
             raise SystemExit(f"dreamsac: nothing to resume: {args.logdir / 'checkpoint.pt'} does not exist")
         cfg = load_saved(saved)
         over = parse_overrides(args.overrides)
-        if set(over) - {"train"} or args.preset or args.env or args.method or args.seed is not None:
+        explore_given = getattr(args, "explore", None) is not None
+        if set(over) - {"train"} or args.preset or args.env or args.method or args.seed is not None or explore_given:
             raise SystemExit("dreamsac: with --resume only --set train.* overrides are allowed; "
                              "the run keeps its saved config.yaml")
         from dreamsac.config import Config
@@ -87,7 +109,7 @@ def cmd_train(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.command == "train":
+        if args.command in ("train", "pretrain"):
             return cmd_train(args)
         if args.command == "config":
             print(yaml.safe_dump(_resolve(args).to_dict(), sort_keys=False), end="")

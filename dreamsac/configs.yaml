@@ -63,6 +63,19 @@ defaults:
     vr_temperature: 0.07     # InfoNCE temperature tau
     vr_dim: 128              # projection-head width of the slot embedding
 
+  # Unsupervised pretraining (`dreamsac pretrain`); paper section 3.3, Supp. B.4, SPEC section 4.
+  explore:
+    kind: none               # none (task reward) | symmetry | rnd | icm | plan2explore | random
+    t_anneal: 0.0            # env steps of the RND -> r_sym annealing; 0 = the task's SPEC value
+    smooth: 0.01             # lambda_s of the action-smoothness penalty in r_sym
+    target_ema: 0.01         # H_target <- (1 - rate) H_target + rate H_phi, every update
+    rnd_feat: 64             # RND target / predictor output size
+    rnd_width: 32            # RND conv width
+    rnd_frames: 64           # replay frames per update for RND (predictor loss, regressed values)
+    members: 5               # Plan2Explore ensemble size
+    lr: 1.0e-4               # RND predictor, RND value head, ICM and ensemble
+    train_task_actor: false  # also train the task actor-critic during pretraining
+
   behavior:
     horizon: 15
     discount: 0.997          # 1 - 1/333

@@ -107,10 +107,9 @@ class Trainer:
         self.replay.save_ongoing()
         state = {
             "format": "dreamsac-1", "method": self.cfg.method,
+            "explore": self.cfg.explore.kind,
             "agent": self.agent.state_dict(),
-            "wm_opt": self.agent.wm_opt.state_dict(),
-            "actor_opt": self.agent.actor_opt.state_dict(),
-            "critic_opt": self.agent.critic_opt.state_dict(),
+            "optimizers": {k: o.state_dict() for k, o in self.agent.optimizers().items()},
             "counters": {"step": self.step, "updates": self.updates, "episodes": self.episodes,
                          "credit": self.credit},
             "rng": ckpt.rng_state(),
@@ -128,9 +127,8 @@ class Trainer:
         except RuntimeError as err:
             raise ValueError(f"checkpoint {self.ckpt_path} does not fit this model "
                              f"(was the config changed?): {str(err).splitlines()[0]}") from err
-        self.agent.wm_opt.load_state_dict(state["wm_opt"])
-        self.agent.actor_opt.load_state_dict(state["actor_opt"])
-        self.agent.critic_opt.load_state_dict(state["critic_opt"])
+        for name, opt in self.agent.optimizers().items():
+            opt.load_state_dict(state["optimizers"][name])
         c = state["counters"]
         self.step, self.updates, self.episodes, self.credit = c["step"], c["updates"], c["episodes"], c["credit"]
         ckpt.set_rng_state(state["rng"])
@@ -155,7 +153,7 @@ class Trainer:
         summary: dict = {}
         try:
             while self.step < t.steps and not stop["flag"]:
-                if self.step < t.prefill:
+                if self.step < t.prefill or self.agent.random_behavior:
                     action = np.random.uniform(-1, 1, (cfg.env.num_envs, self.action_dim)).astype(np.float32)
                 else:
                     action, policy_state = self.agent.policy(stream.policy_obs(obs), policy_state)
@@ -172,7 +170,7 @@ class Trainer:
                     self.credit += cfg.env.num_envs / per_update
                     while self.credit >= 1.0:
                         batch = self.replay.sample(cfg.replay.batch, cfg.replay.length)
-                        self.logger.add(self.agent.train_step(batch))
+                        self.logger.add(self.agent.train_step(batch, self.step))
                         self.updates += 1
                         self.credit -= 1.0
 

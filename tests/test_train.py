@@ -70,7 +70,7 @@ def test_resume_restores_exact_state(tmp_path):
         assert torch.equal(v, saved["agent"][k]), k
     assert again.step == 150 and again.updates == saved["counters"]["updates"]
     exp_avg = again.agent.wm_opt.state_dict()["state"][0]["exp_avg"]
-    assert torch.equal(exp_avg, saved["wm_opt"]["state"][0]["exp_avg"])
+    assert torch.equal(exp_avg, saved["optimizers"]["wm_opt"]["state"][0]["exp_avg"])
     assert torch.equal(torch.get_rng_state(), saved["rng"]["torch"])
     assert len(again.replay) == 151
     again.close()

@@ -1,0 +1,234 @@
+import copy
+
+import pytest
+import torch
+from torch import nn
+
+from dreamsac.exploration import (
+    EXPLORATIONS,
+    ICM,
+    RND,
+    T_ANNEAL,
+    Plan2Explore,
+    RunningStd,
+    SymmetryCuriosity,
+    anneal_weight,
+    combine,
+    slots_from_feat,
+    t_anneal_for,
+)
+from dreamsac.world_model.hamiltonian import InvariantHamiltonian
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+class QuadraticH(nn.Module):
+    """H(q, p) = sum(p^2) / 2 + scale * sum(q^2): (B, N, D) x2 -> (B,)."""
+
+    def __init__(self, scale: float = 1.0):
+        super().__init__()
+        self.scale = nn.Parameter(torch.tensor(scale))
+
+    def forward(self, q, p):
+        return 0.5 * p.square().sum((-1, -2)) + self.scale * q.square().sum((-1, -2))
+
+
+def fit(module, loss_fn, steps, lr=1e-3):
+    opt = torch.optim.Adam(module.parameters(), lr=lr)
+    for _ in range(steps):
+        opt.zero_grad()
+        loss_fn().backward()
+        opt.step()
+
+
+# ----------------------------------------------------------------------------- schedule
+def test_anneal_weight_ends_midpoint_and_disabled():
+    assert anneal_weight(0, 2e5) == 0.0
+    assert anneal_weight(1e5, 2e5) == pytest.approx(0.5)
+    assert anneal_weight(2e5, 2e5) == 1.0
+    assert anneal_weight(5e6, 2e5) == 1.0  # clipped above
+    assert anneal_weight(-10, 2e5) == 0.0  # clipped below
+    assert anneal_weight(0, 0) == 1.0 and anneal_weight(7, -1) == 1.0
+
+
+def test_combine_and_names():
+    r_rnd, r_sym = torch.tensor([1.0, 2.0]), torch.tensor([3.0, -1.0])
+    assert torch.equal(combine(r_rnd, r_sym, 0.0), r_rnd)
+    assert torch.equal(combine(r_rnd, r_sym, 1.0), r_sym)
+    assert torch.allclose(combine(r_rnd, r_sym, 0.25), torch.tensor([1.5, 1.25]))
+    assert EXPLORATIONS == ("symmetry", "rnd", "icm", "plan2explore", "random")
+
+
+def test_t_anneal_for_table():
+    assert t_anneal_for("dmc:walker_walk") == 5e5
+    assert t_anneal_for("dmc:walker_run") == 5e5
+    assert t_anneal_for("dmc:acrobot_swingup") == 2e5
+    assert t_anneal_for("dmc:acrobot_swingup_sparse") == 2e5
+    assert t_anneal_for("dmc:quadruped_escape") == 1e6
+    assert t_anneal_for("dmc:humanoid_walk") == 1e6
+    assert t_anneal_for("fetch:reach") == 2e5
+    assert t_anneal_for("fetch:slide") == 1e6
+    assert t_anneal_for("dmc:cartpole_swingup") == 5e5  # not in the table -> default
+    assert t_anneal_for("dmc:humanoid_CMU_run", default=3.0) == 3.0  # a different domain
+    assert t_anneal_for("unknown", default=123.0) == 123.0
+    assert len(T_ANNEAL) == 10
+
+
+# ----------------------------------------------------------------------------- running std
+def test_running_std_known_stream_and_batching():
+    gen = torch.Generator().manual_seed(0)
+    data = 3.0 + 2.0 * torch.randn(20000, generator=gen, dtype=torch.float64)
+    batched, whole = RunningStd(), RunningStd()
+    for chunk in torch.split(data, [1, 7, 992, 3000, 16000]):
+        batched.update(chunk)
+    whole.update(data)
+    assert batched.count.item() == 20000
+    assert abs(batched.mean.item() - 3.0) < 0.05 and abs(batched.std.item() - 2.0) < 0.05
+    assert torch.allclose(batched.mean, whole.mean, rtol=1e-12, atol=0)
+    assert torch.allclose(batched.var, whole.var, rtol=1e-12, atol=0)
+    assert torch.allclose(whole.var, data.var(correction=0), rtol=1e-12)
+
+
+def test_running_std_normalize_divides_only_and_standardize_float32():
+    rs = RunningStd(shape=(2,))
+    x = torch.tensor([[1.0, 10.0], [3.0, 30.0], [5.0, 50.0]])  # float32, (3, 2)
+    assert torch.allclose(rs.normalize(x), x)  # identity before any data
+    rs.update(x)
+    std = x.var(0, correction=0).sqrt()  # (2,)
+    assert torch.allclose(rs.normalize(x), x / std)  # no mean subtraction
+    assert torch.allclose(rs.standardize(x), (x - x.mean(0)) / std)
+    assert rs.normalize(x).dtype == torch.float32
+    state = RunningStd(shape=(2,))
+    state.load_state_dict(rs.state_dict())
+    assert torch.equal(state.mean, rs.mean) and torch.equal(state.count, rs.count)
+
+
+# ----------------------------------------------------------------------------- symmetry
+def test_symmetry_reward_hand_computed():
+    cur = SymmetryCuriosity(QuadraticH(1.0), smooth=0.1)
+    # T = 2, B = 1, N = 2 slots, D = 1: z = [q, p] per slot
+    z = torch.tensor([
+        [[[1.0, 0.0], [0.0, 0.0]]],  # H = 1
+        [[[0.0, 2.0], [1.0, 0.0]]],  # H = 2 + 1 = 3
+        [[[0.0, 0.0], [0.0, 1.0]]],  # H = 0.5
+    ])  # (3, 1, 2, 2)
+    action = torch.tensor([[[1.0, 0.0]], [[1.0, 2.0]]])  # (2, 1, 2)
+    prev = torch.tensor([[0.0, 0.0]])  # (1, 2)
+    r = cur.reward(z, action, prev)
+    # |3 - 1| - 0.1 * 1 = 1.9 ; |0.5 - 3| - 0.1 * 4 = 2.1
+    assert r.shape == (2, 1)
+    assert torch.allclose(r, torch.tensor([[1.9], [2.1]]))
+    assert torch.allclose(cur.work(z), torch.tensor([[2.0], [2.5]]))
+    assert not r.requires_grad
+
+
+def test_symmetry_reward_is_detached_and_batched():
+    cur = SymmetryCuriosity(QuadraticH(0.5))
+    z = torch.randn(4, 3, 2, 6, requires_grad=True)  # (T+1, B, N, 2D)
+    r = cur.reward(z, torch.randn(3, 3, 2), torch.zeros(3, 2))
+    assert r.shape == (3, 3) and not r.requires_grad
+    feat = torch.cat((torch.randn(4, 3, 5), z.detach().flatten(-2)), -1)  # (T+1, B, deter + N * 2D)
+    assert torch.equal(slots_from_feat(feat, 5, 2), z.detach())
+
+
+def test_symmetry_reward_with_invariant_hamiltonian():
+    torch.manual_seed(0)
+    h = InvariantHamiltonian(num_slots=3, dim=64, layers=1, heads=2, width=16)
+    cur = SymmetryCuriosity(h)
+    z = torch.randn(4, 2, 3, 128)  # (T+1, B, N, 2D)
+    action, prev = torch.randn(3, 2, 2), torch.zeros(2, 2)
+    r = cur.reward(z, action, prev)
+    energy = h(*z.flatten(0, 1).chunk(2, -1)).reshape(4, 2).detach()  # target == source at start
+    penalty = (action - torch.cat((prev[None], action[:-1]))).square().sum(-1)
+    assert r.shape == (3, 2) and torch.isfinite(r).all()
+    assert torch.allclose(r, (energy[1:] - energy[:-1]).abs() - 0.01 * penalty, atol=1e-6)
+
+
+def test_ema_target_rate_and_reward_uses_target():
+    source = nn.Sequential(nn.Linear(3, 4), nn.BatchNorm1d(4))
+    cur = SymmetryCuriosity(source, ema=0.1)
+    assert all(not p.requires_grad for p in cur.target.parameters())
+    old = [p.clone() for p in cur.target.parameters()]
+    with torch.no_grad():
+        for p in source.parameters():
+            p.add_(torch.randn_like(p))
+        source[1].running_mean.fill_(2.0)
+    cur.update_target(source)
+    for o, t, s in zip(old, cur.target.parameters(), source.parameters()):
+        assert torch.equal(t, 0.9 * o + 0.1 * s)
+        assert not torch.allclose(t, s)
+    assert torch.equal(cur.target[1].running_mean, source[1].running_mean)
+
+    h = QuadraticH(1.0)
+    cur = SymmetryCuriosity(h, smooth=0.0, ema=0.5)
+    with torch.no_grad():
+        h.scale.fill_(3.0)  # the source changes; the target keeps scale 1 until updated
+    z = torch.tensor([[[[0.0, 0.0]]], [[[1.0, 0.0]]]])  # (2, 1, 1, 2): q goes 0 -> 1
+    a = torch.zeros(1, 1, 1)
+    assert torch.allclose(cur.reward(z, a, a[0]), torch.tensor([[1.0]]))
+    cur.update_target(h)  # scale 0.5 * 1 + 0.5 * 3 = 2
+    assert torch.allclose(cur.reward(z, a, a[0]), torch.tensor([[2.0]]))
+
+
+# ----------------------------------------------------------------------------- RND
+def test_rnd_predictor_learns_target_fixed():
+    torch.manual_seed(0)
+    rnd = RND(size=16, feat=16, width=8, stages=2)
+    images = torch.randint(0, 256, (64, 16, 16, 3), dtype=torch.uint8)
+    rnd.update_obs_stats(images.reshape(8, 8, 16, 16, 3))  # arbitrary leading dims
+    seen, unseen = images[:1], images[1:9]
+    target_before = copy.deepcopy(rnd.target.state_dict())
+    assert rnd.reward(images.reshape(4, 16, 16, 16, 3)).shape == (4, 16)
+    r0 = rnd.reward(seen)
+    fit(rnd, lambda: rnd.loss(seen), steps=50, lr=1e-2)
+    r1 = rnd.reward(seen)
+    assert r1.item() < 0.05 * r0.item()
+    assert rnd.reward(unseen).min().item() > 20 * r1.item()  # novelty stays high
+    for k, v in rnd.target.state_dict().items():
+        assert torch.equal(v, target_before[k])
+    assert all(not p.requires_grad for p in rnd.target.parameters())
+    assert not rnd.reward(seen).requires_grad and rnd.loss(seen).requires_grad
+
+
+# ----------------------------------------------------------------------------- ICM / P2E
+def mapping_data(n=64, feat_dim=6, action_dim=2, target_dim=4, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    feat = torch.randn(n, feat_dim, generator=gen)
+    action = torch.rand(n, action_dim, generator=gen) * 2 - 1
+    w = torch.randn(feat_dim + action_dim, target_dim, generator=gen)
+    target = torch.tanh(torch.cat((feat, action), -1) @ w)
+    return feat, action, target
+
+
+def test_icm_shapes_and_reward_falls():
+    torch.manual_seed(0)
+    feat, action, target = mapping_data()
+    icm = ICM(6, 2, 4, units=32)
+    r0 = icm.reward(feat, action, target)
+    assert r0.shape == (64,) and not r0.requires_grad
+    assert icm.reward(feat.reshape(4, 16, 6), action.reshape(4, 16, 2), target.reshape(4, 16, 4)).shape == (4, 16)
+    fit(icm, lambda: icm.loss(feat, action, target), steps=200, lr=3e-3)
+    assert icm.reward(feat, action, target).mean() < 0.1 * r0.mean()
+
+
+def test_plan2explore_members_differ_and_agree_after_training():
+    torch.manual_seed(0)
+    feat, action, target = mapping_data()
+    p2e = Plan2Explore(6, 2, 4, members=5, units=32)
+    preds = p2e(feat, action)
+    assert preds.shape == (5, 64, 4)
+    assert p2e(feat.reshape(4, 16, 6), action.reshape(4, 16, 2)).shape == (5, 4, 16, 4)
+    assert not torch.allclose(preds[0], preds[1])  # members start from their own init
+    d0 = p2e.reward(feat, action)
+    assert d0.shape == (64,) and (d0 > 0).all() and not d0.requires_grad
+    assert torch.allclose(d0, preds.detach().var(0, correction=0).mean(-1))
+    fit(p2e, lambda: p2e.loss(feat, action, target), steps=200, lr=3e-3)
+    assert p2e.reward(feat, action).mean() < 0.05 * d0.mean()
+    err = (p2e(feat, action) - target).square().mean((1, 2))  # (M,): every member learned
+    assert (err < 0.05).all()

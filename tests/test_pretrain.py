@@ -1,0 +1,49 @@
+"""Tiny `dreamsac pretrain` runs from pixels for every exploration choice."""
+
+import json
+
+import pytest
+import torch
+
+from dreamsac import checkpoint as ckpt
+from dreamsac.cli import main
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("explore,method,env", [("symmetry", "dreamsac", "dmc:reacher_easy"),
+                                                ("rnd", "dreamerv3", "fetch:reach"),
+                                                ("icm", "dreamerv3", "dmc:cartpole_swingup"),
+                                                ("plan2explore", "dreamsac", "fetch:reach"),
+                                                ("random", "dreamerv3", "dmc:cartpole_swingup")])
+def test_pretrain_each_exploration(tmp_path, explore, method, env):
+    logdir = tmp_path / explore
+    assert main(["pretrain", "--explore", explore, "--method", method, "--env", env, "--preset", "tiny",
+                 "--logdir", str(logdir), "--set", "train.steps=112", "train.log_every=50",
+                 "train.progress=false"]) == 0
+    state = ckpt.load_checkpoint(logdir / "checkpoint.pt")
+    assert state["explore"] == explore and state["counters"]["updates"] == 13
+    rows = [json.loads(line) for line in (logdir / "metrics.jsonl").read_text().splitlines()]
+    last = rows[-1]
+    assert "wm/loss" in last
+    assert "ac/actor_loss" not in last                       # the task actor is not trained
+    keys = {"symmetry": ["explore/w", "explore/r_sym_raw", "explore/r_sym_norm", "explore/r_rnd_raw",
+                         "explore/r_rnd_norm", "explore/real_abs_delta_h"],
+            "rnd": ["explore/r_rnd_raw", "explore/r_rnd_norm"],
+            "icm": ["explore/r_icm_raw", "explore/r_icm_norm"],
+            "plan2explore": ["explore/r_plan2explore_raw", "explore/r_plan2explore_norm"],
+            "random": []}[explore]
+    for k in keys:
+        assert k in last, k
+    if explore == "symmetry":
+        assert 0 < last["explore/w"] < 1e-2                  # ~112 / 5e5 steps into the anneal
+    if explore != "random":
+        assert any(k.startswith("agent.explorer.ac.actor") or k.startswith("explorer.ac.actor")
+                   for k in state["agent"])
+    assert any(k.startswith("wm.") for k in state["agent"])   # what adaptation loads
+
+
+def test_symmetry_needs_a_hamiltonian(tmp_path):
+    with pytest.raises(ValueError, match="needs a Hamiltonian"):
+        main(["pretrain", "--explore", "symmetry", "--method", "dreamerv3", "--env", "dmc:cartpole_swingup",
+              "--preset", "tiny", "--logdir", str(tmp_path / "x"), "--set", "train.steps=5"])
