@@ -258,6 +258,27 @@ class Trainer:
         self.logger.close()
 
 
+def load_run(run: str | Path, fresh: bool = False):
+    """Rebuild a run's agent from RUN/config.yaml and RUN/checkpoint.pt (for scripts).
+
+    Returns (cfg, agent in eval mode on CPU, counters). `fresh=True` skips loading the
+    weights: the same architecture at its initialisation, as a reference.
+    """
+    from dreamsac.config import load_saved
+
+    run = Path(run)
+    cfg = load_saved(run / "config.yaml")
+    env = make_env(cfg.env.name, **env_kwargs(cfg))
+    obs, action_dim = obs_shapes(env.observation_space), int(env.action_space.shape[0])
+    env.close()
+    state = ckpt.load_checkpoint(run / "checkpoint.pt")
+    torch.manual_seed(cfg.seed)
+    agent = Agent(obs, action_dim, cfg, "cpu")
+    if not fresh:
+        agent.load_state_dict(state["agent"])
+    return cfg, agent.eval(), state["counters"]
+
+
 def _progress(enabled: bool, total: int, initial: int):
     from tqdm.auto import tqdm
 

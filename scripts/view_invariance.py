@@ -70,26 +70,6 @@ def score(z: torch.Tensor) -> dict:
             "ratio": float(same / diff)}
 
 
-def load_agent(run: Path, fresh: bool = False):
-    from dreamsac import checkpoint as ckpt
-    from dreamsac.agent import Agent, obs_shapes
-    from dreamsac.config import load_saved
-    from dreamsac.envs import make_env
-    from dreamsac.train import env_kwargs
-
-    cfg = load_saved(run / "config.yaml")
-    env = make_env(cfg.env.name, **env_kwargs(cfg))
-    obs, action_dim = obs_shapes(env.observation_space), int(env.action_space.shape[0])
-    env.close()
-    state = ckpt.load_checkpoint(run / "checkpoint.pt")
-    torch.manual_seed(cfg.seed)
-    agent = Agent(obs, action_dim, cfg)
-    if not fresh:
-        agent.load_state_dict(state["agent"])
-    agent.eval()
-    return cfg, agent, state["counters"]
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("runs", nargs="+", type=Path)
@@ -98,12 +78,14 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=123)
     p.add_argument("--out", type=Path)
     args = p.parse_args()
+    from dreamsac.train import load_run
+
     results = []
     for run in args.runs:
-        cfg, agent, counters = load_agent(run)
+        cfg, agent, counters = load_run(run)
         images = render_views(cfg.env.name, args.states, args.azimuths, args.seed, cfg.env.size)
         trained = score(latents(agent, images))
-        _, fresh, _ = load_agent(run, fresh=True)
+        _, fresh, _ = load_run(run, fresh=True)
         results.append({"run": str(run), "env": cfg.env.name, "gamma_vr": cfg.model.loss_scales.vr,
                         "agent_steps": counters["step"], "updates": counters["updates"],
                         "trained": trained, "untrained_same_config": score(latents(fresh, images))})

@@ -1,0 +1,91 @@
+"""What does each explorer collect? True physics and learned work along its behaviour.
+
+    python scripts/exploration_data.py runs/explore_symmetry runs/explore_rnd runs/explore_random \
+        --episodes 2 --out docs/results/exploration_data.json
+
+For each pretraining run: rebuild its agent, act in its DMC task with the run's behaviour
+(the intrinsic actor sampling as during collection, or uniform noise for `random`) for
+`--episodes` episodes, and record at every step the true joint velocities and the true
+mechanical energy (MuJoCo's potential + kinetic, enabled with mjENBL_ENERGY), and, where the
+model has a Hamiltonian, the learned work |H(Z_{t+1}) - H(Z_t)| on posterior slot means.
+Prints and writes JSON: spread (std) and mean magnitude of each. Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def collect(cfg, agent, episodes: int, seed: int) -> dict:
+    import mujoco
+
+    from dreamsac.envs import make_env
+    from dreamsac.train import env_kwargs
+
+    env = make_env(cfg.env.name, seed=seed, **env_kwargs(cfg))
+    physics = env.physics
+    physics.model.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
+    rng = np.random.default_rng(seed)
+    qvel, energy, work = [], [], []
+    for _ in range(episodes):
+        obs, _ = env.reset()
+        state = agent.initial_policy_state(1)
+        first, done, prev_h = True, False, None
+        while not done:
+            batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+            batch["is_first"] = np.array([first])
+            action, state = agent.policy(batch, state, explore=True)
+            if agent.random_behavior:
+                action = rng.uniform(-1, 1, action.shape).astype(np.float32)
+                state = (state[0], torch.as_tensor(action))
+            if getattr(agent.wm.dynamics, "hamiltonian", None) is not None:
+                with torch.no_grad():
+                    h = float(agent.wm.dynamics.energy(state[0]["mean"]))
+                if prev_h is not None:
+                    work.append(abs(h - prev_h))
+                prev_h = h
+            obs, _, terminated, truncated, _ = env.step(action[0])
+            mujoco.mj_energyPos(physics.model.ptr, physics.data.ptr)
+            mujoco.mj_energyVel(physics.model.ptr, physics.data.ptr)
+            qvel.append(physics.data.qvel.copy())
+            energy.append(float(np.sum(physics.data.energy)))
+            first, done = False, terminated or truncated
+    env.close()
+    qvel, energy = np.asarray(qvel), np.asarray(energy)
+    out = {"steps": len(energy), "qvel_std_per_joint": qvel.std(0).tolist(),
+           "qvel_abs_mean": float(np.abs(qvel).mean()), "energy_mean": float(energy.mean()),
+           "energy_std": float(energy.std()), "energy_range": float(energy.max() - energy.min())}
+    if work:
+        out["learned_work_abs_mean"] = float(np.mean(work))
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("runs", nargs="+", type=Path)
+    p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--out", type=Path)
+    args = p.parse_args()
+    from dreamsac.train import load_run
+
+    results = []
+    for run in args.runs:
+        cfg, agent, counters = load_run(run)
+        results.append({"run": str(run), "explore": cfg.explore.kind, "env": cfg.env.name,
+                        "t_anneal": cfg.explore.t_anneal, "agent_steps": counters["step"],
+                        "updates": counters["updates"], **collect(cfg, agent, args.episodes, args.seed)})
+    text = json.dumps({"episodes": args.episodes, "results": results}, indent=2)
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
