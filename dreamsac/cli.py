@@ -1,9 +1,10 @@
-"""`dreamsac` command line: train, config, envs (methods: dreamerv3, dreamsac).
+"""`dreamsac` command line: train, pretrain, finetune, config, envs (methods: dreamerv3, dreamsac).
 
     dreamsac train --env dmc:walker_walk --method dreamerv3 --logdir runs/x --preset tiny \\
                    --set train.steps=2000 replay.batch=8
     dreamsac train --logdir runs/x --resume          # continue where it stopped
     dreamsac pretrain --env dmc:walker_walk --method dreamsac --explore symmetry --logdir runs/p
+    dreamsac finetune --from runs/p --env dmc:walker_walk --mode finetune --logdir runs/f
     dreamsac config --preset 12m paper               # print the resolved config
     dreamsac envs                                    # list environment names
 """
@@ -69,6 +70,23 @@ def build_parser() -> argparse.ArgumentParser:
                         "rnd, icm, plan2explore, or a random policy (default: symmetry)")
     _config_args(p)
 
+    from dreamsac.adaptation import MODES
+
+    p = sub.add_parser("finetune", help="adapt a pretrained checkpoint to a task (zero-shot or finetune)",
+                       description="Adapt a pretrained world model to the task reward of --env: "
+                                   "zero-shot freezes the world model, finetune freezes the encoder and "
+                                   "fine-tunes H and g slowly; reward head, actor and critic are new. "
+                                   "The architecture comes from the checkpoint; presets and --set apply "
+                                   "on top (train.*, adapt.*, behavior.* are the ones to change). "
+                                   "Writes LOGDIR like `train`, plus adaptation.json.")
+    p.add_argument("--from", dest="source", type=Path, metavar="RUN_OR_CHECKPOINT",
+                   help="the pretrained run directory or its checkpoint.pt (required unless --resume)")
+    p.add_argument("--mode", choices=MODES, help="zero-shot (Option A) or finetune (Option B) "
+                                                "(required unless --resume)")
+    p.add_argument("--logdir", required=True, type=Path, help="run directory of the adaptation (new)")
+    p.add_argument("--resume", action="store_true", help="continue the adaptation run in LOGDIR")
+    _config_args(p)
+
     p = sub.add_parser("config", help="print the resolved configuration as YAML",
                        description="Resolve presets and overrides and print the result.")
     _config_args(p)
@@ -76,6 +94,24 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("envs", help="list the environment names make_env knows",
                    description="List every name accepted by --env.")
     return parser
+
+
+def _finetune_config(args):
+    from dreamsac import checkpoint as ckpt
+    from dreamsac.adaptation import source_checkpoint
+
+    if args.source is None or args.mode is None:
+        raise SystemExit("dreamsac finetune: --from and --mode are required for a new adaptation run")
+    file = source_checkpoint(args.source)
+    state = ckpt.load_checkpoint(file)
+    base = state.get("config") or load_saved(file.parent / "config.yaml").to_dict()
+    extra = [f"{k}={v}" for k, v in (("env.name", args.env), ("seed", args.seed), ("device", args.device))
+             if v is not None]
+    if args.method and args.method != base["method"]:
+        raise SystemExit(f"dreamsac: the checkpoint is a '{base['method']}' model; --method {args.method} "
+                         f"does not match it")
+    return load_config(args.preset, [*extra, "explore.kind=none", f"adapt.mode={args.mode}",
+                                     f"adapt.source={file.resolve()}", *args.overrides], base=base)
 
 
 def cmd_train(args) -> int:
@@ -97,7 +133,7 @@ def cmd_train(args) -> int:
         if (args.logdir / "checkpoint.pt").exists():
             raise SystemExit(f"dreamsac: {args.logdir} already holds a run; pass --resume to continue "
                              f"it or choose another --logdir")
-        cfg = _resolve(args)
+        cfg = _finetune_config(args) if args.command == "finetune" else _resolve(args)
     trainer = Trainer(cfg, args.logdir, resume=args.resume)
     summary = trainer.run()
     keys = [k for k in ("episode/return", "eval/return_mean", "eval/success_rate", "wm/loss") if k in summary]
@@ -109,7 +145,7 @@ def cmd_train(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.command in ("train", "pretrain"):
+        if args.command in ("train", "pretrain", "finetune"):
             return cmd_train(args)
         if args.command == "config":
             print(yaml.safe_dump(_resolve(args).to_dict(), sort_keys=False), end="")
@@ -121,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
     except ConfigError as err:
         print(f"dreamsac: config error: {err}", file=sys.stderr)
+        return 2
+    except (ValueError, FileNotFoundError, RuntimeError) as err:  # bad input: say what, no traceback
+        print(f"dreamsac: error: {err}", file=sys.stderr)
         return 2
     return 1
 

@@ -109,8 +109,13 @@ def load_config(
     presets: Iterable[str] = (),
     overrides: Iterable[str] | dict = (),
     path: str | os.PathLike = CONFIG_FILE,
+    base: dict | None = None,
 ) -> Config:
-    """Resolve defaults < size row < presets < overrides into one Config."""
+    """Resolve defaults < size row < presets < overrides into one Config.
+
+    With `base` (e.g. a pretrained run's config) the layers go on top of it instead of the
+    defaults and the size row is not applied again: the architecture is the base's.
+    """
     spec = read_file(path)
     defaults, sizes, known = spec["defaults"], spec.get("sizes", {}), spec.get("presets", {})
     presets = list(presets)
@@ -125,6 +130,8 @@ def load_config(
             cfg = merge(cfg, known[name])
         return merge(cfg, over)
 
+    if base is not None:
+        return Config(layered(merge(defaults, base)))
     size = layered(defaults)["model"]["size"]
     if size not in sizes:
         raise ConfigError(f"unknown model.size '{size}'; valid sizes: {sorted(sizes)}")

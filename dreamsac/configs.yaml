@@ -76,6 +76,12 @@ defaults:
     lr: 1.0e-4               # RND predictor, RND value head, ICM and ensemble
     train_task_actor: false  # also train the task actor-critic during pretraining
 
+  # Downstream adaptation (`dreamsac finetune`); paper section 3.4, Supp. C.5, SPEC section 5.
+  adapt:
+    mode: none               # none | zero-shot (Option A) | finetune (Option B)
+    source: ""               # the pretrained run directory or checkpoint (set by dreamsac finetune)
+    hamiltonian_lr: 1.0e-5   # finetune: H_phi and g(q) (dreamsac) or the RSSM prior (dreamerv3)
+
   behavior:
     horizon: 15
     discount: 0.997          # 1 - 1/333

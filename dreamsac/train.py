@@ -95,6 +95,10 @@ class Trainer:
         self.logger = Logger(self.dir)
         self.step = self.updates = self.episodes = 0
         self.credit = 0.0  # fractional updates owed by the train ratio
+        if cfg.adapt.mode != "none":  # dreamsac finetune: load, freeze, re-initialise
+            from dreamsac.adaptation import prepare
+
+            prepare(self.agent, cfg, self.dir, load_source=not resume)
         if resume:
             self.load()
 
@@ -106,7 +110,7 @@ class Trainer:
     def save(self) -> None:
         self.replay.save_ongoing()
         state = {
-            "format": "dreamsac-1", "method": self.cfg.method,
+            "format": "dreamsac-1", "method": self.cfg.method, "config": self.cfg.to_dict(),
             "explore": self.cfg.explore.kind,
             "agent": self.agent.state_dict(),
             "optimizers": {k: o.state_dict() for k, o in self.agent.optimizers().items()},

@@ -43,7 +43,7 @@ def test_pretrain_each_exploration(tmp_path, explore, method, env):
     assert any(k.startswith("wm.") for k in state["agent"])   # what adaptation loads
 
 
-def test_symmetry_needs_a_hamiltonian(tmp_path):
-    with pytest.raises(ValueError, match="needs a Hamiltonian"):
-        main(["pretrain", "--explore", "symmetry", "--method", "dreamerv3", "--env", "dmc:cartpole_swingup",
-              "--preset", "tiny", "--logdir", str(tmp_path / "x"), "--set", "train.steps=5"])
+def test_symmetry_needs_a_hamiltonian(tmp_path, capsys):
+    assert main(["pretrain", "--explore", "symmetry", "--method", "dreamerv3", "--env", "dmc:cartpole_swingup",
+                 "--preset", "tiny", "--logdir", str(tmp_path / "x"), "--set", "train.steps=5"]) == 2
+    assert "needs a Hamiltonian" in capsys.readouterr().err

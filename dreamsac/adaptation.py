@@ -1,0 +1,121 @@
+"""Downstream adaptation from a pretrained checkpoint (paper §3.4, Supp. C.5; SPEC §5).
+
+    zero-shot (Option A)  the whole world model is frozen; a new reward head, actor and critic
+                          learn the extrinsic task, the policy entirely in frozen imagination
+    finetune  (Option B)  the encoder is frozen; H_phi and g(q) fine-tune at adapt.hamiltonian_lr
+                          (1e-5); GRU, prior variance, decoder and continue head at the world-model
+                          LR (our reading where the paper is silent); new reward head, actor, critic
+The intrinsic actor-critic and exploration models of the pretrained run are discarded. Freezing
+is `requires_grad = False` plus optimiser parameter groups; the table of what is frozen,
+trainable or re-initialised (and at which LR) is printed and written to RUN/adaptation.json.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from dreamsac import checkpoint as ckpt
+from dreamsac.checkpoint import atomic_write_text
+
+MODES = ("zero-shot", "finetune")
+GROUPS = ("encoder", "dynamics", "deter", "prior", "decoder", "cont", "reward")
+
+
+def source_checkpoint(path: str | Path) -> Path:
+    """A run directory or a checkpoint file -> the checkpoint file."""
+    path = Path(path)
+    file = path / "checkpoint.pt" if path.is_dir() else path
+    if not file.exists():
+        raise FileNotFoundError(f"no pretrained checkpoint at {file} (give a run directory or a .pt file)")
+    return file
+
+
+def group_of(name: str) -> str:
+    """World-model parameter name (without 'wm.') -> its adaptation group."""
+    if name.startswith(("encoder.", "vector_encoder.", "vr_head.", "dynamics.post_net.")):
+        return "encoder"
+    if name.startswith(("dynamics.hamiltonian.", "dynamics.input_matrix.", "dynamics.mlp_dynamics.",
+                        "dynamics.img_in.", "dynamics.prior_net.")):
+        return "dynamics"   # the prior's dynamics: H_phi and g (dreamsac), the RSSM prior (dreamerv3)
+    if name.startswith(("dynamics.gru", "dynamics.initial_deter")):
+        return "deter"
+    if name.startswith(("dynamics.prior_std_raw", "dynamics.initial_z")):
+        return "prior"
+    if name.startswith(("decoder.", "vector_decoder.")):
+        return "decoder"
+    if name.startswith("cont_head."):
+        return "cont"
+    if name.startswith("reward_head."):
+        return "reward"
+    raise ValueError(f"world-model parameter '{name}' has no adaptation group")
+
+
+def plan(mode: str, model_lr: float, hamiltonian_lr: float) -> dict[str, float | None]:
+    """Learning rate of each group (None = frozen)."""
+    if mode not in MODES:
+        raise ValueError(f"unknown adapt.mode '{mode}'; valid: {list(MODES)}")
+    if mode == "zero-shot":
+        return {g: (model_lr if g == "reward" else None) for g in GROUPS}
+    return {"encoder": None, "dynamics": hamiltonian_lr, "deter": model_lr, "prior": model_lr,
+            "decoder": model_lr, "cont": model_lr, "reward": model_lr}
+
+
+def transfer(agent, state: dict, cfg) -> None:
+    """Copy the pretrained world model into `agent`, except the reward head (re-initialised)."""
+    if state.get("method") != cfg.method:
+        raise ValueError(f"the checkpoint is of method '{state.get('method')}', not '{cfg.method}'; "
+                         f"adapt a checkpoint with the method it was trained with")
+    own = agent.state_dict()
+    source = {k: v for k, v in state["agent"].items() if k.startswith("wm.") and not k.startswith("wm.reward_head.")}
+    missing = [k for k in own if k.startswith("wm.") and not k.startswith("wm.reward_head.") and k not in source]
+    wrong = [f"{k} {tuple(v.shape)} vs {tuple(own[k].shape)}" for k, v in source.items()
+             if k in own and v.shape != own[k].shape]
+    extra = [k for k in source if k not in own]
+    if missing or wrong or extra:
+        raise ValueError("the checkpoint's world model does not fit this model (different size, "
+                         "env or action space?): " + "; ".join(
+                             ([f"shape {', '.join(wrong[:3])}"] if wrong else []) +
+                             ([f"missing {', '.join(missing[:3])}"] if missing else []) +
+                             ([f"unexpected {', '.join(extra[:3])}"] if extra else [])))
+    own.update(source)
+    agent.load_state_dict(own)
+
+
+def freeze(agent, cfg) -> list[dict]:
+    """Apply requires_grad and rebuild the world-model optimiser with one group per LR."""
+    lrs = plan(cfg.adapt.mode, cfg.model.lr, cfg.adapt.hamiltonian_lr)
+    groups: dict[str, list] = {g: [] for g in GROUPS}
+    for name, param in agent.wm.named_parameters():
+        group = group_of(name)
+        param.requires_grad_(lrs[group] is not None)
+        groups[group].append(param)
+    m = cfg.model
+    param_groups = [{"params": ps, "lr": lrs[g], "name": g} for g, ps in groups.items() if ps and lrs[g] is not None]
+    agent.wm_opt = torch.optim.AdamW(param_groups, m.lr, eps=m.eps, weight_decay=m.weight_decay)
+    rows = []
+    for g, ps in groups.items():
+        if ps:
+            status = "re-initialised" if g == "reward" else ("frozen" if lrs[g] is None else "fine-tuned")
+            rows.append({"module": f"wm/{g}", "status": status, "lr": lrs[g], "params": sum(p.numel() for p in ps)})
+    b = cfg.behavior
+    for name, mod, lr in (("actor", agent.ac.actor, b.actor_lr), ("critic", agent.ac.critic, b.critic_lr)):
+        rows.append({"module": name, "status": "re-initialised", "lr": lr,
+                     "params": sum(p.numel() for p in mod.parameters())})
+    return rows
+
+
+def prepare(agent, cfg, logdir: Path, load_source: bool) -> list[dict]:
+    """Load the source world model (new runs only), freeze, log and record the plan."""
+    if load_source:
+        transfer(agent, ckpt.load_checkpoint(source_checkpoint(cfg.adapt.source)), cfg)
+    rows = freeze(agent, cfg)
+    print(f"adaptation ({cfg.adapt.mode}) from {cfg.adapt.source}:")
+    for r in rows:
+        lr = "-" if r["lr"] is None else f"{r['lr']:.0e}"
+        print(f"  {r['module']:<12} {r['status']:<15} lr {lr:<6} {r['params']:>10,d} params")
+    atomic_write_text(logdir / "adaptation.json", json.dumps({"mode": cfg.adapt.mode, "source": cfg.adapt.source,
+                                                              "modules": rows}, indent=2) + "\n")
+    return rows

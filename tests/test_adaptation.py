@@ -1,0 +1,93 @@
+"""pretrain -> finetune round trips from pixels: what is frozen stays bit-identical."""
+
+import json
+
+import pytest
+import torch
+
+from dreamsac import checkpoint as ckpt
+from dreamsac.adaptation import group_of, plan
+from dreamsac.cli import main
+
+pytestmark = pytest.mark.slow
+COMMON = ["--preset", "tiny", "--set", "train.progress=false", "train.log_every=50"]
+
+
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    """A tiny dreamsac pretraining run on DMC (RND exploration, a few updates)."""
+    logdir = tmp_path_factory.mktemp("pre") / "run"
+    assert main(["pretrain", "--explore", "rnd", "--method", "dreamsac", "--env", "dmc:cartpole_swingup",
+                 "--logdir", str(logdir), *COMMON, "train.steps=106"]) == 0
+    return logdir
+
+
+def finetune(source, logdir, mode, env="dmc:cartpole_swingup", extra=()):
+    return main(["finetune", "--from", str(source), "--env", env, "--mode", mode, "--logdir", str(logdir),
+                 "--set", "train.steps=108", "train.prefill=100", "train.progress=false", *extra])
+
+
+@pytest.mark.parametrize("mode", ["zero-shot", "finetune"])
+def test_freezing_is_exact(pretrained, tmp_path, mode):
+    assert finetune(pretrained, tmp_path / mode, mode) == 0
+    src = ckpt.load_checkpoint(pretrained / "checkpoint.pt")["agent"]
+    out = ckpt.load_checkpoint(tmp_path / mode / "checkpoint.pt")
+    new = out["agent"]
+    assert out["counters"]["updates"] == 9 and out["config"]["adapt"]["mode"] == mode
+    lrs = plan(mode, 1e-4, 1e-5)
+    for k, v in new.items():
+        if not k.startswith("wm.") or "augment" in k:
+            continue
+        group = group_of(k[3:])
+        if lrs[group] is None:                                   # frozen: bit-identical
+            assert torch.equal(v, src[k]), k
+    moved = lambda prefix: any(not torch.equal(new[k], src[k]) for k in new if k.startswith(prefix))
+    assert moved("wm.reward_head")                              # re-initialised and trained
+    assert moved("ac.actor") and moved("ac.critic")
+    if mode == "finetune":
+        assert moved("wm.dynamics.hamiltonian") and moved("wm.dynamics.input_matrix")
+        assert moved("wm.decoder") and moved("wm.dynamics.gru")
+    else:
+        assert not moved("wm.dynamics.hamiltonian") and not moved("wm.decoder")
+    assert not any(k.startswith("explorer.") for k in new)     # intrinsic behaviour discarded
+    table = json.loads((tmp_path / mode / "adaptation.json").read_text())
+    status = {r["module"]: r["status"] for r in table["modules"]}
+    assert status["wm/encoder"] == "frozen" and status["wm/reward"] == "re-initialised"
+    assert status["wm/dynamics"] == ("fine-tuned" if mode == "finetune" else "frozen")
+    lr = {r["module"]: r["lr"] for r in table["modules"]}
+    if mode == "finetune":
+        assert lr["wm/dynamics"] == 1e-5 and lr["wm/decoder"] == 1e-4
+
+
+def test_resume_keeps_freezing(pretrained, tmp_path):
+    run = tmp_path / "ft"
+    assert finetune(pretrained, run, "finetune") == 0
+    assert main(["finetune", "--logdir", str(run), "--resume", "--set", "train.steps=112",
+                 "train.progress=false"]) == 0
+    src = ckpt.load_checkpoint(pretrained / "checkpoint.pt")["agent"]
+    new = ckpt.load_checkpoint(run / "checkpoint.pt")
+    assert new["counters"]["step"] == 112
+    encoder = [k for k in new["agent"] if k.startswith("wm.encoder.")]
+    assert encoder and all(torch.equal(new["agent"][k], src[k]) for k in encoder)
+
+
+def test_mismatched_checkpoints_fail_clearly(pretrained, tmp_path, capsys):
+    assert finetune(pretrained, tmp_path / "a", "finetune", env="fetch:reach") == 2   # other obs/actions
+    assert "does not fit this model" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="is a 'dreamsac' model"):
+        main(
+            ["finetune", "--from", str(pretrained), "--env", "dmc:cartpole_swingup", "--mode", "zero-shot",
+             "--method", "dreamerv3", "--logdir", str(tmp_path / "b")])
+    assert finetune(tmp_path / "nothing", tmp_path / "c", "finetune") == 2
+    assert "no pretrained checkpoint" in capsys.readouterr().err
+
+
+def test_fetch_round_trip_zero_shot(tmp_path):
+    pre = tmp_path / "pre"
+    assert main(["pretrain", "--explore", "random", "--method", "dreamerv3", "--env", "fetch:reach",
+                 "--logdir", str(pre), *COMMON, "train.steps=104"]) == 0
+    assert finetune(pre, tmp_path / "zs", "zero-shot", env="fetch:reach") == 0
+    src = ckpt.load_checkpoint(pre / "checkpoint.pt")["agent"]
+    new = ckpt.load_checkpoint(tmp_path / "zs" / "checkpoint.pt")["agent"]
+    assert all(torch.equal(new[k], src[k]) for k in new if k.startswith("wm.dynamics."))
+    assert any(not torch.equal(new[k], src[k]) for k in new if k.startswith("wm.reward_head."))
