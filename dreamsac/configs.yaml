@@ -164,3 +164,16 @@ presets:
     env: {shadows: false, num_envs: 1}
     precision: bfloat16
     threads: 1
+
+  # The same model with larger learning rates, a shorter discount and more updates per step:
+  # a deviation from DreamerV3's defaults to learn within a CPU hour (docs/results/README.md).
+  cpu_learn_fast:
+    model: {size: small, deter: 256, hidden: 128, stoch: 16, classes: 16, depth: 16, units: 128,
+            layers: 1, lr: 3.0e-4}
+    behavior: {actor_lr: 1.0e-4, critic_lr: 1.0e-4, discount: 0.99}
+    replay: {batch: 16, length: 32}
+    train: {steps: 30000, prefill: 2500, train_ratio: 128, log_every: 500, eval_every: 2500,
+            eval_episodes: 3, save_every: 2500}
+    env: {shadows: false, num_envs: 1}
+    precision: bfloat16
+    threads: 2

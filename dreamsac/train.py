@@ -190,6 +190,8 @@ class Trainer:
                 if t.save_every and self.step - last_save >= t.save_every:
                     last_save = self.step
                     self.save()
+            if t.eval_every and self.step >= t.steps and last_eval != self.step:
+                self.logger.add(self.evaluate(t.eval_episodes))  # once more at the end
         finally:
             signal.signal(signal.SIGTERM, old)
             bar.close()
