@@ -8,12 +8,7 @@ from dreamsac.agent import Agent
 from dreamsac.config import load_config
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def batch(B=2, T=6, A=2, seed=0, goal=False):

@@ -20,12 +20,7 @@ from dreamsac.exploration import (
 from dreamsac.world_model.hamiltonian import InvariantHamiltonian
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 class QuadraticH(nn.Module):

@@ -21,7 +21,7 @@ from torch import nn
 
 from dreamsac.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian, euler_step, leapfrog_step
 from dreamsac.nets import mlp
-from dreamsac.world_model.rssm import NormGRUCell, State, _bcast
+from dreamsac.world_model.rssm import NormGRUCell, State, _bcast, filter_sequence
 
 INTEGRATORS = {"euler": euler_step, "leapfrog": leapfrog_step}
 
@@ -133,15 +133,7 @@ class HamiltonianSSM(nn.Module):
     def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
                 state: State | None = None) -> tuple[State, State]:
         """embed (B, T, ...), action (B, T, A) = a_{t-1}, is_first (B, T) -> states (B, T, ...)."""
-        B, T = action.shape[:2]
-        state = self.initial(B) if state is None else state
-        posts, priors = [], []
-        for t in range(T):
-            state, prior = self.obs_step(state, action[:, t], embed[:, t], is_first[:, t])
-            posts.append(state)
-            priors.append(prior)
-        stack = lambda xs: {k: torch.stack([x[k] for x in xs], 1) for k in xs[0]}
-        return stack(posts), stack(priors)
+        return filter_sequence(self, embed, action, is_first, state)
 
     @torch.no_grad()
     def energy_metrics(self, start: State, actor, steps: int = 10, n: int = 64) -> dict:

@@ -120,15 +120,25 @@ class RSSM(nn.Module):
 
         Returns posterior and prior states stacked over time: each value (B, T, ...).
         """
-        B, T = embed.shape[:2]
-        state = self.initial(B) if state is None else state
-        posts, priors = [], []
-        for t in range(T):
-            state, prior = self.obs_step(state, action[:, t], embed[:, t], is_first[:, t])
-            posts.append(state)
-            priors.append(prior)
-        stack = lambda xs: {k: torch.stack([x[k] for x in xs], 1) for k in xs[0]}
-        return stack(posts), stack(priors)
+        return filter_sequence(self, embed, action, is_first, state)
+
+
+def filter_sequence(model, embed, action: torch.Tensor, is_first: torch.Tensor,
+                    state: State | None = None) -> tuple[State, State]:
+    """Run `model.obs_step` over T steps (any state-space model with `initial` and `obs_step`).
+
+    embed (B, T, ...), action (B, T, A) = a_{t-1}, is_first (B, T) -> posterior and prior
+    states stacked over time, each value (B, T, ...).
+    """
+    B, T = action.shape[:2]
+    state = model.initial(B) if state is None else state
+    posts, priors = [], []
+    for t in range(T):
+        state, prior = model.obs_step(state, action[:, t], embed[:, t], is_first[:, t])
+        posts.append(state)
+        priors.append(prior)
+    stack = lambda xs: {k: torch.stack([x[k] for x in xs], 1) for k in xs[0]}
+    return stack(posts), stack(priors)
 
 
 def _bcast(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
