@@ -117,5 +117,6 @@ def prepare(agent, cfg, logdir: Path, load_source: bool) -> list[dict]:
         lr = "-" if r["lr"] is None else f"{r['lr']:.0e}"
         print(f"  {r['module']:<12} {r['status']:<15} lr {lr:<6} {r['params']:>10,d} params")
     atomic_write_text(logdir / "adaptation.json", json.dumps({"mode": cfg.adapt.mode, "source": cfg.adapt.source,
-                                                              "modules": rows}, indent=2) + "\n")
+                                                              "env": cfg.env.name, "variant": cfg.env.variant,
+                                                              "split": cfg.env.split, "modules": rows}, indent=2) + "\n")
     return rows

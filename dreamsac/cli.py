@@ -5,6 +5,7 @@
     dreamsac train --logdir runs/x --resume          # continue where it stopped
     dreamsac pretrain --env dmc:walker_walk --method dreamsac --explore symmetry --logdir runs/p
     dreamsac finetune --from runs/p --env dmc:walker_walk --mode finetune --logdir runs/f
+    dreamsac finetune --from runs/p --env dmc:walker_walk --variant gravity --mode finetune --logdir runs/g
     dreamsac config --preset 12m paper               # print the resolved config
     dreamsac envs                                    # list environment names
 """
@@ -29,6 +30,10 @@ def _config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", help="dreamerv3 | dreamsac (= --set method=...)")
     p.add_argument("--seed", type=int, help="random seed (= --set seed=...)")
     p.add_argument("--device", help="auto | cpu | cuda (= --set device=...)")
+    p.add_argument("--variant", help="OOD variant of --env (docs/envs.md): view, goal, objects, gravity, "
+                                     "friction, heavy, dist (= --set env.variant=...)")
+    p.add_argument("--split", choices=("train", "test"),
+                   help="side of --variant (= --set env.split=...); default train, finetune: test")
 
 
 def _explore(args) -> str | None:
@@ -37,10 +42,20 @@ def _explore(args) -> str | None:
     return args.explore or "symmetry"
 
 
+def _variant(args) -> list[str]:
+    if args.variant is None:
+        if args.split is not None:
+            raise SystemExit("dreamsac: --split needs --variant")
+        return []
+    split = args.split or ("test" if args.command == "finetune" else "train")
+    return [f"env.variant={args.variant}", f"env.split={split}"]
+
+
 def _resolve(args) -> "Config":  # noqa: F821
     extra = [f"{k}={v}" for k, v in (("env.name", args.env), ("method", args.method),
                                       ("seed", args.seed), ("device", args.device),
                                       ("explore.kind", _explore(args))) if v is not None]
+    extra += _variant(args)
     return load_config(args.preset, [*extra, *args.overrides])
 
 
@@ -107,6 +122,7 @@ def _finetune_config(args):
     base = state.get("config") or load_saved(file.parent / "config.yaml").to_dict()
     extra = [f"{k}={v}" for k, v in (("env.name", args.env), ("seed", args.seed), ("device", args.device))
              if v is not None]
+    extra += _variant(args)
     if args.method and args.method != base["method"]:
         raise SystemExit(f"dreamsac: the checkpoint is a '{base['method']}' model; --method {args.method} "
                          f"does not match it")
@@ -124,7 +140,8 @@ def cmd_train(args) -> int:
         cfg = load_saved(saved)
         over = parse_overrides(args.overrides)
         explore_given = getattr(args, "explore", None) is not None
-        if set(over) - {"train"} or args.preset or args.env or args.method or args.seed is not None or explore_given:
+        if (set(over) - {"train"} or args.preset or args.env or args.method or args.seed is not None
+                or explore_given or args.variant or args.split):
             raise SystemExit("dreamsac: with --resume only --set train.* overrides are allowed; "
                              "the run keeps its saved config.yaml")
         from dreamsac.config import Config

@@ -18,6 +18,8 @@ defaults:
     shadows: true            # false renders ~4x faster here, but images differ from standard DMC
     num_envs: 1              # parallel training environments (one process each when > 1)
     reward_type: sparse      # Fetch only: sparse | dense
+    variant: ""              # OOD variant (docs/envs.md): view goal objects gravity friction heavy dist
+    split: train             # train | test side of the variant (training and evaluation episodes)
 
   model:
     size: tiny               # a row of `sizes` below
@@ -165,15 +167,16 @@ presets:
     precision: bfloat16
     threads: 1
 
-  # The same model with larger learning rates, a shorter discount and more updates per step:
-  # a deviation from DreamerV3's defaults to learn within a CPU hour (docs/results/README.md).
+  # The same model with larger learning rates, a shorter discount and one update per 2 agent
+  # steps: a deviation from DreamerV3's defaults so that it learns within 2 CPU hours
+  # (docs/results/README.md; at LR 3e-5 a few thousand updates barely move the actor).
   cpu_learn_fast:
     model: {size: small, deter: 256, hidden: 128, stoch: 16, classes: 16, depth: 16, units: 128,
             layers: 1, lr: 3.0e-4}
-    behavior: {actor_lr: 1.0e-4, critic_lr: 1.0e-4, discount: 0.99}
+    behavior: {actor_lr: 2.0e-4, critic_lr: 2.0e-4, discount: 0.99}
     replay: {batch: 16, length: 32}
-    train: {steps: 30000, prefill: 2500, train_ratio: 128, log_every: 500, eval_every: 2500,
+    train: {steps: 20000, prefill: 2500, train_ratio: 256, log_every: 500, eval_every: 2500,
             eval_episodes: 3, save_every: 2500}
     env: {shadows: false, num_envs: 1}
     precision: bfloat16
-    threads: 2
+    threads: 1

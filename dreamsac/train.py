@@ -35,6 +35,8 @@ def env_kwargs(cfg: Config) -> dict:
     kw = dict(size=e.size, repeat=e.repeat or None, time_limit=e.time_limit or None, shadows=e.shadows)
     if e.name.startswith("fetch:"):
         kw["reward_type"] = e.reward_type
+    if e.variant:
+        kw.update(variant=e.variant, split=e.split)
     return kw
 
 

@@ -91,3 +91,15 @@ def test_fetch_round_trip_zero_shot(tmp_path):
     new = ckpt.load_checkpoint(tmp_path / "zs" / "checkpoint.pt")["agent"]
     assert all(torch.equal(new[k], src[k]) for k in new if k.startswith("wm.dynamics."))
     assert any(not torch.equal(new[k], src[k]) for k in new if k.startswith("wm.reward_head."))
+
+
+def test_finetune_on_a_variant_uses_its_test_split(pretrained, tmp_path, capsys):
+    run = tmp_path / "gravity"
+    assert finetune(pretrained, run, "finetune", extra=["--variant", "gravity"]) == 0
+    table = json.loads((run / "adaptation.json").read_text())
+    assert (table["variant"], table["split"]) == ("gravity", "test")
+    cfg = ckpt.load_checkpoint(run / "checkpoint.pt")["config"]
+    assert cfg["env"]["variant"] == "gravity" and cfg["env"]["split"] == "test"
+    assert finetune(pretrained, tmp_path / "bad", "finetune", extra=["--variant", "heavy"]) == 2
+    err = capsys.readouterr().err
+    assert "not defined for dmc:cartpole_swingup" in err and "gravity" in err

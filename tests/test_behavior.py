@@ -41,3 +41,65 @@ def test_return_normalizer_percentiles_with_ema():
     small = ReturnNormalizer(decay=0.0, limit=1.0)
     small.update(torch.linspace(0, 0.1, 50))                 # narrow returns are not blown up
     assert small.scale() == 1.0
+
+
+class _Mean:
+    def __init__(self, value):
+        self.value = value
+
+    def mean(self):
+        return self.value
+
+
+class _ToyDynamics(torch.nn.Module):
+    """feat = (last action, a slow trace of it, 1): the reward reads the action directly."""
+
+    feat_dim = 3
+
+    def feat(self, state):
+        return state["x"]
+
+    def img_step(self, state, action):
+        x = state["x"]
+        return {"x": torch.cat([action, 0.9 * x[..., 1:2] + 0.1 * action, torch.ones_like(action)], -1)}
+
+
+class _ToyWorldModel(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.dynamics = _ToyDynamics()
+
+    def reward(self, feat):
+        return _Mean(-(feat[..., 0] - 0.5) ** 2)      # best action: 0.5
+
+    def cont_logits(self, feat):
+        return torch.full(feat.shape[:-1], 10.0)
+
+
+def test_reinforce_actor_learns_a_known_imagined_reward(one_thread):
+    """End to end through ActorCritic.loss: REINFORCE with normalised advantages moves the policy
+    mean to the reward's optimum and the critic's value toward the return."""
+    from dreamsac.behavior import ActorCritic
+    from dreamsac.config import load_config
+
+    torch.manual_seed(0)
+    cfg = load_config(["tiny"])
+    ac, wm = ActorCritic(3, 1, cfg), _ToyWorldModel()
+    actor_opt = torch.optim.Adam(ac.actor.parameters(), 1e-3, eps=1e-5)
+    critic_opt = torch.optim.Adam(ac.critic.parameters(), 1e-3, eps=1e-5)
+    start = {"x": torch.randn(256, 3)}
+    before = ac.actor(start["x"]).base_dist.mean.mean().item()
+    for _ in range(400):
+        start = {"x": torch.randn(256, 3)}
+        actor_loss, critic_loss, metrics = ac.loss(wm, start, torch.ones(256))
+        actor_opt.zero_grad()
+        actor_loss.backward(inputs=list(ac.actor.parameters()))
+        actor_opt.step()
+        critic_opt.zero_grad()
+        critic_loss.backward(inputs=list(ac.critic.parameters()))
+        critic_opt.step()
+        ac.update_slow_critic()
+    dist = ac.actor(start["x"])
+    assert abs(before - 0.5) > 0.3
+    assert abs(dist.base_dist.mean.mean().item() - 0.5) < 0.1
+    assert metrics["ac/value"] < -0.5                  # learned a negative value from zero init

@@ -1,7 +1,9 @@
 """Gymnasium pixel environments for DreamSAC.
 
 Names: ``dmc:<domain>_<task>`` for every dm_control suite task (plus the alias
-``dmc:cup_catch``) and ``fetch:reach`` / ``fetch:push`` / ``fetch:slide``.
+``dmc:cup_catch``), ``fetch:reach`` / ``fetch:push`` / ``fetch:slide``, and the
+known-energy physics probes ``probe:pendulum`` / ``probe:spring`` / ``probe:two_body``
+(numpy-rendered, no OpenGL; :mod:`dreamsac.envs.probe`).
 
 Every env returned by :func:`make_env` has
 
@@ -15,7 +17,10 @@ Every env returned by :func:`make_env` has
   Fetch ceil(50 / repeat)), ending episodes with ``truncated=True``;
 * info: ``success`` (float) at every step for Fetch only (DMC has no such key),
   and ``episode_return`` (float) / ``episode_length`` (int, agent steps) on the
-  step that ends an episode.
+  step that ends an episode; probes add ``energy``, ``work`` and ``state``;
+* with ``variant=...`` (:mod:`dreamsac.envs.variants`) the OOD variant's ``train``
+  or ``test`` split, and the applied values in the reset info's ``variant``;
+* DMC envs expose ``env.physics`` (dm_control's Physics).
 
 Nothing here imports torch; dm_control and gymnasium_robotics are imported only
 when an env is built, after :func:`ensure_gl` has picked ``MUJOCO_GL``.
@@ -26,18 +31,22 @@ from __future__ import annotations
 import gymnasium as gym
 
 from .gl import RendererUnavailable, ensure_gl
+from .variants import SPLITS, VARIANTS, get_variant, variants_for
 from .wrappers import EpisodeStats, TimeLimit
 
-__all__ = ["make_env", "make_vector_env", "known_envs", "ensure_gl", "RendererUnavailable"]
+__all__ = ["make_env", "make_vector_env", "known_envs", "ensure_gl", "RendererUnavailable",
+           "VARIANTS", "SPLITS", "variants_for"]
 
 
 def _registry() -> dict[str, tuple[str, dict]]:
     """Map env name -> (family, constructor args)."""
     from .dmc import dmc_tasks
     from .fetch import FETCH_TASKS
+    from .probe import PROBES
 
     names = {f"dmc:{n}": ("dmc", {"domain": d, "task": t}) for n, (d, t) in dmc_tasks().items()}
     names.update({f"fetch:{t}": ("fetch", {"task": t}) for t in FETCH_TASKS})
+    names.update({f"probe:{t}": ("probe", {"system": t}) for t in PROBES})
     return names
 
 
@@ -47,7 +56,8 @@ def known_envs() -> list[str]:
 
 
 def make_env(name: str, seed: int | None = 0, *, size: int = 64, repeat: int | None = None,
-             time_limit: int | None = None, shadows: bool = True, **kwargs) -> gym.Env:
+             time_limit: int | None = None, shadows: bool = True, variant: str | None = None,
+             split: str = "train", **kwargs) -> gym.Env:
     """Build the pixel environment ``name`` (see the module docstring for the contract).
 
     Args:
@@ -59,15 +69,29 @@ def make_env(name: str, seed: int | None = 0, *, size: int = 64, repeat: int | N
         time_limit: episode length in agent steps (default: ceil(1000 / repeat) for
             DMC, i.e. 1000 dm_control steps; ceil(50 / repeat) for Fetch).
         shadows: False turns off shadow casting: faster rendering, different images.
-        **kwargs: DMC: ``camera`` (int); Fetch: ``reward_type`` ("sparse" | "dense").
+        variant: an OOD variant defined for ``name`` (``variants_for(name)``), or None.
+        split: ``"train"`` or ``"test"`` side of the variant.
+        **kwargs: DMC: ``camera`` (int); Fetch: ``reward_type`` ("sparse" | "dense");
+            probe: ``dt``, ``substeps``, ``force_scale``.
     """
     registry = _registry()
     if name not in registry:
         raise ValueError(f"unknown environment {name!r}; known: {', '.join(sorted(registry))}")
     family, args = registry[name]
-    ensure_gl()  # before dm_control / gymnasium_robotics import mujoco
+    if variant is not None:
+        v = get_variant(name, variant, split)
+        kwargs.update(variant=v, split=split, **v.build_kwargs(split))
+    elif split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
     if repeat is not None:
         kwargs["repeat"] = repeat
+    if family == "probe":
+        from .probe import PROBE_CLASSES
+
+        env = PROBE_CLASSES[args["system"]](seed=seed, size=size, shadows=shadows, **kwargs)
+        env = TimeLimit(env, env.default_time_limit if time_limit is None else time_limit)
+        return EpisodeStats(env)
+    ensure_gl()  # before dm_control / gymnasium_robotics import mujoco
     if family == "dmc":
         from .dmc import DMCEnv as cls
     else:

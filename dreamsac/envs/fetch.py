@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from .gl import close_at_exit
+from .variants import VariantHost
 from .wrappers import rescale_action, unit_action_space
 
 FETCH_TASKS = {"reach": "FetchReach", "push": "FetchPush", "slide": "FetchSlide"}
@@ -29,14 +30,20 @@ def _register_robotics() -> None:
     gym.register_envs(gymnasium_robotics)
 
 
-class FetchEnv(gym.Env):
+class FetchEnv(VariantHost, gym.Env):
     """FetchReach/Push/Slide-v4 with observations ``{"image": uint8 (size, size, 3),
     "goal": float32 (3,) = desired_goal}``; no other state is exposed.
 
     ``reward_type="dense"`` selects the ``Fetch*Dense-v4`` variant. Rewards are
     summed over ``repeat`` simulator steps and the frame is rendered once per agent
     step. Info at every step: ``success`` (float, ``is_success`` after the last
-    repeat). Never terminates; ``default_time_limit`` = ceil(50 / repeat).
+    repeat). Never terminates; ``default_time_limit`` = ceil(50 / repeat). With a ``variant``
+    (:mod:`dreamsac.envs.variants`) the reset info holds ``variant``.
+
+    ``n_objects`` > 1 (FetchPush only) adds blocks ``object1``... with free joints, placed on
+    the table at every reset apart from block 0 and the gripper; the goal stays on block 0.
+    ``set_view(azimuth, elevation)``: azimuth in degrees added to the default camera's 132,
+    elevation in degrees above the horizontal (default camera: 14).
     """
 
     metadata = {"render_modes": ["rgb_array"]}
@@ -44,15 +51,24 @@ class FetchEnv(gym.Env):
 
     def __init__(self, task: str, seed: int | None = 0, *, size: int = 64,
                  repeat: int = DEFAULT_REPEAT, shadows: bool = True,
-                 reward_type: str = "sparse"):
+                 reward_type: str = "sparse", n_objects: int = 1, variant=None,
+                 split: str = "train"):
         if reward_type not in ("sparse", "dense"):
             raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
         if repeat < 1:
             raise ValueError(f"repeat must be >= 1, got {repeat}")
         _register_robotics()
         env_id = f"{FETCH_TASKS[task]}{'Dense' if reward_type == 'dense' else ''}-{VERSION}"
-        self._env = gym.make(env_id, render_mode="rgb_array", width=size, height=size,
-                             disable_env_checker=True).unwrapped  # no TimeLimit: ours is outside
+        if n_objects != 1 and task != "push":
+            raise ValueError(f"n_objects applies to fetch:push only, got task {task!r}")
+        if n_objects == 1:
+            self._env = gym.make(env_id, render_mode="rgb_array", width=size, height=size,
+                                 disable_env_checker=True).unwrapped  # no TimeLimit: ours is outside
+        else:
+            from .fetch_objects import multi_object_push
+
+            self._env = multi_object_push(n_objects, reward_type, size)
+        self.n_objects = n_objects
         if not shadows:  # the Fetch scenes already disable shadows, so this changes nothing today
             self._env.model.light_castshadow[:] = 0
         self.repeat = repeat
@@ -67,13 +83,37 @@ class FetchEnv(gym.Env):
         self._pending_seed = seed  # used by the first reset() that gets no seed
         self._image = None  # (size, size, 3) uint8, last rendered frame
         self._closed = False
+        self._init_variant(variant, split, seed)
+
+    @property
+    def mj_model(self):
+        """The raw ``mujoco.MjModel`` (what variants change)."""
+        return self._env.model
+
+    @property
+    def goal_center(self) -> np.ndarray:
+        """Centre of FetchReach's goal box: the initial gripper position (3,)."""
+        return self._env.initial_gripper_xpos[:3].copy()
+
+    def set_goal(self, goal: np.ndarray) -> None:
+        self._env.goal = np.asarray(goal, np.float64).copy()
+        self._last_obs = self._env._get_obs()
+
+    def set_view(self, azimuth: float = 0.0, elevation: float = 15.0) -> None:
+        cam = self._env.mujoco_renderer._get_viewer("rgb_array").cam
+        defaults = self._env.mujoco_renderer.default_cam_config
+        cam.azimuth = defaults["azimuth"] + azimuth
+        cam.elevation = -elevation
 
     def reset(self, *, seed: int | None = None, options=None):
         super().reset(seed=seed)
         if seed is None:
             seed, self._pending_seed = self._pending_seed, None
+        values = self._variant_before(seed)
         obs, _ = self._env.reset(seed=seed)
-        return self._observe(obs), {}
+        self._last_obs = obs
+        info = self._variant_after(values)  # may move the goal (and update _last_obs)
+        return self._observe(self._last_obs), info
 
     def step(self, action):
         action = rescale_action(action, self._low, self._high)  # (4,) float64
