@@ -1,4 +1,4 @@
-"""`dreamsac` command line: train, pretrain, finetune, config, envs (methods: dreamerv3, dreamsac).
+"""`dreamsac` command line: train, pretrain, finetune, evaluate, report, sweep, config, envs.
 
     dreamsac train --env dmc:walker_walk --method dreamerv3 --logdir runs/x --preset tiny \\
                    --set train.steps=2000 replay.batch=8
@@ -6,6 +6,9 @@
     dreamsac pretrain --env dmc:walker_walk --method dreamsac --explore symmetry --logdir runs/p
     dreamsac finetune --from runs/p --env dmc:walker_walk --mode finetune --logdir runs/f
     dreamsac finetune --from runs/p --env dmc:walker_walk --variant gravity --mode finetune --logdir runs/g
+    dreamsac evaluate runs/p runs/f                  # world-model evaluations into RUN/eval/
+    dreamsac report runs/ --out report               # paper-style tables, curves, one HTML page
+    dreamsac sweep small --local                     # a grid of jobs (Ray without --local)
     dreamsac config --preset 12m paper               # print the resolved config
     dreamsac envs                                    # list environment names
 """
@@ -106,6 +109,49 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Resolve presets and overrides and print the result.")
     _config_args(p)
 
+    p = sub.add_parser("evaluate", help="world-model evaluations of a run, into RUN/eval/",
+                       description="Open-loop prediction MSE at the paper's horizons, energy drift Euler "
+                                   "vs leapfrog, H over time, view invariance with t-SNE, and on the "
+                                   "probes the learned-vs-true energy correlation. Writes "
+                                   "RUN/eval/metrics.json and PNGs (docs/evaluation.md).")
+    p.add_argument("runs", nargs="+", type=Path, metavar="RUN", help="run directories")
+    p.add_argument("--episodes", type=int, default=4, help="fresh episodes to collect (default 4)")
+    p.add_argument("--max-steps", type=int, default=250, help="agent steps per episode at most (default 250)")
+    p.add_argument("--policy", choices=("random", "agent"), default="random",
+                   help="who acts in the fresh episodes: a uniform-random policy (default, the same "
+                        "data for every run of a task) or the run's behaviour policy")
+    p.add_argument("--horizons", type=int, nargs="+", help="prediction horizons (default: the paper's "
+                                                           "for the env: DMC 16 100, Fetch 8 16)")
+    p.add_argument("--windows", type=int, default=16, help="prediction start frames (default 16)")
+    p.add_argument("--drift-steps", type=int, default=100, help="zero-action rollout for sigma_H (default 100)")
+    p.add_argument("--view-states", type=int, default=8, help="states rendered from every view (default 8)")
+    p.add_argument("--no-tsne", action="store_true", help="skip the t-SNE plot")
+    p.add_argument("--seed", type=int, default=12345, help="seed of the episodes and samples (default 12345)")
+
+    p = sub.add_parser("report", help="the paper's tables and figures from evaluated runs",
+                       description="Collect runs (any folder with checkpoint.pt under each RUN_DIR), "
+                                   "their RUN/eval/metrics.json and metrics.jsonl, and write Markdown "
+                                   "tables shaped like the paper's Tables 1-4 and 8 (mean ± std over "
+                                   "seeds, best in bold), learning curves with seed bands, and one "
+                                   "self-contained HTML page.")
+    p.add_argument("roots", nargs="+", type=Path, metavar="RUN_DIR", help="run directories or folders of runs")
+    p.add_argument("--out", type=Path, default=Path("report"), help="output folder (default ./report)")
+    p.add_argument("--title", default="DreamSAC report", help="page title")
+
+    p = sub.add_parser("sweep", help="run a grid of pretrain/finetune/evaluate jobs (Ray or one by one)",
+                       description="Expand GRID (a YAML file, or the name of a shipped grid: small, "
+                                   "table1, table2, table3, table4) into jobs and run them: on Ray "
+                                   "(this machine by default, a cluster with --address) or one after "
+                                   "another with --local. Done jobs are skipped on rerun; a failed job "
+                                   "is reported with its log and does not stop the others.")
+    p.add_argument("grid", metavar="GRID", help="grid YAML file or shipped grid name")
+    p.add_argument("--root", type=Path, help="output root (default: the grid's `root`)")
+    p.add_argument("--local", action="store_true", help="run jobs one after another here, without Ray")
+    p.add_argument("--address", help="Ray cluster address (e.g. ray://head:10001 or auto); default: "
+                                     "start Ray on this machine")
+    p.add_argument("--dry-run", action="store_true", help="list the jobs that would run, run nothing")
+    p.add_argument("--report", action="store_true", help="write ROOT/report/ when the sweep finishes")
+
     sub.add_parser("envs", help="list the environment names make_env knows",
                    description="List every name accepted by --env.")
     return parser
@@ -159,6 +205,31 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_evaluate(args) -> int:
+    from dreamsac.evaluation.evaluate import EvalOptions, evaluate_run
+
+    for run in args.runs:
+        if not (run / "checkpoint.pt").exists():
+            raise FileNotFoundError(f"{run} is not a run directory (no checkpoint.pt)")
+    for run in args.runs:
+        opts = EvalOptions(episodes=args.episodes, max_steps=args.max_steps, policy=args.policy,
+                           horizons=tuple(args.horizons or ()), windows=args.windows,
+                           drift_steps=args.drift_steps, view_states=args.view_states,
+                           tsne=not args.no_tsne, seed=args.seed)
+        res = evaluate_run(run, opts)
+        pred = ", ".join(f"H={h} {v:.4f}" for h, v in res["prediction"]["horizons"].items())
+        extra = ""
+        if "energy" in res:
+            t = res["energy"]["table8"]
+            extra += f"; sigma_H euler {t['euler']['sigma_h']:.4g} leapfrog {t['leapfrog']['sigma_h']:.4g}"
+        if "invariance" in res:
+            extra += f"; view ratio {res['invariance']['ratio']:.3f}"
+        if "probe" in res:
+            extra += f"; corr(H, E) {res['probe']['pearson']:.3f}"
+        print(f"{run}: MSE {pred}{extra} -> {run / 'eval'}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -167,6 +238,25 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "config":
             print(yaml.safe_dump(_resolve(args).to_dict(), sort_keys=False), end="")
             return 0
+        if args.command == "evaluate":
+            return cmd_evaluate(args)
+        if args.command == "report":
+            from dreamsac.evaluation.report import build_report
+
+            summary = build_report(args.roots, args.out, args.title)
+            print(f"report of {len(summary['runs'])} runs: {args.out / 'report.md'}, {args.out / 'report.html'}")
+            return 0
+        if args.command == "sweep":
+            from dreamsac.sweep import run_sweep
+
+            res = run_sweep(args.grid, args.root, local=args.local, address=args.address, dry_run=args.dry_run)
+            if args.report and not args.dry_run and res["ran"] + res["skipped"] > 0:
+                from dreamsac.evaluation.report import build_report
+
+                out = Path(res["root"]) / "report"
+                build_report([Path(res["root"])], out, f"Sweep {args.grid}")
+                print(f"report: {out / 'report.md'}")
+            return 1 if res["failed"] or res["blocked"] else 0
         if args.command == "envs":
             from dreamsac.envs import known_envs
 

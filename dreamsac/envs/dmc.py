@@ -112,6 +112,15 @@ class DMCEnv(VariantHost, gym.Env):
     def set_view(self, azimuth: float = 0.0, elevation: float = 15.0) -> None:
         self._view = (float(azimuth), float(elevation))
 
+    def render_from(self, azimuth: float, elevation: float = 15.0) -> np.ndarray:
+        """The current state seen from the free camera at (azimuth, elevation); the env's own
+        view is unchanged. (size, size, 3) uint8."""
+        view, self._view = self._view, (float(azimuth), float(elevation))
+        try:
+            return self._render_free().copy()
+        finally:
+            self._view = view
+
     def set_goal(self, xy: np.ndarray) -> None:
         """Reacher: move the target to (x, y) in the arena plane."""
         self.physics.named.model.geom_pos["target", "x"] = xy[0]

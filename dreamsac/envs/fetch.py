@@ -99,6 +99,17 @@ class FetchEnv(VariantHost, gym.Env):
         self._env.goal = np.asarray(goal, np.float64).copy()
         self._last_obs = self._env._get_obs()
 
+    def render_from(self, azimuth: float, elevation: float = 15.0) -> np.ndarray:
+        """The current state from the camera at (azimuth, elevation) (see set_view); the env's
+        own view is restored. (size, size, 3) uint8."""
+        cam = self._env.mujoco_renderer._get_viewer("rgb_array").cam
+        saved = (cam.azimuth, cam.elevation)
+        self.set_view(azimuth, elevation)
+        try:
+            return np.array(self._env.render(), np.uint8)
+        finally:
+            cam.azimuth, cam.elevation = saved
+
     def set_view(self, azimuth: float = 0.0, elevation: float = 15.0) -> None:
         cam = self._env.mujoco_renderer._get_viewer("rgb_array").cam
         defaults = self._env.mujoco_renderer.default_cam_config

@@ -120,6 +120,16 @@ class ProbeEnv(VariantHost, gym.Env):
         """2-D camera: rotate the image by `rotation` degrees and zoom by `scale`."""
         self.raster.set_camera(rotation, scale)
 
+    def render_from(self, azimuth: float, elevation: float = 0.0, scale: float = 1.0) -> np.ndarray:
+        """The current state with the 2-D camera rotated by `azimuth` degrees (elevation is
+        ignored: the probes are planar); the env's own view is restored."""
+        saved = self.raster.rot, self.raster.ppu
+        self.raster.set_camera(azimuth, scale)
+        try:
+            return self.draw(self.q)
+        finally:
+            self.raster.rot, self.raster.ppu = saved
+
     def reset(self, *, seed: int | None = None, options=None):
         super().reset(seed=seed)
         if seed is not None:

@@ -101,7 +101,7 @@ class Dist(Variant):
     summary = ("torso mass (and inertia), joint damping, contact friction: three factors, each "
                f"~ U over the lower {DIST_TRAIN_FRACTION:.0%} of {list(DIST_RANGE)} (train) or the "
                "upper rest (test), resampled at every reset")
-    paper = "Table 3, Unseen Dist."
+    paper = "Table 2, Unseen Dist."
 
     def before_reset(self, env, split, rng):
         model, d = env.mj_model, env.model_defaults
@@ -121,7 +121,7 @@ class Dist(Variant):
 class Heavy(Variant):
     name, envs = "heavy", ("fetch:push", "fetch:slide")
     summary = "block mass 2 kg (train) or 10 kg (test), inertia scaled with it"
-    paper = "Table 3, Heavy Block"
+    paper = "Supp. D, Heavy Block (exploration baselines)"
 
     def before_reset(self, env, split, rng):
         model, d = env.mj_model, env.model_defaults

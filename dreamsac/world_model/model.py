@@ -27,7 +27,7 @@ class WorldModel(nn.Module):
         if cfg.method not in METHODS:
             raise ValueError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
         m = cfg.model
-        self.cfg, self.method = m, cfg.method
+        self.cfg, self.method, self.action_dim = m, cfg.method, action_dim
         self.vector_keys = sorted(k for k, shape in obs_space.items() if k != "image")
         vec_dim = sum(obs_space[k][0] for k in self.vector_keys)
         size = obs_space["image"][0]

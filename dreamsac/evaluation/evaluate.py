@@ -1,0 +1,236 @@
+"""`dreamsac evaluate RUN`: the paper's world-model evaluations of one run, into RUN/eval/.
+
+    prediction   open-loop image MSE at the paper's horizons (Table 1; SPEC §8)
+    energy       sigma_H over a zero-action rollout, Euler vs leapfrog, and each one's MSE (Table 8)
+    h_curves     H_phi over time, zero-action and random-action rollouts (Fig. 3b)
+    invariance   latents of the same states from several camera azimuths: score and t-SNE (Fig. 3a)
+    probe        correlation of the learned H with the true energy along real trajectories
+
+Data: fresh episodes of the run's environment (its variant and split), with a uniform-random
+policy by default, so that every run of a task is scored on the same trajectories (the seed
+is fixed); `--policy agent` uses the run's own behaviour policy instead. Whatever does not
+apply to a run (no H for DreamerV3, no camera for an env without the `view` variant) is
+skipped with a note in metrics.json.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dreamsac.checkpoint import atomic_write_text
+from dreamsac.evaluation import metrics as M
+from dreamsac.evaluation import plots
+
+HORIZONS = {"dmc:humanoid": (5, 10, 16), "dmc": (16, 100), "fetch": (8, 16), "probe": (16, 100)}
+
+
+def default_horizons(env_name: str) -> tuple[int, ...]:
+    """SPEC §8: DMC 16 and 100 (Humanoid 5, 10, 16), Fetch 8 and 16."""
+    for prefix, hs in HORIZONS.items():
+        if env_name.startswith(prefix):
+            return hs
+    return (16,)
+
+
+@dataclass
+class EvalOptions:
+    episodes: int = 4                      # fresh episodes collected for prediction and probes
+    max_steps: int = 250                   # agent steps per episode at most
+    policy: str = "random"                 # random | agent (the run's behaviour policy)
+    horizons: tuple[int, ...] = ()         # () = the paper's for the env
+    windows: int = 16                      # prediction windows (start frames)
+    drift_steps: int = 100                 # zero-action rollout length for sigma_H
+    views: tuple[float, ...] = (0.0, 22.5, 45.0, 67.5, 90.0)
+    view_states: int = 8
+    tsne: bool = True
+    seed: int = 12345
+    strip_windows: int = 2
+    notes: list[str] = field(default_factory=list)
+
+
+def collect(env, agent, opts: EvalOptions) -> list[dict]:
+    """Episodes as {image (T+1, ...), <vector keys> (T+1, n), action (T, A), energy (T+1,)?},
+    action[t] leading from frame t to t+1."""
+    rng = np.random.default_rng(opts.seed)
+    episodes = []
+    for e in range(opts.episodes):
+        obs, info = env.reset(seed=opts.seed + e)
+        keys = [k for k in obs if k == "image" or k in agent.wm.vector_keys]
+        ep = {k: [obs[k]] for k in keys}
+        ep["action"], energy = [], [info.get("energy")]
+        state = agent.initial_policy_state(1)
+        for _ in range(opts.max_steps):
+            if opts.policy == "agent":
+                batch = {k: np.asarray(obs[k])[None] for k in keys}
+                batch["is_first"] = np.array([len(ep["action"]) == 0])
+                action, state = agent.policy(batch, state, explore=True)
+                action = action[0]
+            else:
+                action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+            obs, _, terminated, truncated, info = env.step(action)
+            for k in keys:
+                ep[k].append(obs[k])
+            ep["action"].append(np.asarray(action, np.float32))
+            energy.append(info.get("energy"))
+            if terminated or truncated:
+                break
+        out = {k: np.stack(v) for k, v in ep.items()}
+        if energy[0] is not None:
+            out["energy"] = np.asarray(energy, float)
+        episodes.append(out)
+    return episodes
+
+
+def windows(episodes: list[dict], horizon: int, count: int, rng: np.random.Generator) -> dict:
+    """`count` windows of 1 + horizon frames: obs0 (K, ...), actions (K, H, A), truth (K, H, ...)."""
+    valid = [(e, t) for e, ep in enumerate(episodes) for t in range(len(ep["action"]) - horizon + 1)]
+    if not valid:
+        raise ValueError(f"no episode is longer than the horizon {horizon}; raise --max-steps")
+    pick = [valid[i] for i in rng.choice(len(valid), size=min(count, len(valid)), replace=False)]
+    keys = [k for k in episodes[0] if k not in ("action", "energy")]
+    obs0 = {k: np.stack([episodes[e][k][t] for e, t in pick]) for k in keys}
+    actions = np.stack([episodes[e]["action"][t:t + horizon] for e, t in pick])
+    truth = np.stack([episodes[e]["image"][t + 1:t + 1 + horizon] for e, t in pick])
+    return {"obs0": obs0, "actions": actions, "truth": truth}
+
+
+def _torch(d: dict) -> dict:
+    return {k: torch.as_tensor(v) for k, v in d.items()}
+
+
+def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int) -> dict:
+    obs0, actions = _torch(win["obs0"]), torch.as_tensor(win["actions"])
+    pred = M.open_loop(wm, obs0, actions)                                  # (K, H, h, w, 3)
+    curve, _ = M.prediction_mse(pred, torch.as_tensor(win["truth"]))
+    strip_h = min(16, actions.shape[1])
+    truth = np.concatenate([win["obs0"]["image"][:strips, None], win["truth"][:strips, :strip_h]], 1)
+    first = torch.as_tensor(win["obs0"]["image"][:strips, None]).float() / 255.0
+    shown = torch.cat([first, pred[:strips, :strip_h]], 1).numpy()
+    plots.prediction_strip_png(out / "prediction.png", truth, shown)
+    plots.curve_png(out / "mse_curve.png", {"open-loop MSE": curve}, "prediction step", "MSE per pixel")
+    return {"horizons": {str(h): float(curve[:h].mean()) for h in horizons}, "curve": curve.tolist(),
+            "windows": int(actions.shape[0])}
+
+
+def evaluate_energy(wm, win: dict, opts: EvalOptions, out: Path) -> dict:
+    dyn = wm.dynamics
+    obs0 = _torch(win["obs0"])
+    K, A = win["actions"].shape[0], win["actions"].shape[-1]
+    start = M.first_frame(wm, obs0)
+    zero = torch.zeros(K, opts.drift_steps, A)
+    table, curves = {}, {}
+    h_mse = min(16, win["actions"].shape[1])
+    for integrator in ("euler", "leapfrog"):
+        energies = M.energy_rollout(dyn, start, zero, integrator)          # (T+1, K)
+        pred = M.open_loop(wm, obs0, torch.as_tensor(win["actions"][:, :h_mse]), integrator)
+        _, mse = M.prediction_mse(pred, torch.as_tensor(win["truth"][:, :h_mse]))
+        table[integrator] = {"sigma_h": M.energy_drift(energies), f"mse_h{h_mse}": mse}
+        curves[f"zero action, {integrator}"] = energies.mean(1).numpy()
+    rng = torch.Generator().manual_seed(opts.seed)
+    rand = torch.rand(K, opts.drift_steps, A, generator=rng) * 2 - 1
+    curves["random action, " + dyn.imag_integrator] = M.energy_rollout(dyn, start, rand, dyn.imag_integrator).mean(1).numpy()
+    plots.curve_png(out / "energy.png", curves, "imagined step", "H_phi (mean over starts)")
+    return {"table8": table, "steps": opts.drift_steps,
+            "h_curves": {k: v.tolist() for k, v in curves.items()}}
+
+
+def evaluate_invariance(wm, env, opts: EvalOptions, out: Path, keys: list[str]) -> dict:
+    base = env.unwrapped
+    rng = np.random.default_rng(opts.seed + 1)
+    images, vectors = [], []
+    for m in range(opts.view_states):
+        obs, _ = env.reset(seed=opts.seed + 1000 + m)
+        for _ in range(10):
+            obs, *_ = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        images.append([base.render_from(az) for az in opts.views])
+        vectors.append({k: obs[k] for k in keys if k != "image"})
+    images = np.asarray(images)                                             # (M, V, h, w, 3)
+    Mn, V = images.shape[:2]
+    obs = {"image": torch.as_tensor(images.reshape(Mn * V, *images.shape[2:]))}
+    for k in vectors[0]:
+        obs[k] = torch.as_tensor(np.repeat(np.stack([v[k] for v in vectors]), V, 0))
+    z = M.latent(M.first_frame(wm, obs)).reshape(Mn, V, -1)
+    result = M.invariance(z)
+    result.update({"views": list(opts.views), "states": Mn})
+    plots.views_png(out / "views.png", images[:4])
+    if opts.tsne:
+        try:
+            from sklearn.manifold import TSNE
+        except ImportError:
+            opts.notes.append("t-SNE skipped: scikit-learn is not installed (pip install 'dreamsac[eval]')")
+        else:
+            emb = TSNE(2, perplexity=min(30.0, (Mn * V - 1) / 3), init="pca",
+                       random_state=opts.seed).fit_transform(z.reshape(Mn * V, -1).numpy())
+            plots.tsne_png(out / "tsne.png", emb.reshape(Mn, V, 2), opts.views)
+    return result
+
+
+def evaluate_probe(wm, episodes: list[dict], out: Path) -> dict:
+    """Learned H_phi along the posterior of each real episode vs the true energy."""
+    learned, true = [], []
+    for ep in episodes:
+        T = len(ep["image"])
+        batch = {k: torch.as_tensor(v)[None] for k, v in ep.items() if k not in ("action", "energy")}
+        action = torch.cat([torch.zeros(1, wm.action_dim), torch.as_tensor(ep["action"])])[None]
+        is_first = torch.zeros(1, T, dtype=torch.bool)
+        is_first[0, 0] = True
+        post, _ = wm.dynamics.observe(wm.embed(batch), action, is_first)
+        learned.append(wm.dynamics.energy(post["mean"][0]).numpy())
+        true.append(ep["energy"])
+    per_episode = [M.pearson(a, b) for a, b in zip(learned, true)]
+    plots.scatter_png(out / "probe_energy.png", np.concatenate(true), np.concatenate(learned),
+                      "true energy", "learned H_phi")
+    return {"pearson": M.pearson(np.concatenate(learned), np.concatenate(true)),
+            "pearson_per_episode_mean": float(np.nanmean(per_episode)), "frames": int(sum(map(len, true)))}
+
+
+@torch.no_grad()
+def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
+    """Evaluate RUN (a run directory) and write RUN/eval/metrics.json and the PNGs."""
+    from dreamsac.envs import make_env, variants_for
+    from dreamsac.train import env_kwargs, load_run
+
+    opts = opts or EvalOptions()
+    if opts.policy not in ("random", "agent"):
+        raise ValueError(f"unknown policy {opts.policy!r}; valid: random, agent")
+    run = Path(run)
+    cfg, agent, counters = load_run(run)
+    wm = agent.wm
+    out = run / "eval"
+    out.mkdir(exist_ok=True)
+    horizons = tuple(opts.horizons) or default_horizons(cfg.env.name)
+    torch.manual_seed(opts.seed)
+    env = make_env(cfg.env.name, seed=opts.seed, **env_kwargs(cfg))
+    result = {"run": str(run), "env": cfg.env.name, "variant": cfg.env.variant, "split": cfg.env.split,
+              "method": cfg.method, "explore": cfg.explore.kind, "counters": counters}
+    try:
+        episodes = collect(env, agent, opts)
+        rng = np.random.default_rng(opts.seed)
+        win = windows(episodes, max(horizons), opts.windows, rng)
+        result["prediction"] = evaluate_prediction(wm, win, horizons, out, opts.strip_windows)
+        has_h = getattr(wm.dynamics, "hamiltonian", None) is not None
+        if has_h:
+            result["energy"] = evaluate_energy(wm, win, opts, out)
+        else:
+            opts.notes.append(f"energy drift and H curves skipped: {cfg.method} has no Hamiltonian")
+        if "view" in variants_for(cfg.env.name):
+            keys = ["image", *wm.vector_keys]
+            result["invariance"] = evaluate_invariance(wm, env, opts, out, keys)
+        else:
+            opts.notes.append(f"view invariance skipped: {cfg.env.name} has no view variant")
+        if cfg.env.name.startswith("probe:"):
+            if has_h:
+                result["probe"] = evaluate_probe(wm, episodes, out)
+            else:
+                opts.notes.append("probe energy correlation skipped: no learned H")
+    finally:
+        env.close()
+    result["options"] = {k: v for k, v in asdict(opts).items() if k != "notes"}
+    result["notes"] = opts.notes
+    atomic_write_text(out / "metrics.json", json.dumps(result, indent=2) + "\n")
+    return result

@@ -1,0 +1,93 @@
+"""The paper's evaluation quantities as functions of tensors (SPEC §8; paper §4, Supp. E, F).
+
+    open_loop        condition on one real frame, roll the prior out with the recorded actions,
+                     decode: predicted frames (B, H, h, w, 3) in [0, 1]
+    prediction_mse   mean squared error per pixel on [0, 1] intensities, per step (H,) and mean
+    energy_drift     sigma_H = std over time of H_phi(z_t), averaged over rollouts (Supp. F)
+    invariance       mean latent distance across views of one state / across states in one view
+    pearson          linear correlation (learned H vs true energy on the probes)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def first_frame(wm, obs: dict[str, torch.Tensor]) -> dict:
+    """Posterior state after observing one frame from the initial state; obs (B, ...)."""
+    B = obs["image"].shape[0]
+    embed = wm.embed({k: v[:, None] for k, v in obs.items()})[:, 0]
+    zeros = torch.zeros(B, wm.action_dim, device=embed.device)       # no action before a first frame
+    first = torch.ones(B, dtype=torch.bool, device=embed.device)
+    post, _ = wm.dynamics.obs_step(wm.dynamics.initial(B), zeros, embed, first)
+    if "mean" in post:                                      # DreamSAC: slot means, no noise
+        return {**post, "stoch": post["mean"]}
+    return {**post, "stoch": wm.dynamics.sample(post["logits"], mode=True)}
+
+
+def latent(post: dict) -> torch.Tensor:
+    """A deterministic summary of a posterior state (B, D): slot means (DreamSAC) or the
+    deterministic state with the categorical probabilities (DreamerV3)."""
+    if "mean" in post:
+        return post["mean"].flatten(1).float()
+    probs = torch.softmax(post["logits"].float(), -1).flatten(1)
+    return torch.cat([post["deter"].float(), probs], -1)
+
+
+def rollout(wm, state: dict, actions: torch.Tensor, integrator: str | None = None) -> list[dict]:
+    """Prior states s_1..s_H from `state` with actions (B, H, A); mode (mean) transitions."""
+    kwargs = {"integrator": integrator} if integrator else {}
+    states = []
+    for t in range(actions.shape[1]):
+        state = wm.dynamics.img_step(state, actions[:, t], mode=True, **kwargs)
+        states.append(state)
+    return states
+
+
+@torch.no_grad()
+def open_loop(wm, obs0: dict[str, torch.Tensor], actions: torch.Tensor,
+              integrator: str | None = None) -> torch.Tensor:
+    """obs0 (B, ...) one real frame; actions (B, H, A) = a_0..a_{H-1}, where a_t leads from
+    frame t to t+1 -> predicted frames 1..H (B, H, h, w, 3) in [0, 1]."""
+    state = first_frame(wm, obs0)
+    frames = [wm.decoder(wm.dynamics.feat(s)).float() for s in rollout(wm, state, actions, integrator)]
+    return torch.stack(frames, 1).clamp(0, 1)
+
+
+def prediction_mse(pred: torch.Tensor, truth: torch.Tensor) -> tuple[np.ndarray, float]:
+    """pred (B, H, h, w, 3) in [0, 1], truth uint8 of the same shape -> per-step MSE (H,), mean."""
+    err = ((pred.float() - truth.float() / 255.0) ** 2).mean((0, 2, 3, 4))     # (H,)
+    curve = err.cpu().numpy().astype(float)
+    return curve, float(curve.mean())
+
+
+def energy_drift(energies: torch.Tensor) -> float:
+    """energies (T, B) = H_phi along B rollouts -> sigma_H: std over time, mean over rollouts."""
+    return float(energies.float().std(0, unbiased=True).mean())
+
+
+@torch.no_grad()
+def energy_rollout(dyn, state: dict, actions: torch.Tensor, integrator: str) -> torch.Tensor:
+    """H_phi(z_t) for t = 0..H along a mode rollout with actions (B, H, A) -> (H+1, B)."""
+    energies = [dyn.energy(state["stoch"])]
+    for t in range(actions.shape[1]):
+        state = dyn.img_step(state, actions[:, t], mode=True, integrator=integrator)
+        energies.append(dyn.energy(state["stoch"]))
+    return torch.stack(energies)
+
+
+def invariance(z: torch.Tensor) -> dict:
+    """z (M states, V views, D) -> distances and their ratio (0: the view does not matter)."""
+    M, V = z.shape[:2]
+    same = torch.stack([torch.pdist(z[m]).mean() for m in range(M)]).mean()      # across views
+    diff = torch.stack([torch.pdist(z[:, v]).mean() for v in range(V)]).mean()   # across states
+    return {"same_state_across_views": float(same), "across_states_same_view": float(diff),
+            "ratio": float(same / diff.clamp(min=1e-12))}
+
+
+def pearson(x: np.ndarray, y: np.ndarray) -> float:
+    x, y = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    x, y = x - x.mean(), y - y.mean()
+    denom = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / denom) if denom > 0 else float("nan")

@@ -1,0 +1,310 @@
+"""`dreamsac sweep GRID.yaml`: methods x tasks x variants x seeds x phases, on Ray or one by one.
+
+A grid (dreamsac/grids/*.yaml; `dreamsac sweep small` finds a shipped one by name):
+
+    name: small
+    root: runs/sweep_small                 # where runs, logs and status files go (--root overrides)
+    preset: [tiny]                         # presets of every job
+    set: [threads=1]                       # overrides of every job
+    tasks: [dmc:cartpole_swingup]
+    variants: ["", gravity]                # "" = in distribution; or {task: [variants]}
+    seeds: [0, 1]
+    phases: [pretrain, finetune, train, evaluate]   # any subset
+    methods:      # label -> method, explore (absent: trained on the task), set, mode, share
+      DreamSAC: {method: dreamsac, explore: symmetry}
+      DreamSAC 0-shot: {method: dreamsac, explore: symmetry, mode: zero-shot, share: DreamSAC}
+      DreamerV3+Policy: {method: dreamerv3}
+    pretrain: {set: [train.steps=2000]}
+    finetune: {mode: finetune, set: [train.steps=1000]}
+    train: {set: [train.steps=3000]}
+    evaluate: {args: [--episodes, "2"]}
+    cpus_per_job: 1
+
+Expansion, per task, method and seed: a method with `explore` pretrains once (per variant whose
+train split differs from the plain task: view, goal, objects, dist; `share: LABEL` reuses another
+method's pretraining, e.g. for a 0-shot row), then adapts (`mode`, default the `finetune`
+section's) to every variant's test split, and to the plain task for ""; a method without
+`explore` is trained from scratch on each target (`train` phase: the DreamerV3+Policy oracle).
+Variants not defined for a task are left out. `evaluate` runs on every pretrained and trained
+run (Tables 1, 8); adapted runs are scored by their final evaluation (Tables 2-4).
+
+Each job's state is ROOT/_status/<job>.json (done / failed) and its output ROOT/_logs/<job>.log.
+A rerun skips done jobs, retries failed ones and resumes interrupted runs from their checkpoints;
+a failed job is reported with its log and only the jobs that depend on it are skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from dreamsac.checkpoint import atomic_write_text
+
+GRID_KEYS = {"name", "root", "preset", "set", "tasks", "variants", "seeds", "phases", "methods",
+             "pretrain", "finetune", "train", "evaluate", "cpus_per_job"}
+PHASES = ("pretrain", "finetune", "train", "evaluate")
+METHOD_KEYS = {"method", "explore", "set", "mode", "share"}
+OWN_TRAIN_SPLIT = {"view", "goal", "objects", "dist"}   # variants whose train split is not the plain task
+GRID_DIR = Path(__file__).parent / "grids"
+
+
+@dataclass
+class Job:
+    id: str                      # also the path of its run directory under ROOT
+    argv: list[str]              # arguments of `dreamsac`
+    run: Path                    # run directory it writes (or evaluates)
+    deps: list[str] = field(default_factory=list)
+    meta: dict = field(default_factory=dict)
+    resumable: bool = True       # train/pretrain/finetune resume from a checkpoint
+
+
+def find_grid(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.exists():
+        return p
+    shipped = GRID_DIR / f"{name_or_path}.yaml"
+    if shipped.exists():
+        return shipped
+    names = sorted(f.stem for f in GRID_DIR.glob("*.yaml"))
+    raise FileNotFoundError(f"no grid file {name_or_path!r}; shipped grids: {', '.join(names)}")
+
+
+def load_grid(path: Path) -> dict:
+    grid = yaml.safe_load(Path(path).read_text()) or {}
+    unknown = set(grid) - GRID_KEYS
+    if unknown:
+        raise ValueError(f"unknown grid keys {sorted(unknown)}; valid: {sorted(GRID_KEYS)}")
+    for key in ("tasks", "methods", "seeds"):
+        if not grid.get(key):
+            raise ValueError(f"grid {path} needs a non-empty '{key}'")
+    bad = set(grid.get("phases", PHASES)) - set(PHASES)
+    if bad:
+        raise ValueError(f"unknown phases {sorted(bad)}; valid: {list(PHASES)}")
+    for label, m in grid["methods"].items():
+        if set(m) - METHOD_KEYS or "method" not in m:
+            raise ValueError(f"method {label!r}: keys {sorted(m)}; needs 'method', may have {sorted(METHOD_KEYS)}")
+    return grid
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in text.replace("+", "_")).strip("_")
+
+
+def _variants(grid: dict, task: str) -> list[str]:
+    """The grid's variants for `task`: a list for every task or a {task: list} mapping; those
+    not defined for the task are left out."""
+    from dreamsac.envs import variants_for
+
+    spec = grid.get("variants", [""])
+    listed = spec.get(task, [""]) if isinstance(spec, dict) else spec
+    return [v for v in listed if not v or v in variants_for(task)]
+
+
+def expand(grid: dict, root: Path) -> list[Job]:
+    """The jobs of a grid, dependencies before dependants."""
+    phases = set(grid.get("phases", PHASES))
+    common = [*(["--preset", *grid["preset"]] if grid.get("preset") else [])]
+    base_set = [str(x) for x in grid.get("set", [])]
+    stage = lambda name, key="set": [str(x) for x in (grid.get(name) or {}).get(key, [])]  # noqa: E731
+    jobs: dict[str, Job] = {}
+
+    def add(job: Job) -> Job:
+        return jobs.setdefault(job.id, job)
+
+    def evaluate(run_job: Job) -> None:
+        if "evaluate" in phases:
+            add(Job(run_job.id + "/eval", ["evaluate", str(run_job.run), *stage("evaluate", "args")], run_job.run,
+                    deps=[run_job.id] if run_job.id in jobs else [], meta={**run_job.meta, "phase": "evaluate"},
+                    resumable=False))
+
+    for task in grid["tasks"]:
+        for label, m in grid["methods"].items():
+            for seed in grid["seeds"]:
+                where = f"{_slug(task)}/{{}}/seed{seed}"
+                meta = {"label": label, "task": task, "seed": int(seed)}
+                mset = [str(x) for x in m.get("set", [])]
+                explore = m.get("explore")
+                for variant in _variants(grid, task):
+                    vflag = ["--variant", variant] if variant else []
+                    if explore:  # pretrain (shared with `share`), then adapt to the target
+                        owner = m.get("share", label)
+                        pv = variant if variant in OWN_TRAIN_SPLIT else ""
+                        pid = where.format(_slug(owner)) + f"/pretrain{'_' + pv if pv else ''}"
+                        pre = Job(pid, ["pretrain", "--env", task, "--method", m["method"], "--explore", explore,
+                                        "--seed", str(seed), "--logdir", str(root / pid), *common,
+                                        *(["--variant", pv] if pv else []), "--set", *base_set, *mset,
+                                        *stage("pretrain")],
+                                  root / pid, meta={**meta, "label": owner, "phase": "pretrain", "variant": pv})
+                        if "pretrain" in phases:
+                            pre = add(pre)
+                            evaluate(pre)
+                        if "finetune" in phases:
+                            fid = where.format(_slug(label)) + f"/finetune_{variant or 'id'}"
+                            mode = m.get("mode", (grid.get("finetune") or {}).get("mode", "finetune"))
+                            add(Job(fid, ["finetune", "--from", str(root / pid), "--env", task, "--mode", mode,
+                                          "--seed", str(seed), "--logdir", str(root / fid), *common, *vflag,
+                                          "--set", *base_set, *stage("finetune")],
+                                    root / fid, deps=[pid] if pid in jobs else [],
+                                    meta={**meta, "phase": "finetune", "variant": variant}))
+                    elif "train" in phases:  # the oracle: trained on the target task from scratch
+                        tid = where.format(_slug(label)) + f"/train_{variant or 'id'}"
+                        split = ["--split", "test"] if variant else []
+                        job = add(Job(tid, ["train", "--env", task, "--method", m["method"], "--seed", str(seed),
+                                            "--logdir", str(root / tid), *common, *vflag, *split,
+                                            "--set", *base_set, *mset, *stage("train")],
+                                      root / tid, meta={**meta, "phase": "train", "variant": variant}))
+                        evaluate(job)
+    return list(jobs.values())
+
+
+# ----------------------------------------------------------------------------- running
+def _status_file(root: Path, job: Job) -> Path:
+    return root / "_status" / (_slug(job.id.replace("/", "__")) + ".json")
+
+
+def _log_file(root: Path, job: Job) -> Path:
+    return root / "_logs" / (_slug(job.id.replace("/", "__")) + ".log")
+
+
+def status(root: Path, job: Job) -> str | None:
+    f = _status_file(root, job)
+    return json.loads(f.read_text())["status"] if f.exists() else None
+
+
+def _normal_priority() -> None:
+    """Ray runs its workers at nice 15, which a job would inherit; on a shared machine that
+    starves it. Ask for the normal priority back (allowed for root; otherwise keep nice 15)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, 0)
+    except (PermissionError, OSError):
+        pass
+
+
+def run_job(job: Job, root: str, cpus: int) -> dict:
+    """Run one job as a `dreamsac` subprocess (here or on a Ray worker); returns its record."""
+    root = Path(root)
+    argv = list(job.argv)
+    if job.resumable and (job.run / "checkpoint.pt").exists():  # interrupted earlier: continue it
+        argv = [argv[0], "--logdir", str(job.run), "--resume"]
+    log = _log_file(root, job)
+    log.parent.mkdir(parents=True, exist_ok=True)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "PYTHONBREAKPOINT")}
+    env.update(OMP_NUM_THREADS=str(cpus), MKL_NUM_THREADS=str(cpus))
+    start = time.time()
+    with open(log, "a") as fh:
+        fh.write(f"$ dreamsac {' '.join(argv)}\n")
+        fh.flush()
+        rc = subprocess.call([sys.executable, "-m", "dreamsac.cli", *argv], stdout=fh, stderr=subprocess.STDOUT,
+                             env=env, preexec_fn=_normal_priority)
+    if rc == 0 and job.resumable:
+        atomic_write_text(job.run / "job.json", json.dumps(job.meta, indent=2) + "\n")
+    record = {"job": job.id, "status": "done" if rc == 0 else "failed", "rc": rc, "log": str(log),
+              "seconds": round(time.time() - start, 1), "argv": argv}
+    f = _status_file(root, job)
+    f.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(f, json.dumps(record, indent=2) + "\n")
+    return record
+
+
+def _tail(path: str, n: int = 15) -> str:
+    try:
+        return "\n".join(Path(path).read_text().splitlines()[-n:])
+    except OSError:
+        return "(no log)"
+
+
+def run_sweep(grid_path: str | Path, root: Path | None = None, local: bool = False, address: str | None = None,
+              dry_run: bool = False, echo=print) -> dict:
+    """Run every job of the grid not yet done; returns counts and the failed records."""
+    grid_path = find_grid(str(grid_path))
+    grid = load_grid(grid_path)
+    root = Path(root or grid.get("root") or f"runs/sweep_{grid.get('name', grid_path.stem)}").resolve()
+    jobs = expand(grid, root)
+    cpus = int(grid.get("cpus_per_job", 1))
+    done = {j.id for j in jobs if status(root, j) == "done"}
+    todo = [j for j in jobs if j.id not in done]
+    echo(f"sweep {grid_path.name}: {len(jobs)} jobs, {len(done)} already done, {len(todo)} to run; root {root}")
+    if dry_run:
+        for j in todo:
+            echo(f"  {j.id}: dreamsac {' '.join(j.argv)}")
+        return {"jobs": len(jobs), "skipped": len(done), "ran": 0, "failed": [], "blocked": []}
+    failed, blocked, ran = [], [], 0
+
+    def finished(rec: dict) -> None:
+        nonlocal ran
+        ran += 1
+        if rec["status"] == "done":
+            done.add(rec["job"])
+            echo(f"  done    {rec['job']} ({rec['seconds']} s)")
+        else:
+            failed.append(rec)
+            echo(f"  FAILED  {rec['job']} (exit {rec['rc']}); log {rec['log']}:\n{_tail(rec['log'])}")
+
+    pending = list(todo)
+    bad = set()
+
+    def ready_jobs() -> list[Job]:
+        out = []
+        for j in list(pending):
+            if any(d in bad for d in j.deps):
+                pending.remove(j)
+                bad.add(j.id)
+                blocked.append(j.id)
+                echo(f"  skipped {j.id}: a job it needs failed")
+            elif all(d in done for d in j.deps):
+                out.append(j)
+        return out
+
+    if local:
+        while pending:
+            ready = ready_jobs()
+            if not ready:
+                break
+            for j in ready:
+                pending.remove(j)
+                rec = run_job(j, str(root), cpus)
+                finished(rec)
+                if rec["status"] != "done":
+                    bad.add(j.id)
+    else:
+        try:
+            import ray
+        except ImportError as err:
+            raise RuntimeError("Ray is not installed: pip install 'dreamsac[sweep]' (or -c constraints.txt), "
+                               "or run the jobs one after another with `dreamsac sweep --local`") from err
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 **({} if address else {"num_cpus": os.cpu_count()}))
+        remote = ray.remote(num_cpus=cpus)(run_job)
+        running = {}
+        try:
+            while pending or running:
+                for j in ready_jobs():
+                    pending.remove(j)
+                    running[remote.remote(j, str(root), cpus)] = j
+                if not running:
+                    break
+                finished_refs, _ = ray.wait(list(running), num_returns=1)
+                for ref in finished_refs:
+                    j = running.pop(ref)
+                    try:
+                        rec = ray.get(ref)
+                    except Exception as err:  # the worker itself died
+                        rec = {"job": j.id, "status": "failed", "rc": -1, "log": str(_log_file(root, j)),
+                               "seconds": 0, "error": repr(err)}
+                    finished(rec)
+                    if rec["status"] != "done":
+                        bad.add(j.id)
+        finally:
+            ray.shutdown()
+    for j in pending:  # unreachable only if a dependency is missing from the grid
+        blocked.append(j.id)
+    echo(f"sweep finished: {ran} ran, {len(done)} done in all, {len(failed)} failed, {len(blocked)} skipped")
+    return {"jobs": len(jobs), "skipped": len(jobs) - len(todo), "ran": ran, "failed": failed, "blocked": blocked,
+            "root": str(root)}

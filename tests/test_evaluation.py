@@ -1,0 +1,228 @@
+"""dreamsac evaluate / report / sweep: metrics against hand computations, reports from real tiny
+runs (opened in a headless browser), and the sweep runner on a two-job grid."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dreamsac.agent import Agent
+from dreamsac.cli import main
+from dreamsac.config import load_config
+from dreamsac.evaluation import metrics as M
+
+COMMON = ["--preset", "tiny", "--set", "train.progress=false", "train.log_every=50", "threads=1"]
+
+
+# --- metrics -------------------------------------------------------------------------------
+
+def test_open_loop_mse_matches_a_hand_computation(one_thread):
+    torch.manual_seed(0)
+    cfg = load_config(["tiny"], ["method=dreamerv3"])
+    agent = Agent({"image": (64, 64, 3)}, 2, cfg).eval()
+    wm = agent.wm
+    rng = np.random.default_rng(0)
+    obs0 = {"image": torch.as_tensor(rng.integers(0, 256, (3, 64, 64, 3), dtype=np.uint8))}
+    actions = torch.as_tensor(rng.uniform(-1, 1, (3, 4, 2)).astype(np.float32))
+    truth = rng.integers(0, 256, (3, 4, 64, 64, 3), dtype=np.uint8)
+    pred = M.open_loop(wm, obs0, actions)                                  # (3, 4, 64, 64, 3)
+    with torch.no_grad():                                                  # the same steps by hand
+        embed = wm.embed({"image": obs0["image"][:, None]})[:, 0]
+        post, _ = wm.dynamics.obs_step(wm.dynamics.initial(3), torch.zeros(3, 2), embed, torch.ones(3, dtype=torch.bool))
+        state = {**post, "stoch": wm.dynamics.sample(post["logits"], mode=True)}
+        for t in range(4):
+            state = wm.dynamics.img_step(state, actions[:, t], mode=True)
+            torch.testing.assert_close(pred[:, t], wm.decoder(wm.dynamics.feat(state)).clamp(0, 1))
+    curve, mean = M.prediction_mse(pred, torch.as_tensor(truth))
+    p, y = pred.double().numpy(), truth.astype(np.float64) / 255.0
+    hand = [np.mean([(p[b, t, i, j, c] - y[b, t, i, j, c]) ** 2 for b in range(3) for i in range(0, 64)
+                     for j in range(0, 64, 7) for c in range(3)]) for t in range(4)]   # every 7th column
+    sub = ((p - y) ** 2)[:, :, :, ::7].mean((0, 2, 3, 4))
+    np.testing.assert_allclose(hand, sub, rtol=1e-9)                         # the loop is the formula
+    np.testing.assert_allclose(curve, ((p - y) ** 2).mean((0, 2, 3, 4)), rtol=1e-5)
+    assert mean == pytest.approx(float(((p - y) ** 2).mean()), rel=1e-5)
+
+
+def test_energy_drift_of_a_synthetic_sequence():
+    energies = torch.tensor([[1.0, 5.0], [2.0, 5.0], [3.0, 5.0], [4.0, 5.0]])  # (T=4, B=2)
+    # rollout 0: std of 1..4 (unbiased) = sqrt(5/3); rollout 1: constant
+    assert M.energy_drift(energies) == pytest.approx(np.sqrt(5 / 3) / 2)
+    assert M.energy_drift(torch.full((100, 3), 7.0)) == 0.0
+
+
+def test_invariance_score_and_pearson():
+    z = torch.zeros(3, 4, 2)
+    z[:, :, 0] = torch.arange(3.0)[:, None]          # the state moves the latent, the view does not
+    assert M.invariance(z)["ratio"] == 0.0
+    z[:, :, 1] = torch.arange(4.0)[None, :] * 10     # now the view dominates
+    assert M.invariance(z)["ratio"] > 1.0
+    x = np.arange(10.0)
+    assert M.pearson(x, 3 * x + 1) == pytest.approx(1.0) and M.pearson(x, -x) == pytest.approx(-1.0)
+
+
+# --- evaluate and report on real tiny runs --------------------------------------------------
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Two seeds of a tiny DreamerV3 run and one tiny DreamSAC pretraining on the probe, evaluated."""
+    root = tmp_path_factory.mktemp("runs")
+    for seed in (0, 1):
+        assert main(["train", "--method", "dreamerv3", "--env", "probe:pendulum", "--seed", str(seed),
+                     "--logdir", str(root / f"v3_{seed}"), *COMMON, "train.steps=120", "train.prefill=100", "train.eval_every=60",
+                     "env.time_limit=60"]) == 0
+    assert main(["pretrain", "--explore", "random", "--method", "dreamsac", "--env", "probe:pendulum",
+                 "--logdir", str(root / "sac"), *COMMON, "train.steps=110", "train.prefill=100",
+                 "env.time_limit=60"]) == 0
+    args = ["--episodes", "2", "--max-steps", "40", "--windows", "4", "--horizons", "4", "16",
+            "--drift-steps", "12", "--view-states", "3"]
+    assert main(["evaluate", str(root / "v3_0"), str(root / "v3_1"), str(root / "sac"), *args]) == 0
+    return root
+
+
+def test_evaluate_writes_every_applicable_metric(runs):
+    sac = json.loads((runs / "sac" / "eval" / "metrics.json").read_text())
+    assert set(sac["prediction"]["horizons"]) == {"4", "16"} and len(sac["prediction"]["curve"]) == 16
+    curve = np.array(sac["prediction"]["curve"])
+    assert sac["prediction"]["horizons"]["4"] == pytest.approx(curve[:4].mean())
+    table8 = sac["energy"]["table8"]
+    assert set(table8) == {"euler", "leapfrog"} and all(v["sigma_h"] >= 0 for v in table8.values())
+    assert len(sac["energy"]["h_curves"]["zero action, leapfrog"]) == 13
+    assert -1 <= sac["probe"]["pearson"] <= 1 and sac["probe"]["frames"] == 2 * 41
+    assert sac["invariance"]["states"] == 3 and sac["invariance"]["ratio"] > 0
+    for name in ("prediction.png", "mse_curve.png", "energy.png", "views.png", "probe_energy.png"):
+        assert (runs / "sac" / "eval" / name).stat().st_size > 500
+    v3 = json.loads((runs / "v3_0" / "eval" / "metrics.json").read_text())
+    assert "energy" not in v3 and "probe" not in v3
+    assert any("no Hamiltonian" in n for n in v3["notes"]) and any("no learned H" in n for n in v3["notes"])
+    # fixed seed: both seeds of a task are scored on the same episodes -> the same truth frames
+    v3b = json.loads((runs / "v3_1" / "eval" / "metrics.json").read_text())
+    assert v3["options"] == v3b["options"]
+
+
+def test_report_tables_from_real_runs(runs, tmp_path):
+    out = tmp_path / "report"
+    assert main(["report", str(runs), "--out", str(out)]) == 0
+    md = (out / "report.md").read_text()
+    summary = json.loads((out / "summary.json").read_text())
+    by_path = {Path(r["path"]).name: r for r in summary["runs"]}
+    assert by_path["v3_0"]["label"] == "DreamerV3+Policy" and by_path["sac"]["label"] == "DreamSAC+Random"
+    assert by_path["sac"]["phase"] == "pretrain" and by_path["v3_0"]["phase"] == "train"
+    # Table 1: the mean +- std over the two seeds, from their metrics.json files
+    vals = [json.loads((runs / f"v3_{s}" / "eval" / "metrics.json").read_text())["prediction"]["horizons"]["4"]
+            for s in (0, 1)]
+    cell = f"{np.mean(vals):.4f} ± {np.std(vals):.4f}"
+    row = next(line for line in md.splitlines() if line.startswith("| probe:pendulum | 4 |"))
+    assert cell in row
+    assert "Table 8" in md and "| probe:pendulum | DreamSAC+Random | leapfrog |" in md
+    # Table 3 (ID reward): the final evaluation returns of the two seeds
+    returns = [r["final_return"] for r in summary["runs"] if r["label"] == "DreamerV3+Policy"]
+    assert len(returns) == 2 and all(r is not None for r in returns)
+    assert f"{np.mean(returns):.1f} ± {np.std(returns):.1f}" in md
+    # best in bold: with one DreamerV3 and one DreamSAC column the lower MSE is bold
+    assert "**" in row
+    page = (out / "report.html").read_text()
+    assert page.count("<table>") >= 3 and page.count("data:image/png;base64,") >= 3
+
+
+def _chrome():
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+@pytest.mark.skipif(_chrome() is None or shutil.which("chromedriver") is None,
+                    reason="needs chromium and chromedriver (scripts/setup.sh installs them as root)")
+def test_report_page_renders_in_a_headless_browser(runs, tmp_path):
+    selenium = pytest.importorskip("selenium")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    del selenium
+    out = tmp_path / "report"
+    assert main(["report", str(runs), "--out", str(out)]) == 0
+    options = webdriver.ChromeOptions()
+    options.binary_location = _chrome()
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"):
+        options.add_argument(flag)
+    driver = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=options)
+    try:
+        driver.get((out / "report.html").resolve().as_uri())
+        tables = driver.execute_script("return document.querySelectorAll('table').length")
+        cells = driver.execute_script("return Array.from(document.querySelectorAll('td')).map(t => t.innerText)")
+        images = driver.execute_script(
+            "return Array.from(document.images).map(i => [i.complete, i.naturalWidth, i.getBoundingClientRect().width])")
+    finally:
+        driver.quit()
+    assert tables >= 3
+    assert any("±" in c for c in cells)
+    assert len(images) >= 3 and all(done and w > 0 and shown > 0 for done, w, shown in images)
+
+
+# --- sweep -----------------------------------------------------------------------------------
+
+GRID = """
+name: two
+tasks: [probe:pendulum]
+seeds: [0]
+phases: [train]
+preset: [tiny]
+set: [train.progress=false, threads=1, train.steps=110, train.prefill=100, env.time_limit=50]
+methods:
+  Good: {method: dreamerv3}
+  Broken: {method: dreamerv3, set: [model.no_such_key=1]}
+"""
+
+
+def _sweep(grid, root, local=True):
+    from dreamsac.sweep import run_sweep
+
+    lines = []
+    res = run_sweep(grid, root, local=local, echo=lines.append)
+    return res, "\n".join(lines)
+
+
+@pytest.mark.parametrize("local", [True, False], ids=["local", "ray"])
+def test_sweep_two_jobs_one_failing_and_skip_on_rerun(tmp_path, local):
+    if not local:
+        pytest.importorskip("ray")
+    grid = tmp_path / "two.yaml"
+    grid.write_text(GRID)
+    root = tmp_path / "sweep"
+    res, out = _sweep(grid, root, local)
+    assert res["jobs"] == 2 and res["ran"] == 2 and len(res["failed"]) == 1
+    failed = res["failed"][0]
+    assert "Broken" in failed["job"] and failed["rc"] == 2
+    assert "no_such_key" in Path(failed["log"]).read_text() and "FAILED" in out and "no_such_key" in out
+    good = root / "probe_pendulum" / "Good" / "seed0" / "train_id"
+    assert (good / "checkpoint.pt").exists()
+    assert json.loads((good / "job.json").read_text())["label"] == "Good"
+    if not local:
+        return                                       # rerun logic is the same code path: tested locally
+    stamp = (good / "checkpoint.pt").stat().st_mtime_ns
+    res2, out2 = _sweep(grid, root, local)           # rerun: the done job is skipped, the failed retried
+    assert res2["skipped"] == 1 and res2["ran"] == 1 and len(res2["failed"]) == 1
+    assert (good / "checkpoint.pt").stat().st_mtime_ns == stamp
+    assert "1 already done" in out2
+
+
+def test_sweep_grid_errors_and_dependencies(tmp_path):
+    from dreamsac.sweep import expand, find_grid, load_grid
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("tasks: [dmc:walker_walk]\nseeds: [0]\nmethods: {A: {method: dreamsac}}\nwho: 1\n")
+    with pytest.raises(ValueError, match="unknown grid keys"):
+        load_grid(bad)
+    with pytest.raises(FileNotFoundError, match="shipped grids: small, table1"):
+        find_grid("nope")
+    jobs = {j.id: j for j in expand(load_grid(find_grid("table2")), tmp_path)}
+    ft = jobs["dmc_reacher_hard/DreamSAC_0-shot/seed0/finetune_view"]
+    assert ft.deps == ["dmc_reacher_hard/DreamSAC/seed0/pretrain_view"]       # shared pretraining
+    assert "zero-shot" in ft.argv and "--variant" in ft.argv
+    assert not any("walker_walk" in j and "friction" in j for j in jobs)       # only the grid's variants
+    assert "dmc_walker_walk/DreamerV3_Policy/seed0/train_gravity" in jobs
+    for name in ("small", "table1", "table3", "table4"):
+        assert expand(load_grid(find_grid(name)), tmp_path)
