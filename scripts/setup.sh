@@ -28,4 +28,15 @@ if ! ldconfig -p 2>/dev/null | grep -q "libEGL_mesa.so.0"; then
          "libegl-mesa0 libgl1-mesa-dri libosmesa6) or set MUJOCO_GL to a working backend" >&2
   fi
 fi
+# A headless browser for the report-page test (tests/test_evaluation.py); optional otherwise.
+if ! command -v chromedriver >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing chromium and chromium-driver for the report-page test (apt-get)"
+    (DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null 2>&1 ||
+     (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null)) ||
+      echo "setup: could not install chromium; the report-page test will be skipped" >&2
+  else
+    echo "setup: no chromedriver; the report-page test will be skipped (apt-get install chromium chromium-driver)" >&2
+  fi
+fi
 python -c "import dreamsac, torch, mujoco, dm_control; print('setup: ok, torch', torch.__version__)"
