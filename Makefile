@@ -13,5 +13,7 @@ test: setup  ## the whole test suite (CI runs exactly this)
 	$(PY) -m pytest -q
 
 bench: setup  ## benchmark scripts (print JSON)
-	$(PY) benchmarks/bench_update.py
+	$(PY) benchmarks/bench_update.py --preset tiny --sizes tiny --rounds 3
+	$(PY) benchmarks/bench_update.py --preset paper --sizes 12m --precisions bfloat16 --repeats 2
+	$(PY) benchmarks/bench_imagine.py --preset tiny --rounds 3
 	$(PY) benchmarks/bench_collect.py

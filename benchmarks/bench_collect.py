@@ -5,7 +5,9 @@ envs for three layouts: ``inproc`` (1 env, SyncVectorEnv in this process),
 ``async1`` (1 spawned worker) and ``async2`` (2 spawned workers). Each layout
 runs ``--repeats`` timed segments of ``--steps`` vector steps after a warm-up;
 startup (construct + first reset) is timed separately. ``loadavg_*`` show other
-load on the machine, which skews the parallel numbers. Prints JSON to stdout.
+load on the machine, which skews the parallel numbers. Prints JSON to stdout, with the target
+of 2 workers >= 1.7x one worker under "check_2_workers". Probe envs render with numpy (no
+shadows setting).
 
     python benchmarks/bench_collect.py [--steps 100] [--repeats 3]
 """
@@ -23,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from dreamsac.envs import ensure_gl, make_vector_env  # noqa: E402
 
 LAYOUTS = {"inproc": (1, False), "async1": (1, True), "async2": (2, True)}
+TARGET_SPEEDUP = 1.7  # issue 9: 2 workers >= 1.7x one worker
 
 
 def measure(name, shadows, num_envs, parallel, steps, repeats, warmup=5):
@@ -57,14 +60,14 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100, help="vector steps per timed run")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per layout")
-    parser.add_argument("--envs", nargs="+", default=["dmc:walker_walk", "fetch:reach"])
+    parser.add_argument("--envs", nargs="+", default=["dmc:walker_walk", "fetch:reach", "probe:pendulum"])
     args = parser.parse_args()
 
     report = {"gl_backend": ensure_gl(), "cpus": os.cpu_count(), "steps": args.steps,
               "repeats": args.repeats, "unit": "agent steps per second, summed over envs",
               "loadavg_before": [round(x, 2) for x in os.getloadavg()], "results": []}
     for name in args.envs:
-        for shadows in (True, False):
+        for shadows in ((True, False) if not name.startswith("probe:") else (False,)):  # probes: no lights
             row = {"env": name, "shadows": shadows}
             for layout, (num_envs, parallel) in LAYOUTS.items():
                 print(f"{name} shadows={shadows} {layout} ...", file=sys.stderr, flush=True)
@@ -72,6 +75,8 @@ def main():
             median = {k: row[k]["steps_per_s"]["median"] for k in LAYOUTS}
             row["ratio_async2_vs_async1"] = round(median["async2"] / median["async1"], 2)
             row["ratio_async2_vs_inproc"] = round(median["async2"] / median["inproc"], 2)
+            row["check_2_workers"] = {"value": row["ratio_async2_vs_async1"], "target_min": TARGET_SPEEDUP,
+                                      "met": row["ratio_async2_vs_async1"] >= TARGET_SPEEDUP}
             report["results"].append(row)
     report["loadavg_after"] = [round(x, 2) for x in os.getloadavg()]  # >0 means other load
     print(json.dumps(report, indent=2))

@@ -13,12 +13,19 @@ on GPU. Reported per variant: median, min and max seconds per update over `--rep
 updates (after `--warmup`), trainable parameters, peak memory, and for dreamsac the share of
 one profiled update spent inside `hamiltonian_grads` (forward and input-gradient of H in the
 integrators; the backward through those graphs is not included). Ratios dreamsac / dreamerv3
-and bf16 / fp32 are computed from medians of the same run. Nothing is asserted.
+and bf16 / fp32 are computed from medians of the same run; with --rounds R every variant runs R
+times interleaved and each ratio is reported as median, min and max over the rounds. FLOPs of
+one update are counted with torch.utils.flop_counter (matmuls and convolutions, forward and
+backward) and divided by the median time: the achieved TFLOP/s, also as a share of a 2048^3
+dense matmul measured in the same process and precision. The targets of issue 9 (time ratio
+<= 1.2, memory ratio <= 1.1, FLOP share >= 30%) are printed with each measurement under
+"checks". Nothing is asserted.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import resource
@@ -29,6 +36,8 @@ import time
 
 import numpy as np
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils.flop_counter import flop_registry
 
 
 def synthetic_batch(B: int, T: int, A: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -41,6 +50,40 @@ def synthetic_batch(B: int, T: int, A: int, rng: np.random.Generator) -> dict[st
     }
     batch["is_first"][:, 0] = True
     return batch
+
+
+class FlopCount(TorchDispatchMode):
+    """torch.utils.flop_counter's formulas without its module tracker, whose backward hooks
+    cannot run inside the autograd.grad calls of the Hamiltonian integrators."""
+
+    def __init__(self):
+        super().__init__()
+        self.flops = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        out = func(*args, **kwargs)
+        formula = flop_registry.get(func._overloadpacket)
+        if formula is not None:
+            self.flops += formula(*args, **kwargs, out_val=out)
+        return out
+
+
+def dense_matmul_tflops(device: str, precision: str, n: int = 2048, repeats: int = 5) -> float:
+    """TFLOP/s of an n x n x n matmul in the same process and precision: the machine's limit."""
+    a = torch.randn(n, n, device=device)
+    b = torch.randn(n, n, device=device)
+    ctx = (torch.autocast(torch.device(device).type, dtype=torch.bfloat16) if precision == "bfloat16"
+           else contextlib.nullcontext())
+    times = []
+    with ctx:
+        for _ in range(repeats + 1):
+            if device.startswith("cuda"):
+                torch.cuda.synchronize()
+            t = time.perf_counter()
+            (a @ b).sum().item()
+            times.append(time.perf_counter() - t)
+    return 2 * n ** 3 / statistics.median(times[1:]) / 1e12
 
 
 def run_variant(variant: str, size: str, precision: str, B: int, T: int, warmup: int, repeats: int,
@@ -69,6 +112,12 @@ def run_variant(variant: str, size: str, precision: str, B: int, T: int, warmup:
         out["peak_memory_MB"] = torch.cuda.max_memory_allocated() / 2**20
     else:
         out["peak_memory_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    with FlopCount() as counter:  # FLOPs of matmuls and convolutions, forward and backward
+        agent.train_step(batch)
+    out["gflop_per_update"] = counter.flops / 1e9
+    out["achieved_tflops"] = out["gflop_per_update"] / 1e3 / out["sec_per_update_median"]
+    out["dense_matmul_tflops"] = dense_matmul_tflops(device, precision)
+    out["share_of_dense_matmul"] = out["achieved_tflops"] / out["dense_matmul_tflops"]
     if method == "dreamsac" and cfg.dreamsac.dynamics == "hamiltonian":
         from torch.profiler import ProfilerActivity, profile
 
@@ -92,26 +141,53 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--preset", default="", help="a preset applied first (e.g. tiny for tiny dreamsac slots)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="run every variant this many times, interleaved; ratios are then given as "
+                        "median, min and max over rounds (side by side on a noisy machine)")
     p.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.single:  # child process: one variant, one JSON line
         print(json.dumps(run_variant(args.methods[0], args.sizes[0], args.precisions[0], args.batch,
                                      args.length, args.warmup, args.repeats, args.device, args.preset)))
         return
-    results = []
-    for method in args.methods:
-        for size in args.sizes:
-            for prec in args.precisions:
-                cmd = [sys.executable, __file__, "--single", "--methods", method, "--sizes", size,
-                       "--precisions", prec, "--batch", str(args.batch), "--length", str(args.length),
-                       "--warmup", str(args.warmup), "--repeats", str(args.repeats),
-                       "--device", args.device, "--preset", args.preset]
-                proc = subprocess.run(cmd, capture_output=True, text=True)
-                if proc.returncode:
-                    results.append({"method": method, "size": size, "precision": prec,
-                                    "error": proc.stderr.strip().splitlines()[-1:]})
-                else:
-                    results.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    rounds = []
+    for _ in range(args.rounds):
+        results = []
+        for method in args.methods:
+            for size in args.sizes:
+                for prec in args.precisions:
+                    cmd = [sys.executable, __file__, "--single", "--methods", method, "--sizes", size,
+                           "--precisions", prec, "--batch", str(args.batch), "--length", str(args.length),
+                           "--warmup", str(args.warmup), "--repeats", str(args.repeats),
+                           "--device", args.device, "--preset", args.preset]
+                    proc = subprocess.run(cmd, capture_output=True, text=True)
+                    if proc.returncode:
+                        results.append({"method": method, "size": size, "precision": prec,
+                                        "error": proc.stderr.strip().splitlines()[-1:]})
+                    else:
+                        results.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        rounds.append((results, _ratios(results)))
+    ratios = {k: [r[k] for _, r in rounds if k in r] for k in rounds[0][1]}
+    summary = {k: {"median": statistics.median(v), "min": min(v), "max": max(v)} for k, v in ratios.items()}
+    checks = {}
+    for k, v in summary.items():
+        if "_time_dreamsac_over_dreamerv3" in k:
+            checks[k] = {"value": v["median"], "target_max": TARGETS["time_ratio"], "met": v["median"] <= TARGETS["time_ratio"]}
+        if "_memory_dreamsac_over_dreamerv3" in k:
+            checks[k] = {"value": v["median"], "target_max": TARGETS["memory_ratio"], "met": v["median"] <= TARGETS["memory_ratio"]}
+    for r in rounds[-1][0]:
+        if "share_of_dense_matmul" in r:
+            checks[f"{r['method']}_{r['size']}_{r['precision']}_flops_share"] = {
+                "value": r["share_of_dense_matmul"], "target_min": TARGETS["flops_share"],
+                "met": r["share_of_dense_matmul"] >= TARGETS["flops_share"]}
+    print(json.dumps({"benchmark": "update", "device": args.device, "torch": torch.__version__,
+                      "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine(),
+                      "paper": {"time_ratio": 1.35, "memory_ratio": 1.12}, "targets": TARGETS,
+                      "results": [r for res, _ in rounds for r in res], "ratios": summary,
+                      "checks": checks}, indent=2))
+
+
+def _ratios(results: list[dict]) -> dict:
     med = {(r["method"], r["size"], r["precision"]): r for r in results if "error" not in r}
     ratios = {}
     for (method, size, prec), r in med.items():
@@ -125,10 +201,10 @@ def main() -> None:
                 ratios[f"{size}_{prec}_memory_{method}_over_{base_name}"] = r["peak_memory_MB"] / base["peak_memory_MB"]
         if prec == "bfloat16" and (method, size, "float32") in med:
             ratios[f"{method}_{size}_time_bf16_over_fp32"] = r["sec_per_update_median"] / med[(method, size, "float32")]["sec_per_update_median"]
-    print(json.dumps({"benchmark": "update", "device": args.device, "torch": torch.__version__,
-                      "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine(),
-                      "paper": {"time_ratio": 1.35, "memory_ratio": 1.12},
-                      "results": results, "ratios": ratios}, indent=2))
+    return ratios
+
+
+TARGETS = {"time_ratio": 1.2, "memory_ratio": 1.1, "flops_share": 0.30}
 
 
 if __name__ == "__main__":

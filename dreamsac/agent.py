@@ -38,6 +38,7 @@ class Agent(nn.Module):
         self.wm = WorldModel(obs_space, action_dim, cfg)
         self.ac = ActorCritic(self.wm.dynamics.feat_dim, action_dim, cfg)
         self.explorer = None
+        self.updates = 0  # updates of this process (not checkpointed): paces occasional metrics
         if cfg.explore.kind != "none":  # unsupervised pretraining (dreamsac pretrain)
             from dreamsac.intrinsic import IntrinsicBehavior
 
@@ -102,8 +103,10 @@ class Agent(nn.Module):
             metrics["ac/critic_grad_norm"] = _step(self.critic_opt, critic_loss, self.ac.critic.parameters(), self.cfg.behavior.clip)
             self.ac.update_slow_critic()
             metrics.update(ac_metrics)
-        if hasattr(self.wm.dynamics, "energy_metrics"):  # dreamsac: |dH| and energy drift
-            metrics.update(self.wm.dynamics.energy_metrics(start, self.behavior_actor))
+        self.updates += 1
+        every = getattr(self.cfg.dreamsac, "energy_metrics_every", 1) or 1
+        if hasattr(self.wm.dynamics, "energy_metrics") and (self.updates - 1) % every == 0:
+            metrics.update(self.wm.dynamics.energy_metrics(start, self.behavior_actor))  # |dH|, drift
         return {k: float(v) for k, v in metrics.items()}
 
     # ------------------------------------------------------------------ acting

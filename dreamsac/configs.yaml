@@ -59,6 +59,7 @@ defaults:
     dt: 0.1
     train_integrator: euler  # euler | leapfrog, inside the posterior filter (world-model training)
     imag_integrator: leapfrog  # euler | leapfrog, in imagination and evaluation
+    energy_metrics_every: 10   # log dyn/* energy metrics every N updates (they cost ~4% of an update)
     prior_init_std: 1.0      # initial value of the learned prior std Sigma_phi
     prior_min_std: 0.01
     vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)

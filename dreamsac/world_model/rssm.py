@@ -133,8 +133,10 @@ def filter_sequence(model, embed, action: torch.Tensor, is_first: torch.Tensor,
     B, T = action.shape[:2]
     state = model.initial(B) if state is None else state
     posts, priors = [], []
-    for t in range(T):
-        state, prior = model.obs_step(state, action[:, t], embed[:, t], is_first[:, t])
+    # unbind once: indexing embed[:, t] in the loop would make every step's backward write a
+    # zero-filled gradient of the whole (B, T, ...) embedding (O(T^2) memory traffic)
+    for a, e, first in zip(action.unbind(1), embed.unbind(1), is_first.unbind(1)):
+        state, prior = model.obs_step(state, a, e, first)
         posts.append(state)
         priors.append(prior)
     stack = lambda xs: {k: torch.stack([x[k] for x in xs], 1) for k in xs[0]}

@@ -1,0 +1,77 @@
+"""Profile one training update (world model + actor-critic) and print the top operators as JSON.
+
+    python benchmarks/profile_update.py --method dreamsac --preset tiny --batch 16 --length 64 \\
+        --threads 1 --out docs/results/perf/profile_dreamsac_tiny.json
+
+Runs `--warmup` updates, then profiles one with torch.profiler and times `--repeats` more.
+Prints (and writes with --out) seconds per update (median, min, max), the profiled total, and
+the top operators by self CPU time (name, calls, self seconds, share). Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_update import synthetic_batch  # noqa: E402
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--method", default="dreamsac")
+    p.add_argument("--preset", nargs="*", default=["tiny"])
+    p.add_argument("--set", nargs="*", default=[], dest="overrides")
+    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--length", type=int, default=64)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--top", type=int, default=15)
+    p.add_argument("--out", type=Path)
+    args = p.parse_args()
+
+    from torch.profiler import profile
+
+    from dreamsac.agent import Agent
+    from dreamsac.config import load_config
+
+    torch.set_num_threads(args.threads)
+    cfg = load_config(args.preset, [f"method={args.method}", f"replay.batch={args.batch}",
+                                    f"replay.length={args.length}", "device=cpu", *args.overrides])
+    agent = Agent({"image": (64, 64, 3)}, 6, cfg, "cpu")
+    batch = synthetic_batch(args.batch, args.length, 6, np.random.default_rng(0))
+    for _ in range(args.warmup):
+        agent.train_step(batch)
+    with profile() as prof:
+        agent.train_step(batch)
+    times = []
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        agent.train_step(batch)
+        times.append(time.perf_counter() - t)
+    events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    total = sum(e.self_cpu_time_total for e in events) / 1e6
+    top = [{"op": e.key, "calls": e.count, "self_s": round(e.self_cpu_time_total / 1e6, 4),
+            "share": round(e.self_cpu_time_total / 1e6 / total, 4)} for e in events[:args.top]]
+    out = {"method": args.method, "preset": args.preset, "overrides": args.overrides,
+           "batch": [args.batch, args.length], "threads": args.threads,
+           "sec_per_update_median": statistics.median(times), "sec_per_update_min": min(times),
+           "sec_per_update_max": max(times), "profiled_self_cpu_s": round(total, 3), "top_ops": top,
+           "torch": torch.__version__}
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
