@@ -63,11 +63,10 @@ def latents(agent, images: np.ndarray) -> torch.Tensor:
 
 
 def score(z: torch.Tensor) -> dict:
-    M, V = z.shape[:2]
-    same = torch.stack([torch.pdist(z[m]).mean() for m in range(M)]).mean()     # across views
-    diff = torch.stack([torch.pdist(z[:, v]).mean() for v in range(V)]).mean()  # across states
-    return {"same_state_across_views": float(same), "across_states_same_view": float(diff),
-            "ratio": float(same / diff)}
+    """The same ratio as `dreamsac evaluate` (dreamsac.evaluation.metrics.invariance)."""
+    from dreamsac.evaluation.metrics import invariance
+
+    return invariance(z)
 
 
 def main() -> None:

@@ -9,3 +9,20 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
+
+
+@pytest.fixture
+def make():
+    """make_env (shadows off unless given) that closes every env it built when the test ends."""
+    from dreamsac.envs import make_env
+
+    envs = []
+
+    def _make(*args, **kwargs):
+        kwargs.setdefault("shadows", False)
+        envs.append(make_env(*args, **kwargs))
+        return envs[-1]
+
+    yield _make
+    for env in envs:
+        env.close()

@@ -22,21 +22,6 @@ from dreamsac.envs.wrappers import rescale_action  # noqa: E402
 DMC = "dmc:cartpole_swingup"
 
 
-@pytest.fixture
-def make():
-    """make_env that closes every env it built at the end of the test."""
-    envs = []
-
-    def _make(*args, **kwargs):
-        kwargs.setdefault("shadows", False)
-        envs.append(make_env(*args, **kwargs))
-        return envs[-1]
-
-    yield _make
-    for env in envs:
-        env.close()
-
-
 def run(env, actions):
     """Step through ``actions``; return lists of images, rewards and the step tuples."""
     images, rewards, steps = [], [], []

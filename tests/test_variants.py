@@ -10,20 +10,6 @@ from dreamsac.envs.variants import (DIST_RANGE, FETCH_REACH_RADIUS, MODEL_FIELDS
                                     cache_model_defaults, dist_band)
 
 
-@pytest.fixture
-def make():
-    envs = []
-
-    def _make(*args, **kwargs):
-        kwargs.setdefault("shadows", False)
-        envs.append(make_env(*args, **kwargs))
-        return envs[-1]
-
-    yield _make
-    for env in envs:
-        env.close()
-
-
 def arrays(env):
     return cache_model_defaults(env.unwrapped.mj_model)
 
@@ -158,7 +144,7 @@ def test_objects_variant_renders_three_blocks(make):
     obs3, info3 = three.reset(seed=3)
     assert info1["variant"]["objects"] == 1 and info3["variant"]["objects"] == 3
     assert _visible_blocks(one) == 1 and _visible_blocks(three) == 3
-    model, data = three.unwrapped._env.model, three.unwrapped._env.data
+    data = three.unwrapped._env.data
     xy = [data.body(f"object{i}").xpos[:2].copy() for i in range(3)]
     assert min(np.linalg.norm(xy[i] - xy[j]) for i in range(3) for j in range(i)) >= 0.079
     obs3, *_ = three.step(np.zeros(4, np.float32))

@@ -17,13 +17,13 @@ Physical parameters are changed on the MuJoCo model (`mjModel`) from values cach
 was built, so applying a variant twice never compounds. Variants that change the model act
 before the task's own reset (so the initial state is computed under the new physics); those
 that place goals act after it. docs/envs.md has the table with the paper row of each.
+mujoco is imported only inside the functions that need it, after the GL backend is chosen.
 """
 
 from __future__ import annotations
 
 import fnmatch
 
-import mujoco
 import numpy as np
 
 SPLITS = ("train", "test")
@@ -36,6 +36,12 @@ FETCH_REACH_RADIUS = 0.15     # FetchReach target_range around the initial gripp
 HEAVY_MASS = {"train": 2.0, "test": 10.0}
 DIST_RANGE = (0.7, 1.3)
 DIST_TRAIN_FRACTION = 0.8
+
+
+def _body_id(model, name: str) -> int:
+    import mujoco
+
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
 
 
 def _band(split: str, lo: float, hi: float, inner: float = 0.5, outer: float = 0.2):
@@ -107,7 +113,7 @@ class Dist(Variant):
         model, d = env.mj_model, env.model_defaults
         lo, hi = dist_band(split)
         km, kd, kf = rng.uniform(lo, hi, 3)
-        torso = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "torso")
+        torso = _body_id(model, "torso")
         model.body_mass[:] = d["body_mass"]
         model.body_inertia[:] = d["body_inertia"]
         model.body_mass[torso] *= km
@@ -125,7 +131,7 @@ class Heavy(Variant):
 
     def before_reset(self, env, split, rng):
         model, d = env.mj_model, env.model_defaults
-        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object0")
+        body = _body_id(model, "object0")
         mass = HEAVY_MASS[split]
         model.body_mass[body] = mass
         model.body_inertia[body] = d["body_inertia"][body] * mass / d["body_mass"][body]
@@ -210,7 +216,7 @@ def get_variant(env_name: str, variant: str, split: str) -> Variant:
 MODEL_FIELDS = ("opt.gravity", "geom_friction", "body_mass", "body_inertia", "dof_damping")
 
 
-def cache_model_defaults(model: mujoco.MjModel) -> dict[str, np.ndarray]:
+def cache_model_defaults(model) -> dict[str, np.ndarray]:
     """Copies of the model arrays variants scale, taken when the env is built."""
     out = {}
     for field in MODEL_FIELDS:
