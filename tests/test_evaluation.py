@@ -114,9 +114,9 @@ def test_report_tables_from_real_runs(runs, tmp_path):
     vals = [json.loads((runs / f"v3_{s}" / "eval" / "metrics.json").read_text())["prediction"]["horizons"]["4"]
             for s in (0, 1)]
     cell = f"{np.mean(vals):.4f} ± {np.std(vals):.4f}"
-    row = next(line for line in md.splitlines() if line.startswith("| probe:pendulum | 4 |"))
+    row = next(line for line in md.splitlines() if line.startswith("| probe:pendulum | – | 4 |"))
     assert cell in row
-    assert "Table 8" in md and "| probe:pendulum | DreamSAC+Random | leapfrog |" in md
+    assert "Table 8" in md and "| probe:pendulum | – | DreamSAC+Random | leapfrog |" in md
     # Table 3 (ID reward): the final evaluation returns of the two seeds
     returns = [r["final_return"] for r in summary["runs"] if r["label"] == "DreamerV3+Policy"]
     assert len(returns) == 2 and all(r is not None for r in returns)

@@ -204,33 +204,34 @@ def _label_order(label: str):
 def table1(runs: list[Run]) -> Table | None:
     evaluated = [r for r in runs if r.eval and r.phase in ("pretrain", "train")]
     rows = []
-    horizons = sorted({(r.task, int(h)) for r in evaluated for h in r.eval["prediction"]["horizons"]})
+    keys = sorted({(r.task, r.variant, int(h)) for r in evaluated for h in r.eval["prediction"]["horizons"]})
     labels = sorted({r.label for r in evaluated}, key=_label_order)
-    for task, h in horizons:
+    for task, variant, h in keys:
         cells = [Cell([r.eval["prediction"]["horizons"][str(h)] for r in evaluated
-                       if r.task == task and r.label == lab and str(h) in r.eval["prediction"]["horizons"]])
-                 for lab in labels]
-        rows.append(([task, str(h)], cells))
+                       if (r.task, r.variant, r.label) == (task, variant, lab)
+                       and str(h) in r.eval["prediction"]["horizons"]]) for lab in labels]
+        rows.append(([task, variant or "–", str(h)], cells))
     if not rows:
         return None
     return Table("Table 1: open-loop prediction MSE (per pixel, [0, 1]; lower is better)",
-                 ["task", "H"], labels, rows, digits=4).bold_best(lower=True)
+                 ["task", "variant", "H"], labels, rows, digits=4,
+                 note="Each run is scored on its own environment (variant and split).").bold_best(lower=True)
 
 
 def table8(runs: list[Run]) -> Table | None:
     rows = []
-    groups = sorted({(r.task, r.label) for r in runs if r.eval and "energy" in r.eval})
-    for task, label in groups:
+    groups = sorted({(r.task, r.variant, r.label) for r in runs if r.eval and "energy" in r.eval})
+    for task, variant, label in groups:
         sel = [r.eval["energy"]["table8"] for r in runs if r.eval and "energy" in r.eval
-               and r.task == task and r.label == label]
+               and (r.task, r.variant, r.label) == (task, variant, label)]
         mse_key = next(k for k in sel[0]["euler"] if k.startswith("mse"))
         for integ in ("euler", "leapfrog"):
-            rows.append(([task, label, integ], [Cell([s[integ]["sigma_h"] for s in sel]),
-                                                Cell([s[integ][mse_key] for s in sel])]))
+            rows.append(([task, variant or "–", label, integ], [Cell([s[integ]["sigma_h"] for s in sel]),
+                                                                Cell([s[integ][mse_key] for s in sel])]))
     if not rows:
         return None
     t = Table("Table 8: energy drift σ_H (zero-action rollout) and prediction MSE, Euler vs leapfrog",
-              ["task", "method", "integrator"], ["σ_H", "MSE"], rows, digits=4)
+              ["task", "variant", "method", "integrator"], ["σ_H", "MSE"], rows, digits=4)
     return t
 
 
@@ -282,6 +283,16 @@ def learning_curves(runs: list[Run], out: Path) -> list[Path]:
     return files
 
 
+def _rel(path: Path, roots: list[Path]) -> str:
+    """A run's path relative to the folder it was found under (portable in a committed report)."""
+    for root in roots:
+        try:
+            return str(path.resolve().relative_to(root.resolve().parent))
+        except ValueError:
+            continue
+    return str(path)
+
+
 def _img(path: Path) -> str:
     data = base64.b64encode(path.read_bytes()).decode()
     return f"<figure><img alt='{html.escape(path.name)}' src='data:image/png;base64,{data}'><figcaption>{html.escape(path.name)}</figcaption></figure>"
@@ -310,9 +321,9 @@ def build_report(roots: list[Path], out: Path, title: str = "DreamSAC report") -
             for name in ("prediction.png", "energy.png", "tsne.png", "probe_energy.png"):
                 if (r.path / "eval" / name).exists():
                     examples.append((f"{label} ({r.task}, seed {r.seed}, {r.phase})", r.path / "eval" / name))
-    runs_table = "\n".join(f"| {r.path} | {r.label} | {r.phase} | {r.task} | {r.variant or '–'} | {r.seed} | "
+    runs_table = "\n".join(f"| {_rel(r.path, roots)} | {r.label} | {r.phase} | {r.task} | {r.variant or '–'} | {r.seed} | "
                            f"{'yes' if r.eval else 'no'} |" for r in runs)
-    md = [f"# {title}", "", f"{len(runs)} runs from {', '.join(map(str, roots))}.", ""]
+    md = [f"# {title}", "", f"{len(runs)} runs from {', '.join(r.name for r in roots)}.", ""]
     md += [t.markdown() for t in tables]
     md += ["## Learning curves", ""] + [f"![{f.name}](figures/{f.name})" for f in curves]
     md += ["", "## Runs", "", "| run | label | phase | task | variant | seed | evaluated |",
