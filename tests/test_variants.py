@@ -1,13 +1,22 @@
 """OOD variants (dreamsac.envs.variants): each changes what it says, read back from the physics,
 and nothing else; train and test never overlap. Physics probes: energy and work balance."""
 
-import mujoco
 import numpy as np
 import pytest
 
 from dreamsac.envs import VARIANTS, make_env, variants_for
 from dreamsac.envs.variants import (DIST_RANGE, FETCH_REACH_RADIUS, MODEL_FIELDS, REACHER_RADIUS,
                                     cache_model_defaults, dist_band)
+
+
+def _mujoco():
+    """mujoco, imported after ensure_gl has chosen the GL backend (not at collection time)."""
+    from dreamsac.envs import ensure_gl
+
+    ensure_gl()
+    import mujoco
+
+    return mujoco
 
 
 def arrays(env):
@@ -55,6 +64,7 @@ def test_gravity_and_friction_scale_only_their_field(make, name):
 
 
 def test_heavy_block_mass_and_inertia(make):
+    mujoco = _mujoco()
     plain = arrays(make("fetch:push"))
     body = mujoco.mj_name2id(make("fetch:push").unwrapped.mj_model, mujoco.mjtObj.mjOBJ_BODY, "object0")
     for split, mass in [("train", 2.0), ("test", 10.0)]:
@@ -70,6 +80,7 @@ def test_heavy_block_mass_and_inertia(make):
 
 
 def test_dist_train_and_test_never_overlap_and_read_back(make):
+    mujoco = _mujoco()
     torso = None
     seen = {}
     for split in ("train", "test"):
@@ -126,6 +137,7 @@ def test_fetch_reach_goal_radii_and_observed_goal(make):
 
 def _visible_blocks(env) -> int:
     """Blocks whose geoms appear in a segmentation render from the env's own camera."""
+    mujoco = _mujoco()
     inner = env.unwrapped._env
     model, data = inner.model, inner.data
     cam = inner.mujoco_renderer._get_viewer("rgb_array").cam
