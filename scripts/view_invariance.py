@@ -52,14 +52,11 @@ def render_views(env_name: str, states: int, azimuths: list[float], seed: int, s
 @torch.no_grad()
 def latents(agent, images: np.ndarray) -> torch.Tensor:
     """(M, V, H, W, 3) -> (M, V, N*Z) posterior slot means of each image as a first frame."""
+    from dreamsac.evaluation.metrics import first_frame, latent
+
     M, V = images.shape[:2]
     flat = torch.as_tensor(images.reshape(M * V, *images.shape[2:]))
-    wm = agent.wm
-    embed = wm.embed({"image": flat[:, None]})[:, 0]
-    state = wm.dynamics.initial(M * V)
-    post, _ = wm.dynamics.obs_step(state, torch.zeros(M * V, agent.action_dim), embed,
-                                   torch.ones(M * V, dtype=torch.bool))
-    return post["mean"].reshape(M, V, -1).float()
+    return latent(first_frame(agent.wm, {"image": flat})).reshape(M, V, -1)
 
 
 def score(z: torch.Tensor) -> dict:

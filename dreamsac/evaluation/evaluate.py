@@ -126,14 +126,14 @@ def evaluate_energy(wm, win: dict, opts: EvalOptions, out: Path) -> dict:
     table, curves = {}, {}
     h_mse = min(16, win["actions"].shape[1])
     for integrator in ("euler", "leapfrog"):
-        energies = M.energy_rollout(dyn, start, zero, integrator)          # (T+1, K)
+        energies = M.energy_rollout(wm, start, zero, integrator)          # (T+1, K)
         pred = M.open_loop(wm, obs0, torch.as_tensor(win["actions"][:, :h_mse]), integrator)
         _, mse = M.prediction_mse(pred, torch.as_tensor(win["truth"][:, :h_mse]))
         table[integrator] = {"sigma_h": M.energy_drift(energies), f"mse_h{h_mse}": mse}
         curves[f"zero action, {integrator}"] = energies.mean(1).numpy()
     rng = torch.Generator().manual_seed(opts.seed)
     rand = torch.rand(K, opts.drift_steps, A, generator=rng) * 2 - 1
-    curves["random action, " + dyn.imag_integrator] = M.energy_rollout(dyn, start, rand, dyn.imag_integrator).mean(1).numpy()
+    curves["random action, " + dyn.imag_integrator] = M.energy_rollout(wm, start, rand, dyn.imag_integrator).mean(1).numpy()
     plots.curve_png(out / "energy.png", curves, "imagined step", "H_phi (mean over starts)")
     return {"table8": table, "steps": opts.drift_steps,
             "h_curves": {k: v.tolist() for k, v in curves.items()}}

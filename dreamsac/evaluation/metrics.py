@@ -68,13 +68,10 @@ def energy_drift(energies: torch.Tensor) -> float:
 
 
 @torch.no_grad()
-def energy_rollout(dyn, state: dict, actions: torch.Tensor, integrator: str) -> torch.Tensor:
-    """H_phi(z_t) for t = 0..H along a mode rollout with actions (B, H, A) -> (H+1, B)."""
-    energies = [dyn.energy(state["stoch"])]
-    for t in range(actions.shape[1]):
-        state = dyn.img_step(state, actions[:, t], mode=True, integrator=integrator)
-        energies.append(dyn.energy(state["stoch"]))
-    return torch.stack(energies)
+def energy_rollout(wm, state: dict, actions: torch.Tensor, integrator: str) -> torch.Tensor:
+    """H_phi(z_t) for t = 0..H along `rollout` with actions (B, H, A) -> (H+1, B)."""
+    states = [state, *rollout(wm, state, actions, integrator)]
+    return torch.stack([wm.dynamics.energy(s["stoch"]) for s in states])
 
 
 def invariance(z: torch.Tensor) -> dict:
