@@ -15,9 +15,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import torch
-
 from dreamsac import checkpoint as ckpt
+from dreamsac.agent import adamw_factory
 from dreamsac.checkpoint import atomic_write_text
 
 MODES = ("zero-shot", "finetune")
@@ -94,7 +93,7 @@ def freeze(agent, cfg) -> list[dict]:
         groups[group].append(param)
     m = cfg.model
     param_groups = [{"params": ps, "lr": lrs[g], "name": g} for g, ps in groups.items() if ps and lrs[g] is not None]
-    agent.wm_opt = torch.optim.AdamW(param_groups, m.lr, eps=m.eps, weight_decay=m.weight_decay)
+    agent.wm_opt = adamw_factory(agent.device)(param_groups, m.lr, eps=m.eps, weight_decay=m.weight_decay)
     rows = []
     for g, ps in groups.items():
         if ps:

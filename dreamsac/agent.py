@@ -45,9 +45,10 @@ class Agent(nn.Module):
             self.explorer = IntrinsicBehavior(self.wm, action_dim, cfg)
         self.to(self.device)
         m, b = cfg.model, cfg.behavior
-        self.wm_opt = torch.optim.AdamW(self.wm.parameters(), m.lr, eps=m.eps, weight_decay=m.weight_decay)
-        self.actor_opt = torch.optim.AdamW(self.ac.actor.parameters(), b.actor_lr, eps=b.eps, weight_decay=0.0)
-        self.critic_opt = torch.optim.AdamW(self.ac.critic.parameters(), b.critic_lr, eps=b.eps, weight_decay=0.0)
+        adam = adamw_factory(self.device)
+        self.wm_opt = adam(self.wm.parameters(), m.lr, eps=m.eps, weight_decay=m.weight_decay)
+        self.actor_opt = adam(self.ac.actor.parameters(), b.actor_lr, eps=b.eps, weight_decay=0.0)
+        self.critic_opt = adam(self.ac.critic.parameters(), b.critic_lr, eps=b.eps, weight_decay=0.0)
         if self.explorer is not None:
             self.explorer.make_optimizers(cfg)
 
@@ -74,6 +75,8 @@ class Agent(nn.Module):
             t = torch.as_tensor(v)
             if t.dtype == torch.float64:
                 t = t.float()
+            if self.device.type == "cuda":  # page-locked host memory: the copy can overlap compute
+                t = t.pin_memory()
             out[k] = t.to(self.device, non_blocking=True)
         return out
 
@@ -134,6 +137,17 @@ class Agent(nn.Module):
             action = dist.sample() if explore else dist.base_dist.mean
         action = action.float().clamp(-1, 1)
         return action.cpu().numpy(), (latent, action)
+
+
+def adamw_factory(device: torch.device):
+    """AdamW with the fused (single-kernel) update on CPU and CUDA: 3x faster optimiser steps on
+    this CPU for the tiny models (docs/performance.md); the math is AdamW's."""
+    fused = device.type in ("cpu", "cuda")
+
+    def make(params, lr, **kwargs):
+        return torch.optim.AdamW(params, lr, fused=fused, **kwargs)
+
+    return make
 
 
 def _step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, clip: float) -> torch.Tensor:

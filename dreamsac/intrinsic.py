@@ -140,9 +140,12 @@ class IntrinsicBehavior(nn.Module):
     def make_optimizers(self, cfg) -> None:
         """Intrinsic actor and critic optimisers, like the task ones (called once on device)."""
         if self.ac is not None:
+            from dreamsac.agent import adamw_factory
+
             b = cfg.behavior
-            self.actor_opt = torch.optim.AdamW(self.ac.actor.parameters(), b.actor_lr, eps=b.eps, weight_decay=0.0)
-            self.critic_opt = torch.optim.AdamW(self.ac.critic.parameters(), b.critic_lr, eps=b.eps, weight_decay=0.0)
+            adam = adamw_factory(next(self.ac.parameters()).device)
+            self.actor_opt = adam(self.ac.actor.parameters(), b.actor_lr, eps=b.eps, weight_decay=0.0)
+            self.critic_opt = adam(self.ac.critic.parameters(), b.critic_lr, eps=b.eps, weight_decay=0.0)
 
     def optimizers(self) -> dict:
         out = {"explore_opt": self.opt} if self.opt is not None else {}

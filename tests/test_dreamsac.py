@@ -107,3 +107,28 @@ def test_kl_of_diagonal_gaussians_hand_computed():
     expected = 0.5 + (np.log(2.0) + 1 / 8 - 0.5)
     assert torch.allclose(HamiltonianSSM.kl(a, b), torch.tensor([expected], dtype=torch.float32))
     assert HamiltonianSSM.kl(a, a).item() == 0.0
+
+
+def test_checkpointed_backbone_is_the_same_function():
+    """dreamsac.checkpoint_backbone recomputes the ResNet in backward: the world-model loss and
+    every gradient match the stored-activation run, and fewer tensors are saved for backward."""
+    data = batch()
+    results = []
+    for flag in ("false", "true"):
+        agent = make([f"dreamsac.checkpoint_backbone={flag}", "model.loss_scales.vr=0"])
+        assert agent.wm.encoder.backbone.checkpoint is (flag == "true")
+        d = agent.to_torch(data)
+        saved = []
+        with torch.autograd.graph.saved_tensors_hooks(lambda t: saved.append(t.numel()) or t, lambda t: t):
+            torch.manual_seed(1)
+            embed = agent.wm.embed(d)
+        torch.manual_seed(1)
+        loss, _, _ = agent.wm.loss(d)
+        grads = torch.autograd.grad(loss, [p for p in agent.wm.encoder.backbone.parameters()])
+        results.append((loss.detach(), grads, sum(saved), embed.detach()))
+    (l0, g0, s0, e0), (l1, g1, s1, e1) = results
+    torch.testing.assert_close(e1, e0)
+    torch.testing.assert_close(l1, l0)
+    for a, b in zip(g1, g0):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    assert s1 < 0.5 * s0, (s1, s0)

@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from dreamsac.nets import ConvDecoder, ConvEncoder, TwoHot, symexp, symlog
@@ -41,3 +42,19 @@ def test_conv_encoder_decoder_shapes():
     img = torch.randint(0, 255, (2, 3, 64, 64, 3), dtype=torch.uint8)
     assert enc(img).shape == (2, 3, enc.out_dim)
     assert dec(torch.randn(2, 3, 10)).shape == (2, 3, 64, 64, 3)
+
+
+@pytest.mark.parametrize("act", ["silu", "elu"])
+def test_conv_decoder_channels_last_matches_reference(act):
+    """The decoder runs its convs channels-last; the result is the same function as the plain
+    NCHW computation of the same layers (values and gradients)."""
+    torch.manual_seed(0)
+    dec = ConvDecoder(10, 4, act=act)
+    feat = torch.randn(2, 3, 10, requires_grad=True)
+    out = dec(feat)
+    x = dec.proj(feat.reshape(-1, 10)).reshape(-1, dec.start, 4, 4).contiguous()
+    ref = (dec.net(x) + 0.5).permute(0, 2, 3, 1).reshape(2, 3, 64, 64, 3)
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-5)
+    g_out, = torch.autograd.grad(out.square().sum(), feat)
+    g_ref, = torch.autograd.grad(ref.square().sum(), feat)
+    torch.testing.assert_close(g_out, g_ref, rtol=1e-4, atol=1e-5)

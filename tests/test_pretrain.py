@@ -3,7 +3,6 @@
 import json
 
 import pytest
-import torch
 
 from dreamsac import checkpoint as ckpt
 from dreamsac.cli import main

@@ -47,7 +47,8 @@ class WorldModel(nn.Module):
             zdim = 2 * d.coord_dim
             if d.encoder == "savi":
                 self.encoder = SAViEncoder(d.slots, zdim, d.slot_dim, m.deter, d.slot_iters,
-                                           d.backbone_width, vec_dim, d.post_min_std, size)
+                                           d.backbone_width, vec_dim, d.post_min_std, size,
+                                           d.checkpoint_backbone)
             elif d.encoder == "cnn":
                 self.encoder = CNNSlotEncoder(d.slots, zdim, m.deter, m.depth, m.units, vec_dim,
                                               d.post_min_std, size)

@@ -14,6 +14,7 @@ import math
 
 import torch
 import torch.nn.functional as F
+import torch.utils.checkpoint
 from torch import nn
 
 from dreamsac.nets import ConvEncoder, mlp
@@ -41,10 +42,13 @@ class ResNetBackbone(nn.Module):
     """Truncated ResNet-18: 3x3 stem (stride 2), stage 1 (2 blocks, w), stage 2 (2 blocks, 2w, stride 2).
 
     (..., 64, 64, 3) uint8 -> (..., 16*16, 2w) tokens with a sinusoidal position embedding added.
+    checkpoint=True recomputes each block in the backward pass instead of storing its
+    activations (`dreamsac.checkpoint_backbone`): less memory for one more backbone forward.
     """
 
-    def __init__(self, width: int = 64, size: int = 64):
+    def __init__(self, width: int = 64, size: int = 64, checkpoint: bool = False):
         super().__init__()
+        self.checkpoint = checkpoint
         self.stem = nn.Sequential(nn.Conv2d(3, width, 3, 2, 1, bias=False),
                                   nn.GroupNorm(min(32, width // 4) or 1, width), nn.ReLU())
         self.stages = nn.Sequential(BasicBlock(width, width), BasicBlock(width, width),
@@ -55,7 +59,13 @@ class ResNetBackbone(nn.Module):
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         lead = image.shape[:-3]
         x = image.reshape(-1, *image.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0 - 0.5
-        x = self.stages(self.stem(x))                                  # (M, 2w, 16, 16)
+        if self.checkpoint and torch.is_grad_enabled():
+            # activation checkpointing: keep only each block's input, recompute the block in
+            # backward (the backbone's activations are most of DreamSAC's extra memory)
+            for block in (self.stem, *self.stages):
+                x = torch.utils.checkpoint.checkpoint(block, x, use_reentrant=False)
+        else:
+            x = self.stages(self.stem(x))                              # (M, 2w, 16, 16)
         tokens = x.flatten(2).transpose(1, 2) + self.pos.to(x.dtype)   # (M, L, 2w)
         return tokens.reshape(*lead, *tokens.shape[1:])
 
@@ -113,9 +123,9 @@ class SAViEncoder(nn.Module):
     """Posterior q(Z_t | x_t, h_t): tokens from the backbone, slots from the prior mean."""
 
     def __init__(self, slots: int, zdim: int, slot_dim: int, deter: int, iters: int, width: int,
-                 vector_dim: int = 0, min_std: float = 0.1, size: int = 64):
+                 vector_dim: int = 0, min_std: float = 0.1, size: int = 64, checkpoint: bool = False):
         super().__init__()
-        self.backbone = ResNetBackbone(width, size)
+        self.backbone = ResNetBackbone(width, size, checkpoint)
         d = self.backbone.out_dim
         self.vector = nn.Linear(vector_dim, d) if vector_dim else None  # goal vector as one token
         self.tokens = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, d), nn.ReLU(), nn.Linear(d, d))
