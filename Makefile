@@ -16,4 +16,5 @@ bench: setup  ## benchmark scripts (print JSON)
 	$(PY) benchmarks/bench_update.py --preset tiny --sizes tiny --rounds 3
 	$(PY) benchmarks/bench_update.py --preset paper --sizes 12m --precisions bfloat16 --repeats 2
 	$(PY) benchmarks/bench_imagine.py --preset tiny --rounds 3
+	$(PY) benchmarks/bench_parts.py --preset tiny --rounds 3
 	$(PY) benchmarks/bench_collect.py
