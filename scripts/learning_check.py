@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 
-def random_returns(env_name: str, kwargs: dict, episodes: int, seed: int) -> list[float]:
+def random_returns(env_name: str, kwargs: dict, episodes: int, seed: int, constant: float | None = None) -> list[float]:
+    """Returns of a uniform-random policy, or of one fixed action in every dimension."""
     from dreamsac.envs import make_env
 
     env = make_env(env_name, seed=seed, **kwargs)
@@ -27,7 +28,8 @@ def random_returns(env_name: str, kwargs: dict, episodes: int, seed: int) -> lis
         env.reset()
         done, total = False, 0.0
         while not done:
-            action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+            action = (rng.uniform(-1, 1, env.action_space.shape) if constant is None
+                      else np.full(env.action_space.shape, constant)).astype(np.float32)
             _, reward, terminated, truncated, _ = env.step(action)
             total += float(reward)
             done = terminated or truncated
@@ -36,7 +38,7 @@ def random_returns(env_name: str, kwargs: dict, episodes: int, seed: int) -> lis
     return out
 
 
-def plot(rows: list[dict], random: list[float], final: tuple, title: str, path: Path) -> None:
+def plot(rows: list[dict], random: list[float], final: tuple, title: str, path: Path, repeat: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -56,7 +58,7 @@ def plot(rows: list[dict], random: list[float], final: tuple, title: str, path: 
                 label=f"final checkpoint ({final[1]:.0f} ± {final[2]:.0f})")
     mu, sd = np.mean(random), np.std(random)
     ax.axhline(mu, color="tab:red", ls="--", label=f"random policy ({mu:.0f} ± {sd:.0f})")
-    ax.set_xlabel("agent steps (x2 = environment frames)")
+    ax.set_xlabel(f"agent steps (x{repeat} = environment steps)")
     ax.set_ylabel("episode return")
     ax.set_title(title)
     ax.legend(fontsize=7, loc="upper left")
@@ -71,6 +73,8 @@ def main() -> None:
     p.add_argument("run", type=Path)
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--out", type=Path, default=Path("docs/results"))
+    p.add_argument("--constants", type=float, nargs="*", default=[-1.0, -0.5, 0.5, 1.0],
+                   help="fixed actions to score as well (2 episodes each)")
     args = p.parse_args()
 
     from dreamsac.config import load_saved
@@ -82,17 +86,28 @@ def main() -> None:
     final = trainer.evaluate(args.episodes)
     step, updates = trainer.step, trainer.updates
     trainer.close()
-    random = random_returns(cfg.env.name, env_kwargs(cfg), args.episodes, seed=cfg.seed + 20_000)
+    kwargs = env_kwargs(cfg)
+    random = random_returns(cfg.env.name, kwargs, args.episodes, seed=cfg.seed + 20_000)
+    # a policy can beat random without using the state at all: fixed actions as a second bar
+    constants = {str(c): float(np.mean(random_returns(cfg.env.name, kwargs, 2, cfg.seed + 30_000, c)))
+                 for c in args.constants}
     name = args.run.name
+    from dreamsac.envs import make_env
+
+    env = make_env(cfg.env.name, seed=0, **kwargs)
+    repeat = getattr(env.unwrapped, "repeat", 1)
+    env.close()
     summary = {
         "run": str(args.run), "env": cfg.env.name, "agent_steps": step, "updates": updates,
         "agent_final_return_mean": final["eval/return_mean"], "agent_final_return_std": final["eval/return_std"],
         "random_return_mean": float(np.mean(random)), "random_return_std": float(np.std(random)),
-        "episodes": args.episodes,
+        "episodes": args.episodes, "constant_action_return_mean": constants,
+        "action_repeat": repeat,
         "eval_curve": [{"step": r["step"], "mean": r["eval/return_mean"], "std": r.get("eval/return_std")}
                        for r in rows if "eval/return_mean" in r],
     }
-    plot(rows, random, (step, final["eval/return_mean"], final["eval/return_std"]), f"DreamerV3 ({cfg.env.name}, CPU check)", args.out / f"{name}.png")
+    plot(rows, random, (step, final["eval/return_mean"], final["eval/return_std"]),
+         f"DreamerV3 ({cfg.env.name}, action repeat {repeat}, CPU check)", args.out / f"{name}.png", repeat)
     (args.out / f"{name}.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
 
