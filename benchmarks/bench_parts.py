@@ -10,6 +10,8 @@ with median, min and max. Parts:
   backbone_checkpoint     ResNet backbone: activation checkpointing vs stored activations
                           (a cost: it trades time for memory)
   adamw_fused             clip_grad_norm_ + AdamW step over the world model: fused vs for-loop
+  separable_leapfrog      one leapfrog step (no graph, as in imagination) of a separable H at
+                          B x T states: the full H in every gradient vs K or V alone
   hamiltonian_compiled    (with --compile) dH/dq of H at 1,024 states as in imagination: eager
                           autograd.grad vs torch.compile(torch.func.grad); prints compile seconds
 Nothing is asserted.
@@ -72,7 +74,28 @@ def parts(method: str, presets: list[str], B: int, T: int) -> dict:
         return run
 
     out[f"{method}_adamw_fused_x10"] = (opt_step(opts[0]), opt_step(opts[1]))
+    if method == "dreamsac":
+        out["separable_leapfrog"] = separable_leapfrog(cfg.dreamsac, B * T)
     return out
+
+
+def separable_leapfrog(d, starts: int):
+    from dreamsac.hamiltonian import InputMatrix, InvariantHamiltonian, leapfrog_step
+
+    H = InvariantHamiltonian(d.slots, d.coord_dim, d.h_layers, d.h_heads, d.h_width, separable=True)
+    g = InputMatrix(d.coord_dim, 6, d.g_hidden)
+    q, p, a = torch.randn(starts, d.slots, d.coord_dim), torch.randn(starts, d.slots, d.coord_dim), torch.randn(starts, 6)
+
+    def full(q, p):  # hides `separable`: every gradient evaluates K + V
+        return H(q, p)
+
+    def run(h):
+        def step():
+            with torch.no_grad():
+                leapfrog_step(h, g, q, p, a, 0.1)
+        return step
+
+    return run(full), run(H)
 
 
 def compiled_hamiltonian(presets: list[str], starts: int) -> tuple[dict, float]:
@@ -109,6 +132,7 @@ def main() -> None:
     p.add_argument("--length", type=int, default=64)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--parts", nargs="*", help="time only the parts whose name contains one of these")
     p.add_argument("--compile", action="store_true",
                    help="also time torch.compile of the H gradient (compiling takes minutes on a CPU)")
     args = p.parse_args()
@@ -120,6 +144,8 @@ def main() -> None:
         compiled, seconds = compiled_hamiltonian(args.preset, args.batch * args.length)
         todo.update(compiled)
         report["hamiltonian_compile_seconds"] = seconds
+    if args.parts:
+        todo = {k: v for k, v in todo.items() if any(w in k for w in args.parts)}
     for name, (ref, opt) in todo.items():
         ref(), opt()  # warm-up
         times = {"reference": [], "optimised": []}

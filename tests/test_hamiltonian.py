@@ -418,3 +418,44 @@ def test_input_matrix_shape_and_small_initial_scale():
     assert torch.allclose(force, out.sum(-1))
     with pytest.raises(TypeError):
         InputMatrix(64)
+
+
+def test_separable_h_differentiates_only_the_needed_term():
+    """For H = K(p) + V(q) the integrators evaluate K alone for dH/dp and V alone for dH/dq:
+    the steps (and the parameter gradients through them) equal those of the full H, and the
+    Lie Transformer V runs twice per leapfrog step instead of three times."""
+    torch.manual_seed(3)
+    model = InvariantHamiltonian(num_slots=3, dim=16, layers=1, heads=2, width=16, separable=True).double()
+    g = InputMatrix(16, 2, 8).double()
+    q, p = slots(2, 3, dim=16, seed=19)
+    action = torch.randn(2, 2, dtype=f64, generator=gen(20))
+
+    def full(q, p):  # a plain callable: the integrators cannot see that it is separable
+        return model(q, p)
+
+    calls = []
+    handle = model.potential.register_forward_hook(lambda *_: calls.append(1))
+    for step in (leapfrog_step, euler_step):
+        for create_graph in (False, True):
+            calls.clear()
+            fast = step(model, g, q, p, action, 0.1, create_graph=create_graph)
+            n_fast = len(calls)
+            calls.clear()
+            ref = step(full, g, q, p, action, 0.1, create_graph=create_graph)
+            n_ref = len(calls)
+            for a, b in zip(fast, ref):
+                torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+            if step is leapfrog_step:
+                assert (n_fast, n_ref) == (2, 3)
+            if create_graph:
+                params = list(model.parameters())
+                gf = torch.autograd.grad(sum(x.square().sum() for x in fast), params, allow_unused=True)
+                gr = torch.autograd.grad(sum(x.square().sum() for x in ref), params, allow_unused=True)
+                for a, b in zip(gf, gr):
+                    if a is None or b is None:
+                        assert a is None and b is None
+                    else:
+                        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    handle.remove()
+    with pytest.raises(RuntimeError, match="separable"):
+        InvariantHamiltonian(num_slots=2, dim=16, layers=1, heads=2, width=16).kinetic_energy(p[:, :2])

@@ -196,12 +196,24 @@ class InvariantHamiltonian(nn.Module):
         self.kinetic = MomentumEnergy(self.layout, width) if separable else None
 
     def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        if self.separable:
+            return self.kinetic_energy(p) + self.potential_energy(q)  # (B,)
         frames, points = lift(q, self.layout, self.frame_eps)  # (B, N, 3, 3), (B, N, 3)
         pair = pair_features(frames, points)  # (B, N, N, 6)
+        return self.potential(content_features(q, p, frames, self.layout), pair)  # (B,)
+
+    def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
+        """V(q) of a separable H: the Lie Transformer on q alone. (B, N, D) -> (B,)."""
         if not self.separable:
-            return self.potential(content_features(q, p, frames, self.layout), pair)  # (B,)
-        potential = self.potential(content_features(q, None, frames, self.layout), pair)
-        return self.kinetic(p) + potential  # (B,)
+            raise RuntimeError("potential_energy is defined only for separable=True")
+        frames, points = lift(q, self.layout, self.frame_eps)
+        return self.potential(content_features(q, None, frames, self.layout), pair_features(frames, points))
+
+    def kinetic_energy(self, p: torch.Tensor) -> torch.Tensor:
+        """K(p) of a separable H (MomentumEnergy). (B, N, D) -> (B,)."""
+        if not self.separable:
+            raise RuntimeError("kinetic_energy is defined only for separable=True")
+        return self.kinetic(p)
 
 
 class MLPHamiltonian(nn.Module):

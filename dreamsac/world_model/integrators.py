@@ -46,12 +46,25 @@ def _grads(
                 inputs[i] = x.detach().requires_grad_(True)
         if not create_graph:
             inputs = [x if i in wrt else x.detach() for i, x in enumerate(inputs)]
-        energy = hamiltonian(*inputs)  # (B,)
+        energy = _energy_for(hamiltonian, inputs, wrt)  # (B,)
         if not energy.requires_grad:  # H independent of every differentiated input
             return tuple(torch.zeros_like(inputs[i]) for i in wrt)
         return torch.autograd.grad(
             energy.sum(), [inputs[i] for i in wrt], create_graph=create_graph, materialize_grads=True
         )
+
+
+def _energy_for(hamiltonian: Hamiltonian, inputs: list[torch.Tensor], wrt: tuple[int, ...]) -> torch.Tensor:
+    """H(q, p), or only the term that depends on the one differentiated input when H is
+    separable, H = K(p) + V(q), and says so (`separable` plus `kinetic_energy(p)` and
+    `potential_energy(q)`, as InvariantHamiltonian(separable=True)): dH/dp = dK/dp needs no
+    V, the Lie Transformer, and dH/dq = dV/dq no K. Leapfrog's dH/dp step then skips H's
+    expensive part. The gradient is the same either way."""
+    if getattr(hamiltonian, "separable", False) and len(wrt) == 1:
+        if wrt == (0,):
+            return hamiltonian.potential_energy(inputs[0])
+        return hamiltonian.kinetic_energy(inputs[1])
+    return hamiltonian(*inputs)
 
 
 def hamiltonian_grads(
