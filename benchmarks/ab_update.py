@@ -5,7 +5,8 @@
 
 `--before` and `--after` are git revisions (checked out into temporary worktrees) or the word
 WORKTREE for the current files. Every round times each (version, method) once, alternating,
-each in a fresh subprocess that imports that version's `dreamsac` (via PYTHONPATH) and runs
+each in a fresh subprocess run inside that version's tree (so it imports that `dreamsac`;
+checked) with the order of the two versions swapped every other round, and runs
 `--warmup` + `--repeats` updates of `benchmarks/bench_update.py`'s synthetic batch. Prints JSON:
 the median seconds per update of every run, and per method the after / before ratio of each
 round with their median, min and max. Nothing is asserted.
@@ -25,10 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 CHILD = """
-import sys
-# an editable install's import hook would win over PYTHONPATH: drop it so this tree's code runs
-sys.meta_path = [f for f in sys.meta_path if "__editable__" not in getattr(f, "__module__", "")]
-import json, statistics, time
+import json, statistics, sys, time
 import numpy as np, torch
 sys.path.insert(0, {bench!r})
 from bench_update import synthetic_batch
@@ -45,13 +43,25 @@ print(json.dumps({{"median": statistics.median(times[{warmup}:]), "file": __impo
 """
 
 
-def checkout(rev: str, tmp: Path) -> Path:
+def checkout(rev: str, side: str, tmp: Path) -> Path:
     if rev == "WORKTREE":
         return ROOT
-    path = tmp / rev.replace("/", "_").replace("~", "_")
+    path = tmp / side
     subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-f", str(path), rev],
                    check=True, capture_output=True)
     return path
+
+
+def describe(rev: str) -> dict:
+    """The commit a side ran, and for WORKTREE whether uncommitted changes were included."""
+    git = ["git", "-C", str(ROOT)]
+    head = subprocess.run([*git, "rev-parse", "HEAD" if rev == "WORKTREE" else rev],
+                          capture_output=True, text=True).stdout.strip()
+    out = {"rev": rev, "commit": head}
+    if rev == "WORKTREE":
+        out["uncommitted_changes"] = bool(subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"],
+                                                         capture_output=True, text=True).stdout.strip())
+    return out
 
 
 def main() -> None:
@@ -70,12 +80,15 @@ def main() -> None:
     args = p.parse_args()
     runs, ratios = [], {m: [] for m in args.methods}
     with tempfile.TemporaryDirectory() as tmp:
-        trees = {"before": checkout(args.before, Path(tmp)), "after": checkout(args.after, Path(tmp))}
+        trees = {}
         try:
+            for side, rev in (("before", args.before), ("after", args.after)):
+                trees[side] = checkout(rev, side, Path(tmp))
             for r in range(args.rounds):
                 for method in args.methods:
                     sec = {}
-                    for version, tree in trees.items():
+                    order = list(trees.items())
+                    for version, tree in (order if r % 2 == 0 else order[::-1]):  # alternate who goes first
                         code = CHILD.format(bench=str(tree / "benchmarks"), threads=args.threads,
                                             presets=args.preset, method=method, B=args.batch,
                                             T=args.length, over=args.overrides, warmup=args.warmup,
@@ -93,7 +106,7 @@ def main() -> None:
                 if tree != ROOT:
                     subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
                                    capture_output=True)
-    print(json.dumps({"benchmark": "ab_update", "before": args.before, "after": args.after,
+    print(json.dumps({"benchmark": "ab_update", "before": describe(args.before), "after": describe(args.after),
                       "preset": args.preset, "overrides": args.overrides, "batch": [args.batch, args.length],
                       "threads": args.threads, "runs": runs,
                       "after_over_before": {m: {"rounds": v, "median": statistics.median(v), "min": min(v),

@@ -3,8 +3,8 @@
     python benchmarks/bench_parts.py --preset tiny --batch 16 --length 64 --rounds 3 --threads 1
     python benchmarks/bench_parts.py --methods --compile --preset     # paper-size H (6 slots, 4 layers)
 
-Each part is timed as "reference" and "optimised", alternating within every round, after one
-warm-up of each; printed per part: seconds of each round, and optimised / reference per round
+Each part is timed as "reference" and "optimised" once per round (which goes first alternates),
+after one warm-up of each; printed per part: seconds of each round, and optimised / reference per round
 with median, min and max. Parts:
   decoder_channels_last   ConvDecoder + pixel MSE: channels-last convs vs the plain NCHW path
   backbone_checkpoint     ResNet backbone: activation checkpointing vs stored activations
@@ -149,8 +149,9 @@ def main() -> None:
     for name, (ref, opt) in todo.items():
         ref(), opt()  # warm-up
         times = {"reference": [], "optimised": []}
-        for _ in range(args.rounds):
-            for key, fn in (("reference", ref), ("optimised", opt)):
+        for r in range(args.rounds):
+            pair = (("reference", ref), ("optimised", opt))
+            for key, fn in (pair if r % 2 == 0 else pair[::-1]):  # alternate who goes first
                 start = time.perf_counter()
                 fn()
                 times[key].append(time.perf_counter() - start)

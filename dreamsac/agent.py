@@ -69,13 +69,15 @@ class Agent(nn.Module):
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def to_torch(self, data: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    def to_torch(self, data: dict[str, np.ndarray], pin: bool = False) -> dict[str, torch.Tensor]:
+        """numpy arrays -> tensors on the agent's device; pin=True (training batches) stages
+        them in page-locked memory on CUDA so the copy can overlap compute."""
         out = {}
         for k, v in data.items():
             t = torch.as_tensor(v)
             if t.dtype == torch.float64:
                 t = t.float()
-            if self.device.type == "cuda":  # page-locked host memory: the copy can overlap compute
+            if pin and self.device.type == "cuda":
                 t = t.pin_memory()
             out[k] = t.to(self.device, non_blocking=True)
         return out
@@ -87,7 +89,7 @@ class Agent(nn.Module):
         When pretraining (explore.kind != none) the intrinsic behaviour is trained instead of
         the task actor-critic (unless explore.train_task_actor); `env_step` drives w_t.
         """
-        data = self.to_torch(batch)
+        data = self.to_torch(batch, pin=True)
         with self.autocast():
             wm_loss, post, metrics = self.wm.loss(data)
         wm_metrics = _step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
@@ -140,14 +142,22 @@ class Agent(nn.Module):
 
 
 def adamw_factory(device: torch.device):
-    """AdamW with the fused (single-kernel) update on CPU and CUDA: 3x faster optimiser steps on
-    this CPU for the tiny models (docs/performance.md); the math is AdamW's."""
+    """AdamW with the fused (single-kernel) update on CPU and CUDA (torch >= 2.4): ~3x faster
+    optimiser steps on this CPU for the tiny models (docs/performance.md); the math is AdamW's."""
     fused = device.type in ("cpu", "cuda")
 
     def make(params, lr, **kwargs):
         return torch.optim.AdamW(params, lr, fused=fused, **kwargs)
 
     return make
+
+
+def load_optimizer_state(opt: torch.optim.Optimizer, saved: dict) -> None:
+    """opt.load_state_dict(saved), keeping this optimiser's own `fused` choice: torch would
+    otherwise take the flag of the run that wrote the checkpoint (e.g. an older, unfused one)."""
+    fused = [g.get("fused") for g in opt.param_groups]
+    groups = [{**g, "fused": fused[min(i, len(fused) - 1)]} for i, g in enumerate(saved["param_groups"])]
+    opt.load_state_dict({**saved, "param_groups": groups})
 
 
 def _step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, clip: float) -> torch.Tensor:

@@ -48,7 +48,7 @@ defaults:
     slot_iters: 3
     encoder: savi            # savi | cnn ("w/o SAVi" ablation)
     backbone_width: 64       # truncated ResNet-18 stem width (stage 2 has twice this)
-    checkpoint_backbone: false  # recompute the backbone in backward: less memory, ~+5% time (docs/performance.md)
+    checkpoint_backbone: false  # recompute the backbone in backward: 0.78x memory, ~+10% time (estimate; docs/performance.md)
     post_min_std: 0.1
     dynamics: hamiltonian    # hamiltonian | mlp (a black-box prior, for comparison)
     hamiltonian: lie         # lie (SE(3)-invariant Lie Transformer) | mlp ("w/o H_phi" ablation)

@@ -131,6 +131,6 @@ class ConvDecoder(nn.Module):
         lead = feat.shape[:-1]
         x = self.proj(feat.reshape(-1, feat.shape[-1])).reshape(-1, self.start, 4, 4)
         # channels-last: the convs then run in oneDNN's preferred layout and the final permute
-        # to (..., H, W, 3) is free (0.62x decoder time with ELU on CPU, docs/performance.md)
+        # to (..., H, W, 3) is free (0.67x decoder time with ELU on CPU, docs/performance.md)
         x = self.net(x.contiguous(memory_format=torch.channels_last)) + 0.5   # (M, 3, H, W)
         return x.permute(0, 2, 3, 1).reshape(*lead, *x.shape[2:], x.shape[1])

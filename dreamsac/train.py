@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from dreamsac import checkpoint as ckpt
-from dreamsac.agent import Agent, obs_shapes, resolve_device
+from dreamsac.agent import Agent, load_optimizer_state, obs_shapes, resolve_device
 from dreamsac.config import Config, save_config
 from dreamsac.envs import make_env, make_vector_env
 from dreamsac.logger import Logger
@@ -134,7 +134,7 @@ class Trainer:
             raise ValueError(f"checkpoint {self.ckpt_path} does not fit this model "
                              f"(was the config changed?): {str(err).splitlines()[0]}") from err
         for name, opt in self.agent.optimizers().items():
-            opt.load_state_dict(state["optimizers"][name])
+            load_optimizer_state(opt, state["optimizers"][name])
         c = state["counters"]
         self.step, self.updates, self.episodes, self.credit = c["step"], c["updates"], c["episodes"], c["credit"]
         ckpt.set_rng_state(state["rng"])

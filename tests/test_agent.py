@@ -1,3 +1,5 @@
+import copy
+
 import numpy as np
 import torch
 
@@ -87,3 +89,29 @@ def test_policy_actions_bounded_and_reproducible_under_a_seed():
     assert acts[0].shape == (4, 2) and np.abs(acts[2]).max() <= 1
     np.testing.assert_array_equal(acts[0], acts[1])
     assert not np.array_equal(acts[0], acts[2])      # exploration adds action noise
+
+
+def test_resume_keeps_fused_adamw_and_its_state():
+    """A checkpoint written by an unfused AdamW resumes into the fused one (and back) with the
+    same moments: the next steps match those of the optimiser that wrote it."""
+    from dreamsac.agent import adamw_factory, load_optimizer_state
+
+    torch.manual_seed(0)
+    w0 = torch.randn(5, 3)
+    for fused in (False, True):
+        w = torch.nn.Parameter(w0.clone())
+        opt = torch.optim.AdamW([w], 1e-2, fused=not fused)  # the writer: the other kind
+        for _ in range(3):
+            w.grad = w.detach() ** 2
+            opt.step()
+        saved = copy.deepcopy(opt.state_dict())
+        w_resumed = torch.nn.Parameter(w.detach().clone())
+        resumed = torch.optim.AdamW([w_resumed], 1e-2, fused=fused)
+        load_optimizer_state(resumed, saved)
+        assert bool(resumed.param_groups[0]["fused"]) is fused
+        for p, o in ((w, opt), (w_resumed, resumed)):
+            for _ in range(2):
+                p.grad = p.detach() ** 2
+                o.step()
+        torch.testing.assert_close(w_resumed.detach(), w.detach(), rtol=1e-5, atol=1e-6)
+    assert adamw_factory(torch.device("cpu"))([torch.nn.Parameter(w0)], 1e-3).param_groups[0]["fused"]

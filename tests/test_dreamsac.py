@@ -109,26 +109,32 @@ def test_kl_of_diagonal_gaussians_hand_computed():
     assert HamiltonianSSM.kl(a, a).item() == 0.0
 
 
-def test_checkpointed_backbone_is_the_same_function():
+@pytest.mark.parametrize("vr,precision", [(0, "float32"), (1, "float32"), (1, "bfloat16")])
+def test_checkpointed_backbone_is_the_same_function(vr, precision):
     """dreamsac.checkpoint_backbone recomputes the ResNet in backward: the world-model loss and
-    every gradient match the stored-activation run, and fewer tensors are saved for backward."""
+    every world-model gradient match the stored-activation run (also with the second encoder
+    pass of L_vr and under bf16 autocast), and fewer tensors are saved for backward."""
     data = batch()
     results = []
     for flag in ("false", "true"):
-        agent = make([f"dreamsac.checkpoint_backbone={flag}", "model.loss_scales.vr=0"])
+        agent = make([f"dreamsac.checkpoint_backbone={flag}", f"model.loss_scales.vr={vr}",
+                      f"precision={precision}"])
         assert agent.wm.encoder.backbone.checkpoint is (flag == "true")
         d = agent.to_torch(data)
         saved = []
-        with torch.autograd.graph.saved_tensors_hooks(lambda t: saved.append(t.numel()) or t, lambda t: t):
+        with agent.autocast():
+            with torch.autograd.graph.saved_tensors_hooks(lambda t: saved.append(t.numel()) or t, lambda t: t):
+                agent.wm.embed(d)
             torch.manual_seed(1)
-            embed = agent.wm.embed(d)
-        torch.manual_seed(1)
-        loss, _, _ = agent.wm.loss(d)
-        grads = torch.autograd.grad(loss, [p for p in agent.wm.encoder.backbone.parameters()])
-        results.append((loss.detach(), grads, sum(saved), embed.detach()))
-    (l0, g0, s0, e0), (l1, g1, s1, e1) = results
-    torch.testing.assert_close(e1, e0)
-    torch.testing.assert_close(l1, l0)
+            loss, _, _ = agent.wm.loss(d)
+        params = [p for p in agent.wm.parameters() if p.requires_grad]
+        grads = torch.autograd.grad(loss, params, allow_unused=True)
+        results.append((loss.detach(), grads, sum(saved)))
+    (l0, g0, s0), (l1, g1, s1) = results
+    tol = dict(rtol=1e-4, atol=1e-6) if precision == "float32" else dict(rtol=2e-2, atol=1e-3)
+    torch.testing.assert_close(l1, l0, **tol)
     for a, b in zip(g1, g0):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+        assert (a is None) == (b is None)
+        if a is not None:
+            torch.testing.assert_close(a, b, **tol)
     assert s1 < 0.5 * s0, (s1, s0)

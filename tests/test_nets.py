@@ -52,6 +52,12 @@ def test_conv_decoder_channels_last_matches_reference(act):
     dec = ConvDecoder(10, 4, act=act)
     feat = torch.randn(2, 3, 10, requires_grad=True)
     out = dec(feat)
+    layouts = []
+    hook = dec.net[0].register_forward_hook(
+        lambda m, i, o: layouts.append(i[0].is_contiguous(memory_format=torch.channels_last)))
+    dec(feat)
+    hook.remove()
+    assert layouts == [True]  # the convs do get channels-last input
     x = dec.proj(feat.reshape(-1, 10)).reshape(-1, dec.start, 4, 4).contiguous()
     ref = (dec.net(x) + 0.5).permute(0, 2, 3, 1).reshape(2, 3, 64, 64, 3)
     torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-5)
