@@ -170,8 +170,9 @@ presets:
     threads: 1
 
   # The same model with larger learning rates, a shorter discount and one update per 2 agent
-  # steps: a deviation from DreamerV3's defaults so that it learns within 2 CPU hours
-  # (docs/results/README.md; at LR 3e-5 a few thousand updates barely move the actor).
+  # steps: a deviation from DreamerV3's defaults so that it learns within 2 CPU hours. With
+  # `--set env.repeat=8 train.train_ratio=512` it learns cartpole swingup (greedy 311 vs random
+  # 116 after 5k updates); with the default action repeat 2 it did not (docs/results/README.md).
   cpu_learn_fast:
     model: {size: small, deter: 256, hidden: 128, stoch: 16, classes: 16, depth: 16, units: 128,
             layers: 1, lr: 3.0e-4}
