@@ -125,12 +125,16 @@ class ConvDecoder(nn.Module):
                 layers += [ChannelNorm(out), nn.SiLU()] if act == "silu" else [nn.ELU()]
             inp = out
         self.net = nn.Sequential(*layers)
+        self.channels_last = act == "elu"
 
     def forward(self, feat: torch.Tensor) -> torch.Tensor:
         """(..., F) -> (..., H, W, 3) float, target is image/255."""
         lead = feat.shape[:-1]
         x = self.proj(feat.reshape(-1, feat.shape[-1])).reshape(-1, self.start, 4, 4)
-        # channels-last: the convs then run in oneDNN's preferred layout and the final permute
-        # to (..., H, W, 3) is free (0.67x decoder time with ELU on CPU, docs/performance.md)
-        x = self.net(x.contiguous(memory_format=torch.channels_last)) + 0.5   # (M, 3, H, W)
+        if self.channels_last:
+            # the ELU decoder's convs then run in oneDNN's preferred layout and the final permute
+            # to (..., H, W, 3) is free (0.67x decoder time on CPU, docs/performance.md); the
+            # ChannelNorm decoder turns channels-last after its first norm anyway (1.04x: not used)
+            x = x.contiguous(memory_format=torch.channels_last)
+        x = self.net(x) + 0.5                                                  # (M, 3, H, W)
         return x.permute(0, 2, 3, 1).reshape(*lead, *x.shape[2:], x.shape[1])

@@ -46,8 +46,8 @@ def test_conv_encoder_decoder_shapes():
 
 @pytest.mark.parametrize("act", ["silu", "elu"])
 def test_conv_decoder_channels_last_matches_reference(act):
-    """The decoder runs its convs channels-last; the result is the same function as the plain
-    NCHW computation of the same layers (values and gradients)."""
+    """The ELU decoder runs its convs channels-last; either way the result is the same function
+    as the plain NCHW computation of the same layers (values and gradients)."""
     torch.manual_seed(0)
     dec = ConvDecoder(10, 4, act=act)
     feat = torch.randn(2, 3, 10, requires_grad=True)
@@ -57,7 +57,7 @@ def test_conv_decoder_channels_last_matches_reference(act):
         lambda m, i, o: layouts.append(i[0].is_contiguous(memory_format=torch.channels_last)))
     dec(feat)
     hook.remove()
-    assert layouts == [True]  # the convs do get channels-last input
+    assert layouts == [act == "elu"]  # channels-last input where it was measured to pay
     x = dec.proj(feat.reshape(-1, 10)).reshape(-1, dec.start, 4, 4).contiguous()
     ref = (dec.net(x) + 0.5).permute(0, 2, 3, 1).reshape(2, 3, 64, 64, 3)
     torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-5)
