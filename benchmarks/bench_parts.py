@@ -27,17 +27,6 @@ import time
 import torch
 
 
-def plain_decoder(dec):
-    """The decoder's own layers without the channels-last conversion."""
-
-    def run(feat):
-        x = dec.proj(feat.reshape(-1, feat.shape[-1])).reshape(-1, dec.start, 4, 4)
-        x = dec.net(x) + 0.5
-        return x.permute(0, 2, 3, 1).reshape(*feat.shape[:-1], *x.shape[2:], x.shape[1])
-
-    return run
-
-
 def parts(method: str, presets: list[str], B: int, T: int) -> dict:
     from dreamsac.agent import Agent
     from dreamsac.config import load_config
@@ -51,10 +40,13 @@ def parts(method: str, presets: list[str], B: int, T: int) -> dict:
     target = torch.rand(B, T, 64, 64, 3)
     image = torch.randint(0, 256, (B, T, 64, 64, 3), dtype=torch.uint8)
 
-    def decoder_step(fn):
-        return lambda: ((fn(feat) - target) ** 2).sum((-3, -2, -1)).mean().backward()
+    def decoder_step(channels_last: bool):  # either layout on either decoder, whatever it uses
+        def run():
+            dec.channels_last = channels_last
+            ((dec(feat) - target) ** 2).sum((-3, -2, -1)).mean().backward()
+        return run
 
-    out = {f"{method}_decoder_channels_last": (decoder_step(plain_decoder(dec)), decoder_step(dec))}
+    out = {f"{method}_decoder_channels_last": (decoder_step(False), decoder_step(True))}
     if method == "dreamsac" and cfg.dreamsac.encoder == "savi":
         width = cfg.dreamsac.backbone_width
         plain, ckpt = ResNetBackbone(width), ResNetBackbone(width, checkpoint=True)

@@ -155,8 +155,7 @@ def adamw_factory(device: torch.device):
 def load_optimizer_state(opt: torch.optim.Optimizer, saved: dict) -> None:
     """opt.load_state_dict(saved), keeping this optimiser's own `fused` choice: torch would
     otherwise take the flag of the run that wrote the checkpoint (e.g. an older, unfused one)."""
-    fused = [g.get("fused") for g in opt.param_groups]
-    groups = [{**g, "fused": fused[min(i, len(fused) - 1)]} for i, g in enumerate(saved["param_groups"])]
+    groups = [{**g, "fused": own.get("fused")} for g, own in zip(saved["param_groups"], opt.param_groups)]
     opt.load_state_dict({**saved, "param_groups": groups})
 
 

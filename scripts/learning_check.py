@@ -84,7 +84,7 @@ def main() -> None:
     rows = [json.loads(line) for line in (args.run / "metrics.jsonl").read_text().splitlines()]
     trainer = Trainer(cfg, args.run, resume=True)
     final = trainer.evaluate(args.episodes)
-    step, updates = trainer.step, trainer.updates
+    step, updates, repeat = trainer.step, trainer.updates, trainer._repeat()
     trainer.close()
     kwargs = env_kwargs(cfg)
     random = random_returns(cfg.env.name, kwargs, args.episodes, seed=cfg.seed + 20_000)
@@ -92,11 +92,6 @@ def main() -> None:
     constants = {str(c): float(np.mean(random_returns(cfg.env.name, kwargs, 2, cfg.seed + 30_000, c)))
                  for c in args.constants}
     name = args.run.name
-    from dreamsac.envs import make_env
-
-    env = make_env(cfg.env.name, seed=0, **kwargs)
-    repeat = getattr(env.unwrapped, "repeat", 1)
-    env.close()
     summary = {
         "run": str(args.run), "env": cfg.env.name, "agent_steps": step, "updates": updates,
         "agent_final_return_mean": final["eval/return_mean"], "agent_final_return_std": final["eval/return_std"],

@@ -58,8 +58,9 @@ def test_conv_decoder_channels_last_matches_reference(act):
     dec(feat)
     hook.remove()
     assert layouts == [act == "elu"]  # channels-last input where it was measured to pay
-    x = dec.proj(feat.reshape(-1, 10)).reshape(-1, dec.start, 4, 4).contiguous()
-    ref = (dec.net(x) + 0.5).permute(0, 2, 3, 1).reshape(2, 3, 64, 64, 3)
+    dec.channels_last = not dec.channels_last  # the other layout, same weights
+    ref = dec(feat)
+    dec.channels_last = not dec.channels_last
     torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-5)
     g_out, = torch.autograd.grad(out.square().sum(), feat)
     g_ref, = torch.autograd.grad(ref.square().sum(), feat)
