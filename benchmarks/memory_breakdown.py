@@ -72,7 +72,7 @@ def breakdown(method: str, presets: list[str], overrides: list[str], B: int, T: 
         phases["decoder_heads_kl"] = m.mb
         if hasattr(wm, "vr_head"):
             with SavedBytes() as m:
-                wm.view_loss(batch, prior)
+                wm.view_loss(batch)
             phases["view_loss"] = m.mb
     del image, reward, cont, kl
     return {"method": method, "overrides": overrides, "saved_MB": phases, "total_saved_MB": sum(phases.values()),

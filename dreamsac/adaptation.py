@@ -5,6 +5,10 @@
     finetune  (Option B)  the encoder is frozen; H_phi and g(q) fine-tune at adapt.hamiltonian_lr
                           (1e-5); GRU, prior variance, decoder and continue head at the world-model
                           LR (our reading where the paper is silent); new reward head, actor, critic
+    finetune-h (strict)   only H_phi and g(q) (dreamsac; the RSSM prior net for dreamerv3) at
+                          adapt.hamiltonian_lr, plus the continue head and the new reward head,
+                          actor and critic: encoder, GRU, prior variance and decoder are frozen,
+                          so a physics change can only be absorbed by H (docs/adaptation.md)
 The intrinsic actor-critic and exploration models of the pretrained run are discarded. Freezing
 is `requires_grad = False` plus optimiser parameter groups; the table of what is frozen,
 trainable or re-initialised (and at which LR) is printed and written to RUN/adaptation.json.
@@ -19,7 +23,7 @@ from dreamsac import checkpoint as ckpt
 from dreamsac.agent import adamw_factory
 from dreamsac.checkpoint import atomic_write_text
 
-MODES = ("zero-shot", "finetune")
+MODES = ("zero-shot", "finetune", "finetune-h")
 GROUPS = ("encoder", "dynamics", "deter", "prior", "decoder", "cont", "reward")
 
 
@@ -58,6 +62,9 @@ def plan(mode: str, model_lr: float, hamiltonian_lr: float) -> dict[str, float |
         raise ValueError(f"unknown adapt.mode '{mode}'; valid: {list(MODES)}")
     if mode == "zero-shot":
         return {g: (model_lr if g == "reward" else None) for g in GROUPS}
+    if mode == "finetune-h":
+        return {"encoder": None, "dynamics": hamiltonian_lr, "deter": None, "prior": None,
+                "decoder": None, "cont": model_lr, "reward": model_lr}
     return {"encoder": None, "dynamics": hamiltonian_lr, "deter": model_lr, "prior": model_lr,
             "decoder": model_lr, "cont": model_lr, "reward": model_lr}
 

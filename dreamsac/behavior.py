@@ -4,7 +4,10 @@
     returns      R_t = r_{t+1} + gamma c_{t+1} ((1 - lam) v(s_{t+1}) + lam R_{t+1}),  R_H = v(s_H)
     critic       twohot regression of sg(R_t) + regulariser toward a slow EMA critic
     actor        REINFORCE: -log pi(a_t|s_t) sg((R_t - v(s_t)) / max(1, P95 - P5)) - eta H[pi]
-                 (or backprop of the normalised return through the dynamics)
+                 or backprop ("dynamics"): -(R_t - P5) / max(1, P95 - P5) - eta H[pi], with
+                 the gradient through the reparameterised actions and the learned dynamics
+    actor_grad   "auto" (default) follows DreamerV3's 2023 recipe: dynamics for continuous
+                 actions, reinforce for discrete ones (`resolve_actor_grad`)
 """
 
 from __future__ import annotations
@@ -15,6 +18,19 @@ import torch
 from torch import nn
 
 from dreamsac.nets import TwoHot, mlp, zero_init_last
+
+
+ACTOR_GRADS = ("auto", "dynamics", "reinforce")
+
+
+def resolve_actor_grad(actor_grad: str, discrete: bool = False) -> str:
+    """`behavior.actor_grad` -> the estimator used: "auto" is DreamerV3 2023's
+    `actor_grad_cont: backprop` / `actor_grad_disc: reinforce` (docs/dreamerv3.md)."""
+    if actor_grad not in ACTOR_GRADS:
+        raise ValueError(f"unknown behavior.actor_grad '{actor_grad}'; valid: {list(ACTOR_GRADS)}")
+    if actor_grad == "auto":
+        return "reinforce" if discrete else "dynamics"
+    return actor_grad
 
 
 class Actor(nn.Module):
@@ -80,10 +96,12 @@ class ReturnNormalizer(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    def __init__(self, feat: int, action: int, cfg):
+    def __init__(self, feat: int, action: int, cfg, discrete: bool = False):
         super().__init__()
         m, b = cfg.model, cfg.behavior
         self.cfg = b
+        # every action space of this project is a continuous box, so auto -> dynamics here
+        self.actor_grad = resolve_actor_grad(b.actor_grad, discrete)
         self.actor = Actor(feat, action, m.units, m.layers, b.min_std, b.max_std)
         self.critic = Critic(feat, m.units, m.layers, m.bins)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
@@ -94,9 +112,9 @@ class ActorCritic(nn.Module):
         """Roll the prior forward from `start` states (N, ...) with the actor.
 
         Returns feat (H+1, N, F), action (H, N, A), with gradients through the dynamics
-        only when actor_grad == "dynamics".
+        only when the resolved actor_grad is "dynamics".
         """
-        grad = self.cfg.actor_grad == "dynamics"
+        grad = self.actor_grad == "dynamics"
         state = {k: v.detach() for k, v in start.items()}
         feats, actions = [wm.dynamics.feat(state)], []
         with torch.set_grad_enabled(grad and torch.is_grad_enabled()):  # REINFORCE needs no graph
@@ -134,7 +152,7 @@ class ActorCritic(nn.Module):
         adv = (ret - value[:-1]) / scale                                # (H, N)
         dist = self.actor(feat[:-1].detach())
         entropy = dist.entropy()                                        # (H, N)
-        if b.actor_grad == "reinforce":
+        if self.actor_grad == "reinforce":
             policy_term = dist.log_prob(traj["action"].detach()) * adv.detach()
         else:  # backprop through the learned dynamics
             policy_term = (ret - self.retnorm.low) / scale

@@ -90,17 +90,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     from dreamsac.adaptation import MODES
 
-    p = sub.add_parser("finetune", help="adapt a pretrained checkpoint to a task (zero-shot or finetune)",
+    p = sub.add_parser("finetune", help="adapt a pretrained checkpoint to a task (zero-shot, finetune or finetune-h)",
                        description="Adapt a pretrained world model to the task reward of --env: "
                                    "zero-shot freezes the world model, finetune freezes the encoder and "
-                                   "fine-tunes H and g slowly; reward head, actor and critic are new. "
+                                   "fine-tunes H and g slowly (and GRU, decoder and prior variance at the "
+                                   "world-model LR), finetune-h trains only H and g (and the continue "
+                                   "head); reward head, actor and critic are new. "
                                    "The architecture comes from the checkpoint; presets and --set apply "
                                    "on top (train.*, adapt.*, behavior.* are the ones to change). "
                                    "Writes LOGDIR like `train`, plus adaptation.json.")
     p.add_argument("--from", dest="source", type=Path, metavar="RUN_OR_CHECKPOINT",
                    help="the pretrained run directory or its checkpoint.pt (required unless --resume)")
-    p.add_argument("--mode", choices=MODES, help="zero-shot (Option A) or finetune (Option B) "
-                                                "(required unless --resume)")
+    p.add_argument("--mode", choices=MODES, help="zero-shot (Option A), finetune (Option B) or "
+                                                "finetune-h (only H and g adapt) (required unless --resume)")
     p.add_argument("--logdir", required=True, type=Path, help="run directory of the adaptation (new)")
     p.add_argument("--resume", action="store_true", help="continue the adaptation run in LOGDIR")
     _config_args(p)

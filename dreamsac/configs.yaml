@@ -82,15 +82,16 @@ defaults:
 
   # Downstream adaptation (`dreamsac finetune`); paper section 3.4, Supp. C.5, SPEC section 5.
   adapt:
-    mode: none               # none | zero-shot (Option A) | finetune (Option B)
+    mode: none               # none | zero-shot (Option A) | finetune (Option B) | finetune-h (only H, g)
     source: ""               # the pretrained run directory or checkpoint (set by dreamsac finetune)
-    hamiltonian_lr: 1.0e-5   # finetune: H_phi and g(q) (dreamsac) or the RSSM prior (dreamerv3)
+    hamiltonian_lr: 1.0e-5   # finetune, finetune-h: H_phi and g(q) (dreamsac) or the RSSM prior (dreamerv3)
 
   behavior:
     horizon: 15
     discount: 0.997          # 1 - 1/333
     lam: 0.95
-    actor_grad: reinforce    # reinforce | dynamics (backprop through the learned dynamics)
+    actor_grad: auto         # auto (DreamerV3 2023: dynamics for continuous actions, reinforce for
+                             # discrete) | dynamics (backprop through the world model) | reinforce
     entropy: 3.0e-4
     min_std: 0.1
     max_std: 1.0

@@ -3,6 +3,8 @@
 DreamSAC's exploration reward anneals from a pixel novelty bonus to symmetry probing:
 
     r_sym,t+1 = |H_target(Z_{t+1}) - H_target(Z_t)| - lambda_s ||a_t - a_{t-1}||^2      (Eq. 6)
+                taken on the deterministic flow: |H_target(Phi(Z_t, a_t)) - H_target(Phi(Z_t, 0))|
+                in place of the first term (SymmetryCuriosity, docs/exploration.md)
     r~_i      = r_i / sigma_i        (each stream over its own running std, Supp. B.4)
     r_int,t   = (1 - w_t) r~_RND,t + w_t r~_sym,t                                     (Eq. 7)
     w_t       = clip(t / T_anneal, 0, 1)                                  (Supp. B.4 schedule)
@@ -134,12 +136,22 @@ def slots_from_feat(feat: torch.Tensor, deter: int, num_slots: int) -> torch.Ten
 class SymmetryCuriosity(nn.Module):
     """Symmetry-aware curiosity r_sym (paper §3.3, Eq. 6) with an EMA target Hamiltonian.
 
-    r_sym,t+1 = |H_target(Z_{t+1}) - H_target(Z_t)| - lambda_s ||a_t - a_{t-1}||^2,
-    lambda_s = `smooth` (0.01, Supp. Table hyperparameters). The first term is the work done by
-    the action on the system (Supp. A). H_target is a frozen copy of H_phi moved towards it by
-    `update_target`: target <- (1 - ema) target + ema source. Z = [q, p] on the last axis.
-    Only the target is a submodule (the source is passed to `update_target`), so H_phi's
-    parameters are not registered twice.
+    Eq. 6's first term is the energy the action puts into the system: along the exact flow
+    of Eq. 1, dH/dt = dH/dp^T g(q) a (Supp. A), so it vanishes for a = 0. We take it on the
+    world model's deterministic flow Phi (the imagination integrator's mean step), not on a
+    sampled next state, and net of the step's own drift:
+
+        W_t       = |H_target(Phi(Z_t, a_t)) - H_target(Phi(Z_t, 0))|
+                  = dt |dH/dp^T g(q_t) a_t| + O(dt^2)
+        r_sym,t+1 = W_t - lambda_s ||a_t - a_{t-1}||^2
+
+    A sampled Z_{t+1} = mu + Sigma eps would add |Delta H| of the prior noise (the same for
+    every action), and H_target(Phi(Z_t, 0)) - H_target(Z_t) is the integrator's and the
+    EMA lag's drift; neither is work done by the action, and with both removed a zero action
+    earns exactly 0. lambda_s = `smooth` (0.01, Supp. Table hyperparameters). H_target is a
+    frozen copy of H_phi moved towards it by `update_target`: target <- (1 - ema) target +
+    ema source. Z = [q, p] on the last axis. Only the target is a submodule (the source is
+    passed to `update_target`), so H_phi's parameters are not registered twice.
     """
 
     def __init__(self, hamiltonian: nn.Module, smooth: float = 0.01, ema: float = 0.01):
@@ -165,20 +177,37 @@ class SymmetryCuriosity(nn.Module):
         return self.target(q, p).reshape(lead)
 
     def work(self, z: torch.Tensor) -> torch.Tensor:
-        """|H_target(Z_{t+1}) - H_target(Z_t)|: z (T+1, B, N, 2D) -> (T, B)."""
+        """|H_target(Z_{t+1}) - H_target(Z_t)| along given states: z (T+1, B, N, 2D) -> (T, B).
+        (A diagnostic on replayed posteriors; the reward uses `action_work`.)"""
         energy = self.energy(z)  # (T+1, B)
         return (energy[1:] - energy[:-1]).abs()
 
     @torch.no_grad()
-    def reward(self, z: torch.Tensor, action: torch.Tensor, prev_action: torch.Tensor) -> torch.Tensor:
-        """r_sym,t+1 for t = 0..T-1 (Eq. 6), no gradient.
+    def action_work(self, z: torch.Tensor, action: torch.Tensor, flow) -> torch.Tensor:
+        """W_t = |H_target(Phi(Z_t, a_t)) - H_target(Phi(Z_t, 0))|, one time step at a time.
 
-        z (T+1, B, N, 2D) latent slots along a trajectory; action (T, B, A), a_t taken from Z_t;
-        prev_action (B, A) the action a_{-1} before the first step. Returns (T, B).
+        z (T, B, N, 2D), action (T, B, A); flow(z (M, N, 2D), a (M, A)) -> mean next z (M, N, 2D).
+        Returns (T, B).
+        """
+        out = []
+        for z_t, a_t in zip(z, action):                     # (B, N, 2D), (B, A)
+            B = z_t.shape[0]
+            nxt = flow(torch.cat((z_t, z_t)), torch.cat((a_t, torch.zeros_like(a_t))))   # (2B, N, 2D)
+            energy = self.energy(nxt)                       # (2B,)
+            out.append((energy[:B] - energy[B:]).abs())
+        return torch.stack(out)
+
+    @torch.no_grad()
+    def reward(self, z: torch.Tensor, action: torch.Tensor, prev_action: torch.Tensor, flow) -> torch.Tensor:
+        """r_sym,t+1 for t = 0..T-1 (Eq. 6 on the deterministic flow), no gradient.
+
+        z (T+1, B, N, 2D) latent slots along a trajectory (the last one is not needed);
+        action (T, B, A), a_t taken from Z_t; prev_action (B, A) the action a_{-1} before the
+        first step; flow as in `action_work`. Returns (T, B).
         """
         prev = torch.cat((prev_action.unsqueeze(0), action[:-1]), dim=0)  # (T, B, A)
         penalty = (action - prev).square().sum(-1)  # (T, B)
-        return self.work(z) - self.smooth * penalty
+        return self.action_work(z[: action.shape[0]], action, flow) - self.smooth * penalty
 
 
 # ----------------------------------------------------------------------------- RND

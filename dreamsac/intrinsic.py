@@ -6,7 +6,8 @@
     icm            forward-model error of the next latent        (same latent features)
     plan2explore   ensemble disagreement about the next latent   (same latent features)
     random         uniform actions; no intrinsic actor-critic
-Where each is computed: r_sym on imagined latents with H_target directly; RND needs pixels, so
+Where each is computed: r_sym with H_target on the world model's mean step Phi(Z_t, a_t)
+against Phi(Z_t, 0) from each imagined latent; RND needs pixels, so
 its (normalised) values on replayed frames are regressed by a head on the features and that
 head is what imagination reads; ICM and Plan2Explore models are trained on real transitions
 (feat_t, a_t) -> Z_{t+1} and evaluated on imagined ones. Every stream is divided by its own
@@ -47,6 +48,7 @@ class IntrinsicBehavior(nn.Module):
             params += [*self.rnd.predictor.parameters(), *self.rnd_head.parameters()]
         if e.kind == "symmetry":
             self.sym = SymmetryCuriosity(wm.dynamics.hamiltonian, e.smooth, e.target_ema)
+            self.flow = wm.dynamics.flow      # Phi(Z, a): r_sym is taken on the deterministic flow
             self.sym_std = RunningStd()
             self.slot_shape = (cfg.dreamsac.slots, 2 * cfg.dreamsac.coord_dim)
         if e.kind == "icm":
@@ -72,7 +74,7 @@ class IntrinsicBehavior(nn.Module):
             if self.kind in ("symmetry", "rnd"):
                 r = self.rnd_head(feat[1:]).squeeze(-1).float()      # already in normalised units
                 if self.kind == "symmetry":
-                    raw = self.sym.reward(self.slots(feat).float(), action.float(), action[0].float())
+                    raw = self.sym.reward(self.slots(feat).float(), action.float(), action[0].float(), self.flow)
                     self.sym_std.update(raw)
                     w = anneal_weight(int(self.step), self.t_anneal)
                     self._last = {"explore/w": w, "explore/r_sym_raw": raw.mean(),

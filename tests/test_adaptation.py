@@ -27,7 +27,7 @@ def finetune(source, logdir, mode, env="dmc:cartpole_swingup", extra=()):
                  "--set", "train.steps=108", "train.prefill=100", "train.progress=false", *extra])
 
 
-@pytest.mark.parametrize("mode", ["zero-shot", "finetune"])
+@pytest.mark.parametrize("mode", ["zero-shot", "finetune", "finetune-h"])
 def test_freezing_is_exact(pretrained, tmp_path, mode):
     assert finetune(pretrained, tmp_path / mode, mode) == 0
     src = ckpt.load_checkpoint(pretrained / "checkpoint.pt")["agent"]
@@ -47,13 +47,19 @@ def test_freezing_is_exact(pretrained, tmp_path, mode):
     if mode == "finetune":
         assert moved("wm.dynamics.hamiltonian") and moved("wm.dynamics.input_matrix")
         assert moved("wm.decoder") and moved("wm.dynamics.gru")
+    elif mode == "finetune-h":  # only H and g (and the continue head) adapt in the world model
+        assert moved("wm.dynamics.hamiltonian") and moved("wm.dynamics.input_matrix") and moved("wm.cont_head")
+        for frozen in ("wm.decoder", "wm.dynamics.gru", "wm.dynamics.prior_std_raw", "wm.encoder"):
+            assert not moved(frozen), frozen
     else:
         assert not moved("wm.dynamics.hamiltonian") and not moved("wm.decoder")
     assert not any(k.startswith("explorer.") for k in new)     # intrinsic behaviour discarded
     table = json.loads((tmp_path / mode / "adaptation.json").read_text())
     status = {r["module"]: r["status"] for r in table["modules"]}
     assert status["wm/encoder"] == "frozen" and status["wm/reward"] == "re-initialised"
-    assert status["wm/dynamics"] == ("fine-tuned" if mode == "finetune" else "frozen")
+    assert status["wm/dynamics"] == ("frozen" if mode == "zero-shot" else "fine-tuned")
+    if mode == "finetune-h":
+        assert status["wm/decoder"] == status["wm/deter"] == status["wm/prior"] == "frozen"
     lr = {r["module"]: r["lr"] for r in table["modules"]}
     if mode == "finetune":
         assert lr["wm/dynamics"] == 1e-5 and lr["wm/decoder"] == 1e-4

@@ -1,6 +1,7 @@
 import copy
 
 import numpy as np
+import pytest
 import torch
 
 from dreamsac.agent import Agent
@@ -56,6 +57,39 @@ def test_heads_start_at_zero_and_all_parts_get_gradients():
     for k in slow:                                                    # ... but only 2% of the way
         fast = k.replace("slow_critic", "critic")
         assert torch.allclose(after[k], before[k] + 0.02 * (after[fast] - before[k]), atol=1e-6)
+
+
+@pytest.mark.parametrize("method", ["dreamerv3", "dreamsac"])
+@pytest.mark.parametrize("actor_grad,through_dynamics", [("auto", True), ("dynamics", True), ("reinforce", False)])
+def test_actor_gradient_default_is_backprop_for_continuous_actions(method, actor_grad, through_dynamics):
+    """DreamerV3 2023: continuous actors learn by backprop through the imagined states (the
+    default, `auto`); REINFORCE's gradient does not pass through the dynamics."""
+    agent = make([f"method={method}", f"behavior.actor_grad={actor_grad}"])
+    assert agent.ac.actor_grad == ("dynamics" if through_dynamics else "reinforce")
+    with torch.no_grad():  # the reward head and critic start at zero output: give them a slope
+        for head in (agent.wm.reward_head, agent.ac.critic.net):
+            head[-1].weight.normal_(0, 0.1)
+    d = agent.to_torch(batch(B=2, T=4))
+    with torch.no_grad():
+        post, _ = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
+    start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
+    actor_loss, _, _ = agent.ac.loss(agent.wm, start, torch.ones(start["deter"].shape[0]))
+    gru = list(agent.wm.dynamics.gru.parameters())
+    grads = torch.autograd.grad(actor_loss, [*agent.ac.actor.parameters(), *gru], allow_unused=True)
+    actor_grads, gru_grads = grads[:len(grads) - len(gru)], grads[len(grads) - len(gru):]
+    assert any(g is not None and g.abs().sum() > 0 for g in actor_grads)
+    reaches = any(g is not None and g.abs().sum() > 0 for g in gru_grads)
+    assert reaches == through_dynamics
+
+
+def test_actor_grad_auto_resolves_by_action_space():
+    from dreamsac.behavior import resolve_actor_grad
+
+    assert resolve_actor_grad("auto", discrete=False) == "dynamics"
+    assert resolve_actor_grad("auto", discrete=True) == "reinforce"
+    assert resolve_actor_grad("reinforce", discrete=False) == "reinforce"
+    with pytest.raises(ValueError, match="actor_grad"):
+        resolve_actor_grad("backprop")
 
 
 def test_backprop_actor_option_trains():

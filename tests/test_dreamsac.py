@@ -1,5 +1,7 @@
 """The DreamSAC world model inside the shared agent: shapes, gradient flow, slot identity."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -138,3 +140,99 @@ def test_checkpointed_backbone_is_the_same_function(vr, precision):
         if a is not None:
             torch.testing.assert_close(a, b, **tol)
     assert s1 < 0.5 * s0, (s1, s0)
+
+
+class NoiseViews(torch.nn.Module):
+    """Stands in for ViewAugment: every call returns fresh uniform noise of the input's shape."""
+
+    def forward(self, x):
+        return torch.rand_like(x)
+
+
+@pytest.mark.parametrize("encoder", ["savi", "cnn"])
+def test_view_loss_has_no_shortcut_around_the_pixels(encoder, monkeypatch):
+    """L_vr on pairs of *independent* noise images (no shared pixels), each frame with its own
+    prior seed and h_t as in training: only a shortcut could lower it below chance."""
+    agent = make([f"dreamsac.encoder={encoder}", "dreamsac.vr_frames=16"], goal=True)
+    wm = agent.wm
+    monkeypatch.setattr(wm, "augment", NoiseViews())                 # the two "views" are unrelated
+    params = [*wm.encoder.parameters(), *wm.vr_head.parameters()]
+    opt = torch.optim.Adam(params, 1e-3)
+    K, (B, T) = 16, (4, 8)
+    chance = math.log(2 * K - 1)
+    losses = []
+    for step in range(60):
+        data = agent.to_torch(batch(B, T, seed=step, goal=True))
+        loss = wm.view_loss(data)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert min(losses[-10:]) > 0.8 * chance, (losses[:3], losses[-3:], chance)
+
+
+def test_view_seed_is_the_first_frame_prior():
+    """L_vr's views start from the same slots as the sequence pass's is_first steps."""
+    agent = make()
+    wm = agent.wm
+    d = agent.to_torch(batch(B=3, T=2))
+    with torch.no_grad():
+        mean, deter = wm.view_seed(3)
+        _, prior = wm.dynamics.observe(wm.embed(d), d["action"], d["is_first"])
+    assert torch.allclose(mean, prior["mean"][:, 0], atol=1e-6)
+    assert torch.allclose(deter, prior["deter"][:, 0], atol=1e-6)
+    assert torch.equal(mean[0], mean[2])                               # frame-independent
+
+
+def _wm_grads(agent, data, seed=0):
+    torch.manual_seed(seed)                         # same view crops, noise and L_vr frames
+    loss, _, metrics = agent.wm.loss(agent.to_torch(data))
+    agent.wm.zero_grad(set_to_none=True)
+    loss.backward()
+    return {k: (p.grad.clone() if p.grad is not None else torch.zeros_like(p))
+            for k, p in agent.wm.named_parameters()}, metrics
+
+
+@pytest.mark.parametrize("method,explore,reward_free", [("dreamsac", "symmetry", True),
+                                                        ("dreamerv3", "rnd", True),
+                                                        ("dreamsac", "none", False)])
+def test_pretraining_is_reward_free(method, explore, reward_free):
+    """While pretraining, the task reward changes no gradient of any world-model parameter."""
+    torch.manual_seed(0)
+    agent = Agent({"image": (64, 64, 3)}, 2, load_config(["tiny"], [f"method={method}", f"explore.kind={explore}"]))
+    data = batch()
+    zero = {**data, "reward": np.zeros_like(data["reward"])}
+    grads, metrics = _wm_grads(agent, data)
+    grads_zero, _ = _wm_grads(agent, zero)
+    assert "wm/reward_loss" in metrics                                  # still logged
+    head = [k for k in grads if k.startswith("reward_head.")]
+    if reward_free:
+        for k in grads:
+            assert torch.equal(grads[k], grads_zero[k]), k
+        assert all(torch.count_nonzero(grads[k]) == 0 for k in head)
+    else:  # the task run does learn from the reward
+        assert any(not torch.equal(grads[k], grads_zero[k]) for k in head)
+
+
+def test_symmetry_curiosity_pays_for_the_action_not_the_prior_noise():
+    """In imagination, a zero action earns r_sym = 0 and a random one more (with the prior's
+    sampling noise in the imagined states, which the old |Delta H| of sampled states paid for)."""
+    agent = make(["explore.kind=symmetry"])
+    ex = agent.explorer
+    d = agent.to_torch(batch())
+    with torch.no_grad():
+        post, _ = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
+        start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
+        H, N = 5, start["deter"].shape[0]
+        state, feats = start, [agent.wm.dynamics.feat(start)]
+        for _ in range(H):                            # sampled (noisy) imagined states
+            state = agent.wm.dynamics.img_step(state, torch.zeros(N, 2))
+            feats.append(agent.wm.dynamics.feat(state))
+        feat = torch.stack(feats)                     # (H+1, N, F)
+        zero = torch.zeros(H, N, 2)
+        rand = torch.rand(H, N, 2) * 2 - 1
+        r_zero = ex.sym.reward(ex.slots(feat), zero, zero[0], ex.flow)
+        r_rand = ex.sym.reward(ex.slots(feat), rand, rand[0], ex.flow) + ex.sym.smooth * \
+            (rand - torch.cat((rand[:1], rand[:-1]))).square().sum(-1)   # work term only
+    assert r_zero.abs().max() < 1e-6              # the two halves of one batched step: rounding only
+    assert r_rand.mean() > 0

@@ -105,31 +105,83 @@ def test_running_std_normalize_divides_only_and_standardize_float32():
 
 
 # ----------------------------------------------------------------------------- symmetry
+def shift_p(z, a):
+    """A hand-checkable flow: p <- p + a (one action dim per slot dim), q unchanged."""
+    q, p = z.chunk(2, -1)
+    return torch.cat((q, p + a[:, None, :]), -1)
+
+
 def test_symmetry_reward_hand_computed():
     cur = SymmetryCuriosity(QuadraticH(1.0), smooth=0.1)
-    # T = 2, B = 1, N = 2 slots, D = 1: z = [q, p] per slot
+    # T = 2, B = 1, N = 2 slots, D = 1: z = [q, p] per slot; A = 1
     z = torch.tensor([
-        [[[1.0, 0.0], [0.0, 0.0]]],  # H = 1
-        [[[0.0, 2.0], [1.0, 0.0]]],  # H = 2 + 1 = 3
-        [[[0.0, 0.0], [0.0, 1.0]]],  # H = 0.5
+        [[[1.0, 0.0], [0.0, 1.0]]],  # p = (0, 1)
+        [[[0.0, 2.0], [1.0, 0.0]]],  # p = (2, 0)
+        [[[0.0, 0.0], [0.0, 1.0]]],  # unused: the reward needs Z_0 .. Z_{T-1}
     ])  # (3, 1, 2, 2)
-    action = torch.tensor([[[1.0, 0.0]], [[1.0, 2.0]]])  # (2, 1, 2)
-    prev = torch.tensor([[0.0, 0.0]])  # (1, 2)
-    r = cur.reward(z, action, prev)
-    # |3 - 1| - 0.1 * 1 = 1.9 ; |0.5 - 3| - 0.1 * 4 = 2.1
+    action = torch.tensor([[[1.0]], [[-1.0]]])  # (2, 1, 1)
+    prev = torch.tensor([[0.0]])  # (1, 1)
+    r = cur.reward(z, action, prev, shift_p)
+    # K = sum p^2 / 2: t=0: p (1, 2) vs (0, 1) -> |2.5 - 0.5| - 0.1 * 1 = 1.9
+    #                  t=1: p (1, -1) vs (2, 0) -> |1 - 2| - 0.1 * 4 = 0.6
     assert r.shape == (2, 1)
-    assert torch.allclose(r, torch.tensor([[1.9], [2.1]]))
-    assert torch.allclose(cur.work(z), torch.tensor([[2.0], [2.5]]))
+    assert torch.allclose(r, torch.tensor([[1.9], [0.6]]))
+    assert torch.allclose(cur.work(z), torch.tensor([[1.5], [2.5]]))  # the real-data diagnostic
     assert not r.requires_grad
 
 
 def test_symmetry_reward_is_detached_and_batched():
     cur = SymmetryCuriosity(QuadraticH(0.5))
     z = torch.randn(4, 3, 2, 6, requires_grad=True)  # (T+1, B, N, 2D)
-    r = cur.reward(z, torch.randn(3, 3, 2), torch.zeros(3, 2))
+    r = cur.reward(z, torch.randn(3, 3, 3), torch.zeros(3, 3), shift_p)
     assert r.shape == (3, 3) and not r.requires_grad
     feat = torch.cat((torch.randn(4, 3, 5), z.detach().flatten(-2)), -1)  # (T+1, B, deter + N * 2D)
     assert torch.equal(slots_from_feat(feat, 5, 2), z.detach())
+
+
+class Oscillator(nn.Module):
+    """Harmonic oscillator H = (|q|^2 + |p|^2) / 2 over all slots and dims: conservative."""
+
+    def forward(self, q, p):
+        return 0.5 * (q.square() + p.square()).sum((-2, -1))
+
+
+def oscillator_flow(force: float, dt: float = 0.1):
+    """The imagination integrator (leapfrog) on the oscillator, g(q) a = force * a on every p."""
+    from dreamsac.hamiltonian import leapfrog_step
+
+    def g(q):
+        return torch.full((*q.shape, 1), force, dtype=q.dtype)
+
+    def flow(z, a):
+        q, p = z.chunk(2, -1)
+        return torch.cat(leapfrog_step(Oscillator(), g, q, p, a, dt), -1)
+    return flow
+
+
+def test_symmetry_reward_zero_action_earns_nothing_on_a_conservative_h():
+    torch.manual_seed(0)
+    z = torch.randn(6, 8, 3, 8, dtype=torch.float64)   # (T+1, B, N, 2D)
+    zero = torch.zeros(5, 8, 1, dtype=torch.float64)
+    r = SymmetryCuriosity(Oscillator()).reward(z, zero, zero[0], oscillator_flow(force=2.0))
+    assert r.abs().max() < 1e-6
+    # the paper's literal |H(Z_{t+1}) - H(Z_t)| on the same flow is the integrator's drift
+    flow = oscillator_flow(force=2.0)
+    drift = (Oscillator()(*flow(z[0], zero[0]).chunk(2, -1)) - Oscillator()(*z[0].chunk(2, -1))).abs()
+    assert drift.mean() > 1e-4
+
+
+def test_symmetry_reward_of_a_constant_force_is_its_power_times_dt():
+    torch.manual_seed(0)
+    dt, force = 0.1, 0.2
+    q = 0.3 * torch.randn(1, 4, 3, 4, dtype=torch.float64)
+    p = 1.0 + 0.1 * torch.randn(1, 4, 3, 4, dtype=torch.float64)
+    z = torch.cat((q, p), -1).repeat(2, 1, 1, 1)       # (T+1 = 2, B = 4, N = 3, 2D = 8)
+    a = torch.ones(1, 4, 1, dtype=torch.float64)
+    r = SymmetryCuriosity(Oscillator(), smooth=0.0).reward(z, a, a[0], oscillator_flow(force, dt))
+    q_dot = p[0]                                       # dH/dp of the oscillator
+    expected = (force * q_dot).sum((-2, -1)).abs() * dt   # |F . q_dot| dt, (B,)
+    assert torch.allclose(r[0], expected, rtol=0.05), (r, expected)
 
 
 def test_symmetry_reward_with_invariant_hamiltonian():
@@ -137,12 +189,13 @@ def test_symmetry_reward_with_invariant_hamiltonian():
     h = InvariantHamiltonian(num_slots=3, dim=64, layers=1, heads=2, width=16)
     cur = SymmetryCuriosity(h)
     z = torch.randn(4, 2, 3, 128)  # (T+1, B, N, 2D)
-    action, prev = torch.randn(3, 2, 2), torch.zeros(2, 2)
-    r = cur.reward(z, action, prev)
-    energy = h(*z.flatten(0, 1).chunk(2, -1)).reshape(4, 2).detach()  # target == source at start
+    action, prev = torch.randn(3, 2, 64), torch.zeros(2, 64)
+    r = cur.reward(z, action, prev, shift_p)
+    nxt = lambda a: h(*shift_p(z[:3].flatten(0, 1), a.flatten(0, 1)).chunk(2, -1)).reshape(3, 2).detach()
     penalty = (action - torch.cat((prev[None], action[:-1]))).square().sum(-1)
     assert r.shape == (3, 2) and torch.isfinite(r).all()
-    assert torch.allclose(r, (energy[1:] - energy[:-1]).abs() - 0.01 * penalty, atol=1e-6)
+    expected = (nxt(action) - nxt(torch.zeros_like(action))).abs() - 0.01 * penalty  # target == source
+    assert torch.allclose(r, expected, atol=1e-5)
 
 
 def test_ema_target_rate_and_reward_uses_target():
@@ -164,11 +217,13 @@ def test_ema_target_rate_and_reward_uses_target():
     cur = SymmetryCuriosity(h, smooth=0.0, ema=0.5)
     with torch.no_grad():
         h.scale.fill_(3.0)  # the source changes; the target keeps scale 1 until updated
-    z = torch.tensor([[[[0.0, 0.0]]], [[[1.0, 0.0]]]])  # (2, 1, 1, 2): q goes 0 -> 1
+    z = torch.tensor([[[[1.0, 0.0]]], [[[0.0, 0.0]]]])  # (2, 1, 1, 2): q = 1
     a = torch.zeros(1, 1, 1)
-    assert torch.allclose(cur.reward(z, a, a[0]), torch.tensor([[1.0]]))
+    move_q = lambda z, a: z * torch.tensor([0.0, 1.0]) + torch.tensor([2.0, 0.0]) * a[:, None]  # q <- 2a
+    a1 = torch.ones(1, 1, 1)                              # q: 2 with the action, 0 without
+    assert torch.allclose(cur.reward(z, a1, a1[0], move_q), torch.tensor([[4.0]]))  # 1 * 2^2
     cur.update_target(h)  # scale 0.5 * 1 + 0.5 * 3 = 2
-    assert torch.allclose(cur.reward(z, a, a[0]), torch.tensor([[2.0]]))
+    assert torch.allclose(cur.reward(z, a1, a1[0], move_q), torch.tensor([[8.0]]))
 
 
 # ----------------------------------------------------------------------------- RND

@@ -459,3 +459,34 @@ def test_separable_h_differentiates_only_the_needed_term():
     handle.remove()
     with pytest.raises(RuntimeError, match="separable"):
         InvariantHamiltonian(num_slots=2, dim=16, layers=1, heads=2, width=16).kinetic_energy(p[:, :2])
+
+
+def axis_rotation(angle_deg: float, axis=(0.0, 0.0, 1.0)) -> torch.Tensor:
+    """Rodrigues with a unit axis: I + sin(a) K + (1 - cos(a)) K^2 (defined at a = 0 too)."""
+    k, a = hat(torch.tensor(axis, dtype=f64)), math.radians(angle_deg)
+    return torch.eye(3, dtype=f64) + math.sin(a) * k + (1 - math.cos(a)) * (k @ k)
+
+
+def test_pair_features_tell_large_rotations_apart():
+    """178 deg and 86 deg about one axis (the softened log map gave both |omega| = 1.50), and
+    180 deg and the identity, give different pair features; invariance stays exact."""
+    from dreamsac.world_model.hamiltonian import PAIR_DIM, pair_features
+
+    def pair(angle):  # two slots: frame 0 the identity, frame 1 rotated by `angle`, 1 apart
+        frames = torch.stack((torch.eye(3, dtype=f64), axis_rotation(angle)))[None]  # (1, 2, 3, 3)
+        points = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]], dtype=f64)         # (1, 2, 3)
+        return pair_features(frames, points)[0, 0, 1]                                   # (12,)
+
+    assert pair(178.0).shape == (PAIR_DIM,)
+    assert (pair(178.0) - pair(86.0)).abs().max() > 0.5
+    assert (pair(180.0) - pair(0.0)).abs().max() > 1.0
+    gaps = [(pair(a + 1.0) - pair(a)).norm().item() for a in range(0, 180, 10)]
+    assert min(gaps) > 0.5 * max(gaps)          # no angle is compressed: the map does not fold
+    # exact invariance of the features themselves under a common SE(3) motion, in float64
+    q, _ = slots(4, 6, seed=3)
+    from dreamsac.world_model.se3 import lift
+    frames, points = lift(q)
+    rot, trans = random_se3(4, generator=gen(5), translation_scale=3.0)
+    q2, _ = apply_se3(q, q, rot, trans)
+    frames2, points2 = lift(q2)
+    rel_close(pair_features(frames2, points2), pair_features(frames, points))

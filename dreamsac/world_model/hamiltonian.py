@@ -2,7 +2,8 @@
 
 InvariantHamiltonian: an SE(3)- and permutation-invariant Lie Transformer (paper Eq. 2),
     H(g . Z) = H(Z) for every g in SE(3) exactly up to rounding, by a deterministic lift
-    u_i = (R_i, x^i) (se3.lift), pair features log(u_i^{-1} u_j) and frame-relative content.
+    u_i = (R_i, x^i) (se3.lift), pair features u_i^{-1} u_j (its 12 matrix entries) and
+    frame-relative content.
 MLPHamiltonian: the unconstrained H of the "w/o H_phi" ablation.
 InputMatrix: g_phi(q^i) in R^{D x A}, shared across slots (Supp. C.2).
 
@@ -16,9 +17,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dreamsac.world_model.se3 import FRAME_EPS, SlotLayout, lift, log_se3, relative
+from dreamsac.world_model.se3 import FRAME_EPS, SlotLayout, lift, relative
 
-PAIR_DIM = 6  # log map of u_i^{-1} u_j in se(3)
+PAIR_DIM = 12  # u_i^{-1} u_j = (R_i^T R_j, R_i^T (x^j - x^i)): 9 rotation entries + 3 translation
 
 
 def exists(x) -> bool:
@@ -36,17 +37,22 @@ def mlp(inp: int, hidden: int, out: int, layers: int = 2, act: type[nn.Module] =
 
 # ----------------------------------------------------------------------------- features
 def pair_features(frames: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """log(u_i^{-1} u_j) in se(3) for every pair (LieTransformer's location input): (B, N, N, 6).
+    """The relative pose u_i^{-1} u_j of every pair as its entries (LieTransformer's location
+    input): [vec(R_i^T R_j) (9), R_i^T (x^j - x^i) (3)] -> (B, N, N, 12).
 
     Exactly invariant under g in SE(3): u_i -> g u_i gives (g u_i)^{-1} g u_j = u_i^{-1} u_j.
-    Diagonal pairs get the constant log(identity) = 0 rather than the computed value (which is
-    0 only up to the Gram-Schmidt epsilon), so i = j never touches the log map's derivatives.
+    Injective and polynomial (so smooth) in the frames and points: unlike a log map, it does
+    not fold rotations near 180 deg onto smaller ones, nor pi onto the identity
+    (docs/hamiltonian.md). Diagonal pairs get the identity's constant entries (I, 0) rather
+    than the computed ones (the identity only up to the Gram-Schmidt epsilon).
     """
     rot, trans = relative(frames, points)  # (B, N, N, 3, 3), (B, N, N, 3)
-    feats = log_se3(rot, trans)  # (B, N, N, 6)
+    feats = torch.cat((rot.flatten(-2), trans), dim=-1)  # (B, N, N, 12)
     n = frames.shape[-3]
-    off_diag = 1.0 - torch.eye(n, dtype=feats.dtype, device=feats.device)
-    return feats * off_diag[..., None]
+    eye = torch.eye(n, dtype=feats.dtype, device=feats.device)[..., None]  # (N, N, 1)
+    identity = torch.cat((torch.eye(3, dtype=feats.dtype, device=feats.device).flatten(),
+                          feats.new_zeros(3)))  # (12,)
+    return feats * (1.0 - eye) + identity * eye
 
 
 def in_frame(frames: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
@@ -80,7 +86,7 @@ def content_dim(layout: SlotLayout, with_p: bool) -> int:
 class LieSelfAttention(nn.Module):
     """Lie self-attention (Hutchinson et al. 2021): logits = content dot product + MLP(location).
 
-    logit_ij^h = <W_q f_i, W_k f_j>_h / sqrt(d) + MLP(log(u_i^{-1} u_j))_h, softmax over j,
+    logit_ij^h = <W_q f_i, W_k f_j>_h / sqrt(d) + MLP(u_i^{-1} u_j)_h, softmax over j,
     output sum_j alpha_ij^h W_v f_j, heads merged by W_o. Invariant features in, invariant out.
     """
 
@@ -94,7 +100,7 @@ class LieSelfAttention(nn.Module):
         self.pair_bias = mlp(PAIR_DIM, pair_hidden, heads, layers=1)
 
     def forward(self, x: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
-        """(B, N, W), (B, N, N, 6) -> (B, N, W)."""
+        """(B, N, W), (B, N, N, 12) -> (B, N, W)."""
         q, k, v = self.to_qkv(x).unflatten(-1, (3, self.heads, -1)).unbind(-3)  # (B, N, h, d) each
         logits = torch.einsum("bihd,bjhd->bhij", q, k) * self.scale  # (B, h, N, N)
         logits = logits + self.pair_bias(pair).permute(0, 3, 1, 2)  # (B, h, N, N)
@@ -199,7 +205,7 @@ class InvariantHamiltonian(nn.Module):
         if self.separable:
             return self.kinetic_energy(p) + self.potential_energy(q)  # (B,)
         frames, points = lift(q, self.layout, self.frame_eps)  # (B, N, 3, 3), (B, N, 3)
-        pair = pair_features(frames, points)  # (B, N, N, 6)
+        pair = pair_features(frames, points)  # (B, N, N, 12)
         return self.potential(content_features(q, p, frames, self.layout), pair)  # (B,)
 
     def potential_energy(self, q: torch.Tensor) -> torch.Tensor:

@@ -100,6 +100,11 @@ class HamiltonianSSM(nn.Module):
                                              action.float(), self.dt, create_graph=create_graph)
         return torch.cat([qn, pn], -1)
 
+    def flow(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The deterministic prior mean of imagination, Phi(Z_t, a_t) = mu_{t+1} (no GRU, no
+        noise), with the action bounded as in `img_step`: z (B, N, Z), action (B, A)."""
+        return self.step_mean(z, bound_action(action), self.imag_integrator)
+
     # ------------------------------------------------------------------ steps
     def initial(self, batch: int) -> State:
         deter = torch.tanh(self.initial_deter).expand(batch, -1)
@@ -110,7 +115,7 @@ class HamiltonianSSM(nn.Module):
     def img_step(self, state: State, action: torch.Tensor, mode: bool = False,
                  integrator: str | None = None) -> State:
         """Prior step: h_{t+1} = f(h_t, Z_t, a_t), Z_{t+1} ~ N(integrator(Z_t, a_t), Sigma)."""
-        action = action / action.abs().clamp(min=1.0).detach()
+        action = bound_action(action)
         z = state["stoch"]
         deter = self.gru(self.gru_in(torch.cat([z.flatten(1).to(action.dtype), action], -1)), state["deter"])
         mean = self.step_mean(z, action, integrator or self.imag_integrator)
@@ -166,6 +171,11 @@ class HamiltonianSSM(nn.Module):
     def entropy(state: State) -> torch.Tensor:
         s = state["std"].float()
         return (torch.log(s) + 0.5 * math.log(2 * math.pi * math.e)).sum((-2, -1)).mean()
+
+
+def bound_action(action: torch.Tensor) -> torch.Tensor:
+    """Scale actions outside [-1, 1] back to the box (a sampled Gaussian action can leave it)."""
+    return action / action.abs().clamp(min=1.0).detach()
 
 
 def _softplus_inv(x: float) -> float:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from dreamsac.contrastive import SlotProjection, ViewAugment, info_nce
 from dreamsac.nets import ConvDecoder, ConvEncoder, TwoHot, mlp, symlog, zero_init_last
 from dreamsac.world_model.rssm import RSSM, State
 
@@ -28,6 +29,10 @@ class WorldModel(nn.Module):
             raise ValueError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
         m = cfg.model
         self.cfg, self.method, self.action_dim = m, cfg.method, action_dim
+        # reward-free pretraining (paper §3.3): no task reward reaches any parameter, so the
+        # reward head is not trained (its loss is still logged); `explore.train_task_actor`
+        # asks for the task reward and so keeps it
+        self.reward_free = cfg.explore.kind != "none" and not cfg.explore.train_task_actor
         self.vector_keys = sorted(k for k, shape in obs_space.items() if k != "image")
         vec_dim = sum(obs_space[k][0] for k in self.vector_keys)
         size = obs_space["image"][0]
@@ -57,8 +62,6 @@ class WorldModel(nn.Module):
             self.dynamics = HamiltonianSSM(self.encoder, action_dim, cfg)
             act = "elu"
             if m.loss_scales.vr > 0:  # L_vr (gamma = 0 is the "w/o L_vr" ablation)
-                from dreamsac.contrastive import SlotProjection, ViewAugment
-
                 self.augment = ViewAugment(size)
                 self.vr_head = SlotProjection(zdim, d.vr_dim)
                 self.vr_frames, self.vr_temperature = d.vr_frames, d.vr_temperature
@@ -105,7 +108,8 @@ class WorldModel(nn.Module):
         # L_pred: -log p(x_t | s_t) - log p(r_t | s_t) - log p(c_t | s_t), summed over pixels
         target = batch["image"].float() / 255.0
         image_loss = ((self.decoder(feat) - target) ** 2).sum((-3, -2, -1))   # (B, T)
-        reward_loss = -self.reward(feat).log_prob(batch["reward"])             # (B, T)
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.reward_free):
+            reward_loss = -self.reward(feat).log_prob(batch["reward"])         # (B, T)
         cont = 1.0 - batch["is_terminal"].float()
         cont_loss = nn.functional.binary_cross_entropy_with_logits(
             self.cont_logits(feat).float(), cont, reduction="none")           # (B, T)
@@ -115,7 +119,7 @@ class WorldModel(nn.Module):
             losses["vector"] = ((vec - symlog(self._vector(batch))) ** 2).sum(-1)
 
         if hasattr(self, "vr_head"):
-            losses["vr"] = self.view_loss(batch, prior)
+            losses["vr"] = self.view_loss(batch)
 
         # L_dyn = max(1, KL[sg(q) || p]),  L_rep = max(1, KL[q || sg(p)])   (free bits)
         dyn = self.dynamics.kl(_sg(post), prior)
@@ -123,35 +127,48 @@ class WorldModel(nn.Module):
         losses["dyn"] = dyn.clamp(min=m.kl_free)
         losses["rep"] = rep.clamp(min=m.kl_free)
 
-        total = sum(scales[k] * v.mean() for k, v in losses.items())
+        total = sum(scales[k] * v.mean() for k, v in losses.items() if not (k == "reward" and self.reward_free))
         metrics = {f"wm/{k}_loss": v.mean().detach() for k, v in losses.items()}
         metrics.update({"wm/kl": dyn.mean().detach(), "wm/loss": total.detach(),
                         "wm/prior_entropy": self.dynamics.entropy(prior).detach(),
                         "wm/post_entropy": self.dynamics.entropy(post).detach()})
         return total, post, metrics
 
-    def view_loss(self, batch: dict[str, torch.Tensor], prior: State) -> torch.Tensor:
+    def view_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """L_vr (paper Eq. 4, Supp. B.3): InfoNCE between two augmented views of K replay frames.
 
-        Only the posterior encoder runs again (2K frames, one step each): each view is corrected
-        from the same prior slots and h_t as its frame in the sequence pass (detached), so no
-        second pass of the sequence model is needed.
+        Each view is encoded as a *first frame*: slot attention starts from the prior of the
+        learned initial state (`view_seed`), the same for every frame, with no goal vector. So
+        the two views of a frame share nothing but their pixels, and L_vr can only be lowered
+        by slots that recognise the same scene under both augmentations (docs/dreamsac.md).
+        Seeding from the frame's own prior mean and h_t, as the sequence pass does, would let
+        the shared seed alone identify the positive pair.
         """
         B, T = batch["image"].shape[:2]
         K = min(self.vr_frames, B * T)
         idx = torch.randperm(B * T, device=batch["image"].device)[:K]
         frames = batch["image"].reshape(B * T, *batch["image"].shape[2:])[idx]       # (K, H, W, 3)
         x = frames.permute(0, 3, 1, 2).float() / 255.0                              # (K, 3, H, W)
-        views = torch.cat([self.augment(x), self.augment(x)]).permute(0, 2, 3, 1) * 255.0
-        vec = symlog(self._vector(batch)).reshape(B * T, -1)[idx].repeat(2, 1) if self.vector_keys else None
+        views = torch.cat([self.augment(x), self.augment(x)]).permute(0, 2, 3, 1) * 255.0  # (2K, H, W, 3)
+        vec = None
+        if self.vector_keys:  # a goal vector would be shared by both views: give a constant one
+            n = sum(batch[k].shape[-1] for k in self.vector_keys)
+            vec = torch.zeros(2 * K, n, device=views.device)
         embed = self.encoder.embed(views, vec)                                        # (2K, ...)
-        mean = prior["mean"].reshape(B * T, *prior["mean"].shape[2:])[idx].detach().repeat(2, 1, 1)
-        deter = prior["deter"].reshape(B * T, -1)[idx].detach().repeat(2, 1)
+        mean, deter = self.view_seed(2 * K)                                           # (2K, N, Z), (2K, D)
         slots, _ = self.encoder.posterior(embed, mean, deter)                         # (2K, N, Z)
-        z = self.vr_head(slots)                                                       # (2K, D)
-        from dreamsac.contrastive import info_nce
-
+        z = self.vr_head(slots)                                                       # (2K, D_vr)
         return info_nce(z[:K], z[K:], self.vr_temperature)
+
+    def view_seed(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The frame-independent start of L_vr's views: prior mean (n, N, Z) and h (n, D) of a
+        first frame, i.e. one training-integrator step from the learned initial state with no
+        action (exactly what `obs_step` seeds the posterior with where is_first is set)."""
+        d = self.dynamics
+        device = d.initial_deter.device
+        prior = d.img_step(d.initial(1), torch.zeros(1, self.action_dim, device=device), mode=True,
+                           integrator=d.train_integrator)
+        return prior["mean"].expand(n, -1, -1), prior["deter"].expand(n, -1)
 
     # ------------------------------------------------------------------ open-loop prediction
     @torch.no_grad()
