@@ -7,7 +7,8 @@ For each pretraining run: rebuild its agent, act in its DMC task with the run's 
 (the intrinsic actor sampling as during collection, or uniform noise for `random`) for
 `--episodes` episodes, and record at every step the true joint velocities and the true
 mechanical energy (MuJoCo's potential + kinetic, enabled with mjENBL_ENERGY), and, where the
-model has a Hamiltonian, the learned work |H(Z_{t+1}) - H(Z_t)| on posterior slot means.
+model has a Hamiltonian, on posterior slot means Z_t: the learned |H(Z_{t+1}) - H(Z_t)|, and
+the work r_sym pays for, |H(Phi(Z_t, a_t)) - H(Phi(Z_t, 0))| with the model's mean step Phi.
 Prints and writes JSON: spread (std) and mean magnitude of each. Nothing is asserted.
 """
 
@@ -31,7 +32,7 @@ def collect(cfg, agent, episodes: int, seed: int) -> dict:
     physics = env.physics
     physics.model.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_ENERGY
     rng = np.random.default_rng(seed)
-    qvel, energy, work = [], [], []
+    qvel, energy, work, action_work = [], [], [], []
     for _ in range(episodes):
         obs, _ = env.reset()
         state = agent.initial_policy_state(1)
@@ -46,6 +47,11 @@ def collect(cfg, agent, episodes: int, seed: int) -> dict:
             if getattr(agent.wm.dynamics, "hamiltonian", None) is not None:
                 with torch.no_grad():
                     h = float(agent.wm.dynamics.energy(state[0]["mean"]))
+                    z = state[0]["mean"].float()                         # (1, N, Z)
+                    a = torch.as_tensor(action, dtype=torch.float32)
+                    both = agent.wm.dynamics.flow(torch.cat((z, z)), torch.cat((a, torch.zeros_like(a))))
+                    e = agent.wm.dynamics.energy(both)
+                    action_work.append(float((e[0] - e[1]).abs()))
                 if prev_h is not None:
                     work.append(abs(h - prev_h))
                 prev_h = h
@@ -62,6 +68,7 @@ def collect(cfg, agent, episodes: int, seed: int) -> dict:
            "energy_std": float(energy.std()), "energy_range": float(energy.max() - energy.min())}
     if work:
         out["learned_work_abs_mean"] = float(np.mean(work))
+        out["action_work_abs_mean"] = float(np.mean(action_work))
     return out
 
 
