@@ -92,6 +92,11 @@ class Agent(nn.Module):
         data = self.to_torch(batch, pin=True)
         with self.autocast():
             wm_loss, post, metrics = self.wm.loss(data)
+        if not torch.isfinite(wm_loss):
+            # non-finite guard: nothing is stepped and no running statistic moves; the trainer
+            # counts such updates and stops the run after train.max_nonfinite in a row
+            self.updates += 1
+            return {"wm/loss": float(wm_loss.detach()), "train/nonfinite": 1.0, "train/skipped_steps": 1.0}
         wm_metrics = _step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
 
         # Imagination starts from every posterior state of the batch: N = B * T.
@@ -112,6 +117,9 @@ class Agent(nn.Module):
         every = getattr(self.cfg.dreamsac, "energy_metrics_every", 1) or 1
         if hasattr(self.wm.dynamics, "energy_metrics") and (self.updates - 1) % every == 0:
             metrics.update(self.wm.dynamics.energy_metrics(start, self.behavior_actor))  # |dH|, drift
+        skipped = sum(int(not torch.isfinite(v)) for k, v in metrics.items() if k.endswith("grad_norm"))
+        metrics["train/skipped_steps"] = float(skipped)
+        metrics["train/nonfinite"] = float(skipped > 0)
         return {k: float(v) for k, v in metrics.items()}
 
     # ------------------------------------------------------------------ acting
@@ -160,10 +168,20 @@ def load_optimizer_state(opt: torch.optim.Optimizer, saved: dict) -> None:
 
 
 def _step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, clip: float) -> torch.Tensor:
-    """Backward into `params` only, clip the global grad norm, step; returns the norm."""
+    """Backward into `params` only, clip the global grad norm, step; returns the norm.
+
+    Non-finite guard: a non-finite loss or gradient norm skips the step (the parameters and
+    the optimiser state stay as they were) and the returned norm is non-finite, which
+    `Agent.train_step` counts as `train/skipped_steps`.
+    """
     params = [p for p in params if p.requires_grad]
     opt.zero_grad(set_to_none=True)
+    if not torch.isfinite(loss):
+        return torch.tensor(float("nan"))
     torch.autograd.backward(loss, inputs=params)
     norm = nn.utils.clip_grad_norm_(params, clip)
+    if not torch.isfinite(norm):
+        opt.zero_grad(set_to_none=True)
+        return norm.detach()
     opt.step()
     return norm.detach()

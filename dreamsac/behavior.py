@@ -86,6 +86,8 @@ class ReturnNormalizer(nn.Module):
     @torch.no_grad()
     def update(self, ret: torch.Tensor) -> None:
         flat = ret.detach().float().flatten()
+        if not torch.isfinite(flat).all():  # a non-finite batch (its update is skipped) must not poison the EMAs
+            return
         lo, hi = torch.quantile(flat, flat.new_tensor(self.q))
         self.low.lerp_(lo, 1 - self.decay)            # EMAs start at 0, as in DreamerV3
         self.high.lerp_(hi, 1 - self.decay)

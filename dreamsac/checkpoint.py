@@ -1,15 +1,20 @@
-"""Atomic writes and safe checkpoint loading.
+"""Atomic writes, checkpoint rotation and safe checkpoint loading.
 
 Every file a run produces is written to a temporary file in the same folder and moved into
 place with `os.replace`, so a crash leaves either the old file or the new one, never half of
-one. Checkpoints are loaded with `torch.load(..., weights_only=True)`: they hold only tensors
-and plain Python containers, never pickled code.
+one; the file then gets the usual mode (0666 less the umask, e.g. 0644), not mkstemp's 0600.
+`save_rotating` keeps the previous checkpoint as `<name>.prev.pt`, and `load_latest` falls
+back to it when the newest is unreadable or holds non-finite numbers. Checkpoints are loaded
+with `torch.load(..., weights_only=True)`: they hold only tensors and plain Python
+containers, never pickled code. A full disk raises `DiskFull`, naming the file.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import random
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any, Callable
@@ -19,7 +24,17 @@ import torch
 
 
 class CorruptCheckpoint(RuntimeError):
-    """A checkpoint file exists but cannot be read back."""
+    """A checkpoint file exists but cannot be read back (or holds non-finite numbers)."""
+
+
+class DiskFull(OSError):
+    """No space left for a file a run writes; what was there before is kept."""
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _atomic(path: str | os.PathLike, write: Callable[[str], None]) -> None:
@@ -29,11 +44,48 @@ def _atomic(path: str | os.PathLike, write: Callable[[str], None]) -> None:
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
+        full = _is_disk_full(err) or (isinstance(err, Exception) and _free_bytes(path.parent) < 1 << 20)
         if os.path.exists(tmp):
             os.remove(tmp)
+        if full:
+            raise DiskFull(errno.ENOSPC, f"no space left on the device to write {path} (the previous "
+                                         f"version, if any, is kept); free some space and resume") from err
         raise
+
+
+def _is_disk_full(err: BaseException) -> bool:
+    """ENOSPC, also when torch's zip writer reports it as 'enforce fail at inline_container.cc'."""
+    while err is not None:
+        if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        text = str(err)
+        if "No space left" in text or ("inline_container" in text and "file write failed" in text):
+            return True
+        err = err.__cause__ or err.__context__
+    return False
+
+
+def _free_bytes(directory: Path) -> int:
+    try:
+        return shutil.disk_usage(directory).free
+    except OSError:
+        return 1 << 62
+
+
+def remove_leftovers(directory: str | os.PathLike) -> list[Path]:
+    """Delete the `.NAME.*.tmp` files an interrupted atomic write left in `directory` (and its
+    replay folder). Only call this while holding the run's lock. Returns what was removed."""
+    directory = Path(directory)
+    removed = []
+    for folder in (directory, directory / "replay"):
+        if folder.is_dir():
+            for f in folder.glob(".*.tmp"):
+                f.unlink(missing_ok=True)
+                removed.append(f)
+    return removed
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
@@ -64,6 +116,70 @@ def atomic_torch_save(path: str | os.PathLike, obj: Any) -> None:
             os.fsync(f.fileno())
 
     _atomic(path, write)
+
+
+def previous_path(path: str | os.PathLike) -> Path:
+    """checkpoint.pt -> checkpoint.prev.pt"""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
+
+
+def save_rotating(path: str | os.PathLike, obj: Any) -> None:
+    """Write `obj` to `path`, keeping the checkpoint it replaces as `previous_path(path)`.
+
+    The new file is complete (written and fsynced under a temporary name) before anything is
+    renamed; a crash between the two renames leaves the previous checkpoint, which
+    `load_latest` falls back to.
+    """
+    path = Path(path)
+    staged = path.with_name(f".{path.name}.staged.tmp")
+    atomic_torch_save(staged, obj)
+    if path.exists():
+        os.replace(path, previous_path(path))
+    os.replace(staged, path)
+
+
+def nonfinite_tensors(state: Any, prefix: str = "") -> list[str]:
+    """Names of the floating-point tensors in a (nested) state that hold NaN or inf."""
+    bad = []
+    if isinstance(state, torch.Tensor):
+        if state.is_floating_point() and not torch.isfinite(state).all():
+            bad.append(prefix or "tensor")
+    elif isinstance(state, dict):
+        for k, v in state.items():
+            bad += nonfinite_tensors(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(state, (list, tuple)):
+        for i, v in enumerate(state):
+            bad += nonfinite_tensors(v, f"{prefix}[{i}]")
+    return bad
+
+
+def load_latest(path: str | os.PathLike, map_location: str | torch.device = "cpu", echo=print) -> tuple[dict, Path]:
+    """The newest readable, finite checkpoint of `path` and `previous_path(path)`.
+
+    Returns (state, file it came from). Says why when it falls back; raises
+    `CorruptCheckpoint` naming both files when neither can be used.
+    """
+    path = Path(path)
+    problems = []
+    for candidate in (path, previous_path(path)):
+        if not candidate.exists():
+            problems.append(f"{candidate} does not exist")
+            continue
+        try:
+            state = load_checkpoint(candidate, map_location)
+        except CorruptCheckpoint as err:
+            problems.append(str(err).split(";")[0])
+            continue
+        bad = nonfinite_tensors(state.get("agent", {}))
+        if bad:
+            problems.append(f"{candidate} holds non-finite weights ({len(bad)} tensors, e.g. {bad[0]})")
+            continue
+        if candidate != path:
+            echo(f"dreamsac: {problems[0]}; resuming from the previous checkpoint {candidate}")
+        return state, candidate
+    raise CorruptCheckpoint("no usable checkpoint: " + "; ".join(problems) +
+                            "; delete the run directory to start over, or restore a backup")
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:

@@ -16,7 +16,10 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
+import traceback
+import zipfile
 from pathlib import Path
 
 import yaml
@@ -37,6 +40,32 @@ def _config_args(p: argparse.ArgumentParser) -> None:
                                      "friction, heavy, dist (= --set env.variant=...)")
     p.add_argument("--split", choices=("train", "test"),
                    help="side of --variant (= --set env.split=...); default train, finetune: test")
+
+
+def _run_args(p: argparse.ArgumentParser, logdir_help: str, resume_help: str) -> None:
+    p.add_argument("--logdir", required=True, type=Path, help=logdir_help)
+    p.add_argument("--resume", action="store_true", help=resume_help)
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run already in LOGDIR (its checkpoints, logs and replay are deleted)")
+
+
+# Settings a resume may change: none of them is part of the saved state's shape or meaning.
+RESUME_KEYS = ("train", "replay.batch", "replay.length", "replay.capacity", "threads", "device",
+               "precision", "env.num_envs", "dreamsac.energy_metrics_every", "dreamsac.checkpoint_backbone")
+
+
+def _resume_changes(over: dict, prefix: str = "") -> list[str]:
+    """Dotted keys of `over` that a resume may not change."""
+    bad = []
+    for k, v in over.items():
+        key = f"{prefix}{k}"
+        if key in RESUME_KEYS:
+            continue
+        if isinstance(v, dict):
+            bad += _resume_changes(v, key + ".")
+        else:
+            bad.append(key)
+    return bad
 
 
 def _explore(args) -> str | None:
@@ -64,23 +93,23 @@ def _resolve(args) -> "Config":  # noqa: F821
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dreamsac", description="DreamSAC and DreamerV3 from pixels.")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("train", help="train an agent on one environment (from pixels)",
                        description="Train an agent with the task reward. Writes LOGDIR/config.yaml, "
                                    "checkpoint.pt, metrics.jsonl, tb/, replay/ and predictions/.")
-    p.add_argument("--logdir", required=True, type=Path, help="run directory (created if missing)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue the run in LOGDIR from its checkpoint, config.yaml and replay; "
-                        "--set may change train.* keys only (e.g. train.steps to extend it)")
+    _run_args(p, "run directory (created if missing)",
+              "continue the run in LOGDIR from its checkpoint, config.yaml and replay; --set may change "
+              "only the settings that cannot corrupt the saved state (train.*, replay.batch, "
+              "replay.length, threads, ...; docs/config.md)")
     _config_args(p)
 
     p = sub.add_parser("pretrain", help="unsupervised pretraining with an intrinsic reward",
                        description="Pretrain world model and an intrinsic actor-critic without the "
                                    "task reward (it is only logged). The checkpoint in LOGDIR is what "
                                    "adaptation loads. Same run directory and resume as `train`.")
-    p.add_argument("--logdir", required=True, type=Path, help="run directory (created if missing)")
-    p.add_argument("--resume", action="store_true", help="continue the run in LOGDIR (see train --resume)")
+    _run_args(p, "run directory (created if missing)", "continue the run in LOGDIR (see train --resume)")
     from dreamsac.exploration import EXPLORATIONS
 
     p.add_argument("--explore", choices=EXPLORATIONS, default=None,
@@ -103,8 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the pretrained run directory or its checkpoint.pt (required unless --resume)")
     p.add_argument("--mode", choices=MODES, help="zero-shot (Option A), finetune (Option B) or "
                                                 "finetune-h (only H and g adapt) (required unless --resume)")
-    p.add_argument("--logdir", required=True, type=Path, help="run directory of the adaptation (new)")
-    p.add_argument("--resume", action="store_true", help="continue the adaptation run in LOGDIR")
+    _run_args(p, "run directory of the adaptation (new)", "continue the adaptation run in LOGDIR")
     _config_args(p)
 
     p = sub.add_parser("config", help="print the resolved configuration as YAML",
@@ -182,25 +210,32 @@ def cmd_train(args) -> int:
     from dreamsac.train import Trainer
 
     saved = args.logdir / "config.yaml"
+    if args.resume and args.overwrite:
+        raise SystemExit("dreamsac: --resume and --overwrite contradict each other; give one")
     if args.resume:
-        if not (args.logdir / "checkpoint.pt").exists():
+        if not any((args.logdir / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt")):
             raise SystemExit(f"dreamsac: nothing to resume: {args.logdir / 'checkpoint.pt'} does not exist")
         cfg = load_saved(saved)
         over = parse_overrides(args.overrides)
         explore_given = getattr(args, "explore", None) is not None
-        if (set(over) - {"train"} or args.preset or args.env or args.method or args.seed is not None
-                or explore_given or args.variant or args.split):
-            raise SystemExit("dreamsac: with --resume only --set train.* overrides are allowed; "
-                             "the run keeps its saved config.yaml")
-        from dreamsac.config import Config
-        cfg = Config(merge(cfg.to_dict(), over))
+        if (args.preset or args.env or args.method or args.seed is not None or explore_given or args.variant
+                or args.split):
+            raise SystemExit("dreamsac: with --resume the run keeps its saved config.yaml; only --set "
+                             f"{', '.join(RESUME_KEYS)} may change")
+        bad = _resume_changes(over)
+        if bad:
+            raise SystemExit(f"dreamsac: --resume cannot change {', '.join(bad)} (it is part of the saved state); "
+                             f"only {', '.join(RESUME_KEYS)} may change (docs/config.md)")
+        from dreamsac.config import Config, validate
+        cfg = Config(validate(merge(cfg.to_dict(), over), f"{saved} with --set"))
     else:
-        if (args.logdir / "checkpoint.pt").exists():
-            raise SystemExit(f"dreamsac: {args.logdir} already holds a run; pass --resume to continue "
-                             f"it or choose another --logdir")
         cfg = _finetune_config(args) if args.command == "finetune" else _resolve(args)
-    trainer = Trainer(cfg, args.logdir, resume=args.resume)
+    trainer = Trainer(cfg, args.logdir, resume=args.resume, overwrite=args.overwrite)
     summary = trainer.run()
+    if trainer.interrupted is not None:
+        print(f"dreamsac: interrupted at step {trainer.step} (signal {trainer.interrupted}); checkpoint saved; "
+              f"resume with: dreamsac {args.command} --logdir {args.logdir} --resume", file=sys.stderr)
+        return 128 + int(trainer.interrupted)
     keys = [k for k in ("episode/return", "eval/return_mean", "eval/success_rate", "wm/loss") if k in summary]
     print(f"done: step {trainer.step}, updates {trainer.updates}; "
           + ", ".join(f"{k} {summary[k]:.3f}" for k in keys) + f"; run directory {args.logdir}")
@@ -235,41 +270,73 @@ def cmd_evaluate(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.command in ("train", "pretrain", "finetune"):
-            return cmd_train(args)
-        if args.command == "config":
-            print(yaml.safe_dump(_resolve(args).to_dict(), sort_keys=False), end="")
-            return 0
-        if args.command == "evaluate":
-            return cmd_evaluate(args)
-        if args.command == "report":
+        return _dispatch(args)
+    except Exception as err:
+        if args.debug:
+            traceback.print_exc()
+        message = _error_line(err)
+        if message is None:  # not a bad input: a bug or a resource problem, shown in full
+            raise
+        print(message + ("" if args.debug else " (--debug shows the traceback)"), file=sys.stderr)
+        return 2
+
+
+def _error_line(err: Exception) -> str | None:
+    """One line for errors that bad input, files or settings cause; None for everything else."""
+    from dreamsac.checkpoint import CorruptCheckpoint, DiskFull
+    from dreamsac.replay import ReplayError
+    from dreamsac.rundir import RunError
+
+    if isinstance(err, ConfigError):
+        return f"dreamsac: config error: {err}"
+    if isinstance(err, DiskFull) or (isinstance(err, OSError) and err.errno == errno.ENOSPC):
+        return f"dreamsac: disk full: {err.strerror if not isinstance(err, DiskFull) else err.args[-1]}"
+    if isinstance(err, (RunError, ReplayError, CorruptCheckpoint, ValueError)):
+        return f"dreamsac: error: {err}"
+    if isinstance(err, yaml.YAMLError):
+        mark = getattr(err, "problem_mark", None)
+        where = f"{mark.name}, line {mark.line + 1}" if mark else "a YAML file"
+        return f"dreamsac: error: {where} is not valid YAML ({getattr(err, 'problem', None) or err}); fix or restore it"
+    if isinstance(err, zipfile.BadZipFile):
+        return f"dreamsac: error: a file is not a valid zip/npz archive ({err}); restore or delete it"
+    if isinstance(err, KeyError):
+        return f"dreamsac: error: an expected entry {err} is missing (a run file from another version, or damaged?)"
+    if isinstance(err, OSError):
+        name = f" {err.filename}" if err.filename else ""
+        return f"dreamsac: error: cannot access{name}: {err.strerror or err}; check the path and its permissions"
+    return None
+
+
+def _dispatch(args) -> int:
+    if args.command in ("train", "pretrain", "finetune"):
+        return cmd_train(args)
+    if args.command == "config":
+        print(yaml.safe_dump(_resolve(args).to_dict(), sort_keys=False), end="")
+        return 0
+    if args.command == "evaluate":
+        return cmd_evaluate(args)
+    if args.command == "report":
+        from dreamsac.evaluation.report import build_report
+
+        summary = build_report(args.roots, args.out, args.title)
+        print(f"report of {len(summary['runs'])} runs: {args.out / 'report.md'}, {args.out / 'report.html'}")
+        return 0
+    if args.command == "sweep":
+        from dreamsac.sweep import run_sweep
+
+        res = run_sweep(args.grid, args.root, local=args.local, address=args.address, dry_run=args.dry_run)
+        if args.report and not args.dry_run and res["ran"] + res["skipped"] > 0:
             from dreamsac.evaluation.report import build_report
 
-            summary = build_report(args.roots, args.out, args.title)
-            print(f"report of {len(summary['runs'])} runs: {args.out / 'report.md'}, {args.out / 'report.html'}")
-            return 0
-        if args.command == "sweep":
-            from dreamsac.sweep import run_sweep
+            out = Path(res["root"]) / "report"
+            build_report([Path(res["root"])], out, f"Sweep {args.grid}")
+            print(f"report: {out / 'report.md'}")
+        return 1 if res["failed"] or res["blocked"] else 0
+    if args.command == "envs":
+        from dreamsac.envs import known_envs
 
-            res = run_sweep(args.grid, args.root, local=args.local, address=args.address, dry_run=args.dry_run)
-            if args.report and not args.dry_run and res["ran"] + res["skipped"] > 0:
-                from dreamsac.evaluation.report import build_report
-
-                out = Path(res["root"]) / "report"
-                build_report([Path(res["root"])], out, f"Sweep {args.grid}")
-                print(f"report: {out / 'report.md'}")
-            return 1 if res["failed"] or res["blocked"] else 0
-        if args.command == "envs":
-            from dreamsac.envs import known_envs
-
-            print("\n".join(known_envs()))
-            return 0
-    except ConfigError as err:
-        print(f"dreamsac: config error: {err}", file=sys.stderr)
-        return 2
-    except (ValueError, FileNotFoundError, RuntimeError) as err:  # bad input: say what, no traceback
-        print(f"dreamsac: error: {err}", file=sys.stderr)
-        return 2
+        print("\n".join(known_envs()))
+        return 0
     return 1
 
 

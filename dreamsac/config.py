@@ -12,6 +12,7 @@ and must match the type of the default (an int is accepted where a float is expe
 from __future__ import annotations
 
 import copy
+import math
 import os
 from pathlib import Path
 from typing import Any, Iterable
@@ -131,11 +132,79 @@ def load_config(
         return merge(cfg, over)
 
     if base is not None:
-        return Config(layered(merge(defaults, base)))
+        return Config(validate(layered(merge(defaults, base))))
     size = layered(defaults)["model"]["size"]
     if size not in sizes:
         raise ConfigError(f"unknown model.size '{size}'; valid sizes: {sorted(sizes)}")
-    return Config(layered(merge(defaults, {"model": sizes[size]})))
+    return Config(validate(layered(merge(defaults, {"model": sizes[size]}))))
+
+
+# ----------------------------------------------------------------------------- ranges
+# Every numeric setting's valid range, checked by `validate` whenever a config is resolved or
+# read back. "pos" > 0, "nonneg" >= 0, "prob" in [0, 1], "open01" in (0, 1); floats must also be
+# finite. Keys not listed are free (names, flags) or checked where they are used.
+RANGES: dict[str, str] = {
+    **{f"replay.{k}": "pos" for k in ("batch", "length", "capacity")},
+    **{f"train.{k}": "pos" for k in ("steps", "train_ratio", "log_every")},
+    **{f"train.{k}": "nonneg" for k in ("prefill", "eval_every", "eval_episodes", "save_every", "video_every",
+                                        "max_nonfinite")},
+    "threads": "nonneg", "seed": "nonneg",
+    "env.size": "pos", "env.repeat": "nonneg", "env.time_limit": "nonneg", "env.num_envs": "pos",
+    **{f"model.{k}": "pos" for k in ("deter", "hidden", "stoch", "classes", "depth", "units", "bins",
+                                       "lr", "eps", "clip")},
+    "model.layers": "nonneg", "model.kl_free": "nonneg", "model.weight_decay": "nonneg",
+    "model.unimix": "prob",
+    **{f"model.loss_scales.{k}": "nonneg" for k in ("image", "vector", "reward", "cont", "dyn", "rep", "vr")},
+    **{f"dreamsac.{k}": "pos" for k in ("slots", "coord_dim", "slot_dim", "slot_iters", "backbone_width",
+                                          "post_min_std", "h_layers", "h_heads", "h_width", "g_hidden", "dt",
+                                          "prior_init_std", "prior_min_std", "vr_temperature", "vr_dim")},
+    "dreamsac.energy_metrics_every": "nonneg", "dreamsac.vr_frames": "pos",
+    "explore.t_anneal": "nonneg", "explore.smooth": "nonneg", "explore.target_ema": "prob",
+    **{f"explore.{k}": "pos" for k in ("rnd_feat", "rnd_width", "rnd_frames", "members", "lr")},
+    "adapt.hamiltonian_lr": "pos",
+    **{f"behavior.{k}": "pos" for k in ("horizon", "min_std", "max_std", "actor_lr", "critic_lr", "eps", "clip",
+                                          "slow_critic_every", "retnorm_limit")},
+    **{f"behavior.{k}": "prob" for k in ("discount", "lam", "retnorm_decay", "retnorm_lo", "retnorm_hi",
+                                           "slow_critic_fraction")},
+    "behavior.entropy": "nonneg", "behavior.slow_reg": "nonneg",
+}
+_RANGE_TEXT = {"pos": "> 0", "nonneg": ">= 0", "prob": "in [0, 1]"}
+
+
+def _get(tree: dict, dotted: str):
+    node = tree
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def validate(cfg: dict, source: str = "the configuration") -> dict:
+    """Check every setting of `RANGES` and a few relations; raise one `ConfigError` naming
+    the key, its value, the valid range and where it came from. Returns cfg."""
+    for key, kind in RANGES.items():
+        value = _get(cfg, key)
+        if value is None or isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        ok = math.isfinite(value) and {"pos": value > 0, "nonneg": value >= 0,
+                                        "prob": 0 <= value <= 1}[kind]
+        if not ok:
+            raise ConfigError(f"'{key}' must be {'finite and ' if isinstance(value, float) else ''}"
+                              f"{_RANGE_TEXT[kind]}, got {value!r} (in {source}); set it with --set {key}=...")
+    size = _get(cfg, "env.size")
+    if isinstance(size, int) and (size < 16 or size & (size - 1)):
+        raise ConfigError(f"'env.size' must be a power of two >= 16 (the encoders halve it down to 4x4), "
+                          f"got {size} (in {source})")
+    b = cfg.get("behavior", {})
+    if isinstance(b.get("min_std"), (int, float)) and isinstance(b.get("max_std"), (int, float)) \
+            and b["min_std"] > b["max_std"]:
+        raise ConfigError(f"'behavior.min_std' ({b['min_std']}) must not exceed 'behavior.max_std' "
+                          f"({b['max_std']}) (in {source})")
+    if isinstance(b.get("retnorm_lo"), (int, float)) and isinstance(b.get("retnorm_hi"), (int, float)) \
+            and b["retnorm_lo"] >= b["retnorm_hi"]:
+        raise ConfigError(f"'behavior.retnorm_lo' must be below 'behavior.retnorm_hi' (in {source})")
+    return cfg
 
 
 def save_config(cfg: Config, path: str | os.PathLike) -> None:
@@ -146,8 +215,13 @@ def save_config(cfg: Config, path: str | os.PathLike) -> None:
 
 def load_saved(path: str | os.PathLike) -> Config:
     """Load a run's resolved config (written by `save_config`), checked against defaults."""
-    data = read_file(path)
-    return Config(merge(read_file()["defaults"], data))
+    try:
+        data = read_file(path)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path} is not valid YAML ({str(err).splitlines()[0]}); restore it or start a new run") from err
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} does not hold a configuration (a YAML mapping); restore it or start a new run")
+    return Config(validate(merge(read_file()["defaults"], data), str(path)))
 
 
 def known_presets(path: str | os.PathLike = CONFIG_FILE) -> list[str]:

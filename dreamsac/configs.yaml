@@ -121,6 +121,7 @@ defaults:
     eval_episodes: 5
     save_every: 10000
     video_every: 0           # write an open-loop prediction strip every N steps (0 = at exit only)
+    max_nonfinite: 10        # stop after this many updates in a row with a non-finite loss or gradient (0 = never)
     progress: true
 
 # Model sizes, named by trainable parameters with 32x32 latents and a 6-dim action (printed by

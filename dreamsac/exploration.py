@@ -103,7 +103,7 @@ class RunningStd(nn.Module):
         """Merge the samples x (..., *shape) into the running statistics."""
         x = x.detach().to(self.mean.dtype).reshape(-1, *self.shape)  # (n, *shape)
         n = x.shape[0]
-        if n == 0:
+        if n == 0 or not torch.isfinite(x).all():  # a non-finite batch must not poison the statistics
             return
         batch_mean = x.mean(0)
         batch_var = x.var(0, correction=0)

@@ -125,8 +125,9 @@ class IntrinsicBehavior(nn.Module):
         if losses:
             loss = sum(losses)
             self.opt.zero_grad(set_to_none=True)
-            loss.backward()
-            self.opt.step()
+            if torch.isfinite(loss):  # the non-finite guard, as in agent._step
+                loss.backward()
+                self.opt.step()
             metrics["explore/model_loss"] = loss.detach()
         if self.ac is not None:
             from dreamsac.agent import _step

@@ -11,14 +11,16 @@ import numpy as np
 
 
 class Logger:
-    def __init__(self, logdir: str | os.PathLike, tensorboard: bool = True):
+    def __init__(self, logdir: str | os.PathLike, tensorboard: bool = True, purge_step: int | None = None):
+        """purge_step (a resumed run: checkpoint step + 1): TensorBoard hides the events of the
+        previous process at and after that step, so curves do not double back."""
         self.dir = Path(logdir)
         self.jsonl = open(self.dir / "metrics.jsonl", "a", buffering=1)
         self.tb = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self.tb = SummaryWriter(str(self.dir / "tb"))
+            self.tb = SummaryWriter(str(self.dir / "tb"), purge_step=purge_step)
         self._sums: dict[str, list] = defaultdict(list)
 
     def add(self, metrics: dict[str, float]) -> None:

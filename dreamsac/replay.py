@@ -9,12 +9,22 @@ no chunk can contain padding. Ongoing episodes are sampled as they grow.
 On disk, `DIR/<id>.npz` is a finished episode; `DIR/<id>.partial.npz` an ongoing one, saved at
 checkpoints so a resumed run keeps it (it is replaced when its episode finishes). When more
 than `capacity` steps are held, whole oldest episodes leave memory (their files stay on disk).
+
+Exact resume: a checkpoint stores `listing()`, the (id, length) of every episode in memory.
+`load(listing, since)` reads exactly those, cut to their recorded lengths, so the replay holds
+what the checkpoint counts; episode files written after the checkpoint (`since`) are moved to
+`DIR/dropped/`. An ongoing episode resumes as a finished, truncated one: the environments
+start new episodes after a resume (simulator state is not checkpointed). Every file read is
+checked (keys, lengths, uint8 images of the expected shape, finite rewards); a bad one raises
+`ReplayError` naming it.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import uuid
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +32,38 @@ import numpy as np
 from dreamsac.checkpoint import atomic_save_npz
 
 Step = dict[str, np.ndarray]
+KEYS = ("image", "action", "reward", "is_first", "is_terminal")
+
+
+class ReplayError(ValueError):
+    """A replay file that is not a readable DreamSAC episode; the message names it."""
+
+
+def read_episode(path: Path, image_shape: tuple | None = None) -> dict[str, np.ndarray]:
+    """One episode file -> {key: (L, ...) array}, checked. No pickles are ever loaded."""
+    what = f"replay file {path} is not a DreamSAC episode"
+    hint = f"; move it out of {path.parent} (or delete it) and resume"
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            steps = {k: data[k] for k in data.files}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as err:
+        reason = "not an .npz archive" if "pickle" in str(err) else f"{type(err).__name__}: {err}"
+        raise ReplayError(f"{what} ({reason}){hint}") from None
+    missing = [k for k in KEYS if k not in steps]
+    if missing:
+        raise ReplayError(f"{what} (missing {', '.join(missing)}){hint}")
+    lengths = {len(v) if v.ndim else -1 for v in steps.values()}
+    if len(lengths) != 1 or -1 in lengths:
+        raise ReplayError(f"{what} (its arrays have different lengths){hint}")
+    image = steps["image"]
+    if image.dtype != np.uint8 or image.ndim != 4 or image.shape[-1] != 3:
+        raise ReplayError(f"{what} (images must be uint8 (L, H, W, 3), got {image.dtype} {image.shape}){hint}")
+    if image_shape is not None and tuple(image.shape[1:]) != tuple(image_shape):
+        raise ReplayError(f"replay file {path} holds {image.shape[1]}x{image.shape[2]} images, this run uses "
+                          f"{image_shape[0]}x{image_shape[1]}{hint}")
+    if not np.isfinite(steps["reward"]).all() or not np.isfinite(steps["action"]).all():
+        raise ReplayError(f"replay file {path} holds non-finite rewards or actions{hint}")
+    return steps
 
 
 class Replay:
@@ -34,6 +76,7 @@ class Replay:
         self.episodes: list[dict] = []        # {"id": str, "steps": {key: [array]} | arrays, "done": bool}
         self.ongoing: dict[int, dict] = {}    # worker index -> its episode being recorded
         self.total_added = 0                  # steps ever added (a counter for logs and resume)
+        self.last_sampled: list[str] = []     # episode ids of the last batch (named on errors)
 
     # ------------------------------------------------------------------ writing
     def add(self, step: Step, worker: int = 0) -> None:
@@ -85,6 +128,8 @@ class Replay:
             raise ValueError(f"replay holds {total} steps, fewer than one chunk of {length}")
         ends = np.cumsum(lengths)
         starts = self.rng.integers(0, total - length + 1, size=batch)
+        firsts = np.searchsorted(ends, starts, side="right")
+        self.last_sampled = sorted({self.episodes[int(i)]["id"] for i in firsts})
         chunks = [self._chunk(int(s), length, ends) for s in starts]
         return {k: np.stack([c[k] for c in chunks]) for k in chunks[0]}
 
@@ -105,11 +150,57 @@ class Replay:
         chunk["is_first"][0] = True  # the model starts from its initial state in every chunk
         return chunk
 
+    def files(self, ids: list[str]) -> list[str]:
+        """The files on disk of episode ids (finished or partial), for messages."""
+        out = []
+        for i in ids:
+            for name in (f"{i}.npz", f"{i}.partial.npz"):
+                if self.dir and (self.dir / name).exists():
+                    out.append(str(self.dir / name))
+                    break
+        return out
+
     # ------------------------------------------------------------------ resume
-    def load(self) -> int:
-        """Read the newest episodes from disk (finished and partial), up to capacity."""
+    def listing(self) -> list[list]:
+        """[id, length] of every episode in memory, oldest first (stored in checkpoints)."""
+        return [[e["id"], _length(e)] for e in self.episodes]
+
+    def load(self, listing: list | None = None, since: float | None = None,
+             image_shape: tuple | None = None) -> int:
+        """Read episodes from disk; returns the steps held.
+
+        With `listing` (a checkpoint's): exactly those episodes, each cut to its recorded
+        length, and files not listed that were written after `since` go to DIR/dropped/.
+        Without (older checkpoints): the newest files, finished and partial, up to capacity.
+        """
         if not self.dir:
             return 0
+        if listing is None:
+            return self._load_newest(image_shape)
+        kept = []
+        for ident, length in listing:
+            path = next((p for p in (self.dir / f"{ident}.npz", self.dir / f"{ident}.partial.npz") if p.exists()), None)
+            if path is None:
+                raise ReplayError(f"replay episode {ident} that the checkpoint counts is missing from {self.dir} "
+                                  f"(neither {ident}.npz nor {ident}.partial.npz); restore it, or start a new run")
+            steps = read_episode(path, image_shape)
+            if len(steps["is_first"]) < length:
+                raise ReplayError(f"replay file {path} holds {len(steps['is_first'])} steps, the checkpoint "
+                                  f"counts {length}; restore it, or start a new run")
+            kept.append({"id": ident, "steps": {k: v[:length] for k, v in steps.items()}, "done": True})
+        listed = {ident for ident, _ in listing}
+        if since is not None:
+            for f in self.dir.glob("*.npz"):
+                if f.name.split(".")[0] not in listed and f.stat().st_mtime > since:
+                    (self.dir / "dropped").mkdir(exist_ok=True)
+                    shutil.move(str(f), str(self.dir / "dropped" / f.name))
+        for f in self.dir.glob("*.partial.npz"):  # listed partials whose episode finished later
+            if f.name.split(".")[0] in listed and (self.dir / (f.name.split(".")[0] + ".npz")).exists():
+                f.unlink()
+        self.episodes, self.ongoing = kept, {}
+        return len(self)
+
+    def _load_newest(self, image_shape: tuple | None) -> int:
         files = sorted(self.dir.glob("*.npz"), key=lambda p: p.stat().st_mtime)
         finished = {f.name.split(".")[0] for f in files if not f.name.endswith(".partial.npz")}
         kept, size = [], 0
@@ -117,8 +208,7 @@ class Replay:
             ident = f.name.split(".")[0]
             if f.name.endswith(".partial.npz") and ident in finished:
                 continue
-            with np.load(f) as data:
-                steps = {k: data[k] for k in data.files}
+            steps = read_episode(f, image_shape)
             kept.append({"id": ident, "steps": steps, "done": True})
             size += len(steps["is_first"])
             if size >= self.capacity:

@@ -28,8 +28,10 @@ section's) to every variant's test split, and to the plain task for ""; a method
 Variants not defined for a task are left out. `evaluate` runs on every pretrained and trained
 run (Tables 1, 8); adapted runs are scored by their final evaluation (Tables 2-4).
 
-Each job's state is ROOT/_status/<job>.json (done / failed) and its output ROOT/_logs/<job>.log.
-A rerun skips done jobs, retries failed ones and resumes interrupted runs from their checkpoints;
+Each job's state is ROOT/_status/<job>.json (done / interrupted / failed) and its output
+ROOT/_logs/<job>.log. A job whose run exits 130 / 143 (SIGINT / SIGTERM, checkpointed) is
+interrupted, not done: it is left out of the report, its dependants wait, and a rerun
+resumes it. A rerun skips done jobs, retries failed ones and resumes interrupted runs from their checkpoints;
 a failed job is reported with its log and only the jobs that depend on it are skipped.
 """
 
@@ -46,6 +48,7 @@ from pathlib import Path
 import yaml
 
 from dreamsac.checkpoint import atomic_write_text
+from dreamsac.rundir import holds_run
 
 GRID_KEYS = {"name", "root", "preset", "set", "tasks", "variants", "seeds", "phases", "methods",
              "pretrain", "finetune", "train", "evaluate", "cpus_per_job"}
@@ -187,12 +190,17 @@ def _normal_priority() -> None:
         pass
 
 
+INTERRUPTED = (128 + 2, 128 + 15)  # a run stopped by SIGINT / SIGTERM (checkpointed; resumed next time)
+
+
 def run_job(job: Job, root: str, cpus: int) -> dict:
     """Run one job as a `dreamsac` subprocess (here or on a Ray worker); returns its record."""
     root = Path(root)
     argv = list(job.argv)
-    if job.resumable and (job.run / "checkpoint.pt").exists():  # interrupted earlier: continue it
-        argv = [argv[0], "--logdir", str(job.run), "--resume"]
+    if job.resumable and any((job.run / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt")):
+        argv = [argv[0], "--logdir", str(job.run), "--resume"]  # interrupted earlier: continue it
+    elif job.resumable and job.run.exists() and holds_run(job.run):
+        argv.append("--overwrite")  # it stopped before its first checkpoint: nothing to continue
     log = _log_file(root, job)
     log.parent.mkdir(parents=True, exist_ok=True)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "PYTHONBREAKPOINT")}
@@ -205,7 +213,8 @@ def run_job(job: Job, root: str, cpus: int) -> dict:
                              env=env, preexec_fn=_normal_priority)
     if rc == 0 and job.resumable:
         atomic_write_text(job.run / "job.json", json.dumps(job.meta, indent=2) + "\n")
-    record = {"job": job.id, "status": "done" if rc == 0 else "failed", "rc": rc, "log": str(log),
+    state = "done" if rc == 0 else "interrupted" if rc in INTERRUPTED else "failed"
+    record = {"job": job.id, "status": state, "rc": rc, "log": str(log),
               "seconds": round(time.time() - start, 1), "argv": argv}
     f = _status_file(root, job)
     f.parent.mkdir(parents=True, exist_ok=True)
@@ -243,6 +252,9 @@ def run_sweep(grid_path: str | Path, root: Path | None = None, local: bool = Fal
         if rec["status"] == "done":
             done.add(rec["job"])
             echo(f"  done    {rec['job']} ({rec['seconds']} s)")
+        elif rec["status"] == "interrupted":
+            failed.append(rec)
+            echo(f"  INTERRUPTED {rec['job']} (exit {rec['rc']}); checkpointed, a rerun of the sweep resumes it")
         else:
             failed.append(rec)
             echo(f"  FAILED  {rec['job']} (exit {rec['rc']}); log {rec['log']}:\n{_tail(rec['log'])}")

@@ -2,10 +2,18 @@
 
 A run directory holds everything a run makes:
     config.yaml        the resolved configuration (a resumed run reads it back)
-    checkpoint.pt      models, optimisers, normaliser, counters, RNG and replay state (atomic)
+    checkpoint.pt      models, optimisers, normaliser, counters, RNG and replay state (atomic);
+                       checkpoint.prev.pt the one before it (resume falls back to it)
     metrics.jsonl      one JSON object per log step; tb/ the same for TensorBoard
     replay/            episodes as .npz (ongoing ones as .partial.npz at each checkpoint)
     predictions/       open-loop prediction strips (truth / prediction / error)
+    .lock              held by the one process that runs in the directory (`rundir.RunLock`)
+
+Surviving bad days (docs/reliability.md): a non-finite loss or gradient skips that optimiser
+step, and `train.max_nonfinite` such updates in a row stop the run naming the replay files
+last sampled; a checkpoint is written only from finite weights, on a schedule, at the end and
+on SIGTERM / SIGINT, never after an exception; after a signal the run exits with 143 / 130
+(`Trainer.interrupted`); a resume rolls metrics and replay back to the checkpoint.
 
 Counting: `step` counts agent (policy) steps summed over environments; environment frames are
 step x action repeat (DreamerV3 reports frames for DMC). `train_ratio` is replayed steps per
@@ -27,7 +35,12 @@ from dreamsac.config import Config, save_config
 from dreamsac.envs import make_env, make_vector_env
 from dreamsac.logger import Logger
 from dreamsac.replay import Replay
+from dreamsac.rundir import RunError, RunLock, clear_run, holds_run, rollback
 from dreamsac.visualize import prediction_strip, save_png
+
+
+class NonFiniteError(RunError):
+    """Too many updates in a row with a non-finite loss or gradient."""
 
 
 def env_kwargs(cfg: Config) -> dict:
@@ -79,9 +92,34 @@ class Stream:
 
 
 class Trainer:
-    def __init__(self, cfg: Config, logdir: str | Path, resume: bool = False):
+    def __init__(self, cfg: Config, logdir: str | Path, resume: bool = False, overwrite: bool = False):
         self.cfg, self.dir = cfg, Path(logdir)
-        self.dir.mkdir(parents=True, exist_ok=True)
+        self.lock = RunLock(self.dir)            # before anything in the directory is touched
+        try:
+            self._setup(resume, overwrite)
+        except BaseException:
+            self.lock.release()
+            raise
+
+    def _setup(self, resume: bool, overwrite: bool) -> None:
+        cfg = self.cfg
+        state = None
+        if resume:
+            state, source = ckpt.load_latest(self.ckpt_path, map_location="cpu")
+            self.resumed_from = source
+            undone = rollback(self.dir, state["counters"]["step"])
+            if undone["metrics_rows_dropped"] or undone["tmp_removed"]:
+                print(f"resume: back to step {state['counters']['step']}: dropped "
+                      f"{undone['metrics_rows_dropped']} metrics rows logged after the checkpoint, "
+                      f"removed {undone['tmp_removed']} leftover .tmp files")
+        else:
+            existing = holds_run(self.dir)
+            if existing and not overwrite:
+                raise RunError(f"{self.dir} already holds a run ({', '.join(existing)}); pass --resume to "
+                               f"continue it, --overwrite to replace it, or choose another --logdir")
+            if existing:
+                clear_run(self.dir)
+            ckpt.remove_leftovers(self.dir)
         save_config(cfg, self.dir / "config.yaml")
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
@@ -92,73 +130,97 @@ class Trainer:
         self.envs = make_vector_env(e.name, e.num_envs, seed=cfg.seed, **env_kwargs(cfg))
         space = self.envs.single_observation_space
         self.action_dim = int(self.envs.single_action_space.shape[0])
+        self.image_shape = tuple(space["image"].shape)
         self.agent = Agent(obs_shapes(space), self.action_dim, cfg, self.device)
         self.replay = Replay(self.dir / "replay", cfg.replay.capacity, seed=cfg.seed)
-        self.logger = Logger(self.dir)
         self.step = self.updates = self.episodes = 0
         self.credit = 0.0  # fractional updates owed by the train ratio
+        self.nonfinite_streak = 0
+        self.interrupted: int | None = None  # the signal that stopped the run, if any
         if cfg.adapt.mode != "none":  # dreamsac finetune: load, freeze, re-initialise
             from dreamsac.adaptation import prepare
 
             prepare(self.agent, cfg, self.dir, load_source=not resume)
-        if resume:
-            self.load()
+        if state is not None:
+            self.load(state)
+        self.logger = Logger(self.dir, purge_step=self.step + 1 if resume else None)
 
     # ------------------------------------------------------------------ checkpoints
     @property
     def ckpt_path(self) -> Path:
         return self.dir / "checkpoint.pt"
 
-    def save(self) -> None:
+    def save(self) -> bool:
+        """Checkpoint the run (the previous checkpoint becomes checkpoint.prev.pt). Refuses, and
+        says so, when any weight or optimiser state is non-finite: the last good one is kept."""
+        agent_state = self.agent.state_dict()
+        optimizers = {k: o.state_dict() for k, o in self.agent.optimizers().items()}
+        bad = ckpt.nonfinite_tensors({"agent": agent_state, "optimizers": optimizers})
+        if bad:
+            print(f"dreamsac: not saving a checkpoint at step {self.step}: {len(bad)} tensors are non-finite "
+                  f"(e.g. {bad[0]}); {self.ckpt_path} keeps the last good state", flush=True)
+            return False
+        saved_at = time.time()
         self.replay.save_ongoing()
         state = {
             "format": "dreamsac-1", "method": self.cfg.method, "config": self.cfg.to_dict(),
             "explore": self.cfg.explore.kind,
-            "agent": self.agent.state_dict(),
-            "optimizers": {k: o.state_dict() for k, o in self.agent.optimizers().items()},
+            "agent": agent_state,
+            "optimizers": optimizers,
             "counters": {"step": self.step, "updates": self.updates, "episodes": self.episodes,
                          "credit": self.credit},
             "rng": ckpt.rng_state(),
-            "replay": {"rng": self.replay.rng.bit_generator.state, "total_added": self.replay.total_added},
+            "replay": {"rng": self.replay.rng.bit_generator.state, "total_added": self.replay.total_added,
+                       "episodes": self.replay.listing(), "saved_at": saved_at},
         }
-        ckpt.atomic_torch_save(self.ckpt_path, state)
+        ckpt.save_rotating(self.ckpt_path, state)
+        return True
 
-    def load(self) -> None:
-        state = ckpt.load_checkpoint(self.ckpt_path, map_location=self.device)
+    def load(self, state: dict) -> None:
         if state.get("method") != self.cfg.method:
-            raise ValueError(f"checkpoint {self.ckpt_path} is of method '{state.get('method')}', "
-                             f"the config says '{self.cfg.method}'")
+            raise RunError(f"checkpoint {self.ckpt_path} is of method '{state.get('method')}', "
+                           f"the config says '{self.cfg.method}'")
         try:
-            self.agent.load_state_dict(state["agent"])
+            self.agent.load_state_dict({k: v.to(self.device) for k, v in state["agent"].items()})
         except RuntimeError as err:
-            raise ValueError(f"checkpoint {self.ckpt_path} does not fit this model "
-                             f"(was the config changed?): {str(err).splitlines()[0]}") from err
+            raise RunError(f"checkpoint {self.ckpt_path} does not fit this model "
+                           f"(was the config changed?): {str(err).splitlines()[0]}") from err
         for name, opt in self.agent.optimizers().items():
             load_optimizer_state(opt, state["optimizers"][name])
         c = state["counters"]
         self.step, self.updates, self.episodes, self.credit = c["step"], c["updates"], c["episodes"], c["credit"]
         ckpt.set_rng_state(state["rng"])
-        self.replay.load()
-        self.replay.rng.bit_generator.state = state["replay"]["rng"]
-        self.replay.total_added = state["replay"]["total_added"]
+        r = state["replay"]
+        self.replay.load(r.get("episodes"), r.get("saved_at"), self.image_shape)
+        self.replay.rng.bit_generator.state = r["rng"]
+        self.replay.total_added = r["total_added"]
 
     # ------------------------------------------------------------------ loop
     def run(self) -> dict:
+        """Train until `train.steps` or a signal. Returns the last logged row; after SIGTERM or
+        SIGINT, `self.interrupted` holds the signal number (the CLI exits 128 + it)."""
         cfg, t = self.cfg, self.cfg.train
-        stop = {"flag": False}
-        old = signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
+        stop: dict = {"signal": None}
+
+        def on_signal(signum, _frame):
+            if stop["signal"] is not None and signum == signal.SIGINT:
+                raise KeyboardInterrupt  # a second Ctrl-C: stop now, without a checkpoint
+            stop["signal"] = signum
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         bar = _progress(t.progress, t.steps, self.step)
-        stream = Stream(cfg.env.num_envs, self.action_dim)
-        obs, _ = self.envs.reset(seed=cfg.seed + self.step)
-        for i, step, _ in stream.steps(obs, None, None, None, None, {}):
-            self.replay.add(step, i)
-        policy_state = self.agent.initial_policy_state(cfg.env.num_envs)
-        per_update = cfg.replay.batch * cfg.replay.length / t.train_ratio  # agent steps per update
-        last_log = {"time": time.time(), "step": self.step, "updates": self.updates}
-        last_eval = last_save = last_video = self.step
         summary: dict = {}
+        clean = False
         try:
-            while self.step < t.steps and not stop["flag"]:
+            stream = Stream(cfg.env.num_envs, self.action_dim)
+            obs, _ = self.envs.reset(seed=cfg.seed + self.step)
+            for i, step, _ in stream.steps(obs, None, None, None, None, {}):
+                self.replay.add(step, i)
+            policy_state = self.agent.initial_policy_state(cfg.env.num_envs)
+            per_update = cfg.replay.batch * cfg.replay.length / t.train_ratio  # agent steps per update
+            last_log = {"time": time.time(), "step": self.step, "updates": self.updates}
+            last_eval = last_save = last_video = self.step
+            while self.step < t.steps and stop["signal"] is None:
                 if self.step < t.prefill or self.agent.random_behavior:
                     action = np.random.uniform(-1, 1, (cfg.env.num_envs, self.action_dim)).astype(np.float32)
                 else:
@@ -175,9 +237,7 @@ class Trainer:
                 if self.step >= t.prefill and len(self.replay) >= cfg.replay.length:
                     self.credit += cfg.env.num_envs / per_update
                     while self.credit >= 1.0:
-                        batch = self.replay.sample(cfg.replay.batch, cfg.replay.length)
-                        self.logger.add(self.agent.train_step(batch, self.step))
-                        self.updates += 1
+                        self._update()
                         self.credit -= 1.0
 
                 if t.eval_every and self.step - last_eval >= t.eval_every:
@@ -192,17 +252,41 @@ class Trainer:
                 if t.save_every and self.step - last_save >= t.save_every:
                     last_save = self.step
                     self.save()
-            if t.eval_every and self.step >= t.steps and last_eval != self.step:
+            if t.eval_every and self.step >= t.steps and last_eval != self.step and stop["signal"] is None:
                 self.logger.add(self.evaluate(t.eval_episodes))  # once more at the end
+            clean = True
         finally:
-            signal.signal(signal.SIGTERM, old)
+            for s, handler in old.items():
+                signal.signal(s, handler)
             bar.close()
-            self.save()
-            if self.step > last_log["step"]:
-                summary = self._log(last_log, bar)
-            self.write_predictions()
+            if clean:  # a finished run or a signal: checkpoint; after an exception: keep the last one
+                self.interrupted = stop["signal"]
+                self.save()
+                if self.step > last_log["step"]:
+                    summary = self._log(last_log, bar)
+                self.write_predictions()
             self.close()
         return summary
+
+    def _update(self) -> None:
+        """One agent update on a replay batch, with the non-finite guard's bookkeeping."""
+        batch = self.replay.sample(self.cfg.replay.batch, self.cfg.replay.length)
+        metrics = self.agent.train_step(batch, self.step)
+        self.logger.add(metrics)
+        self.updates += 1
+        if metrics.get("train/nonfinite", 0.0) > 0:
+            self.nonfinite_streak += 1
+            limit = self.cfg.train.max_nonfinite
+            if limit and self.nonfinite_streak >= limit:
+                files = self.replay.files(self.replay.last_sampled)
+                raise NonFiniteError(
+                    f"{self.nonfinite_streak} updates in a row had a non-finite loss or gradient (skipped); "
+                    f"the run stops at step {self.step} without overwriting {self.ckpt_path}. The last batch "
+                    f"came from {', '.join(files[:5]) or 'episodes not yet on disk'}"
+                    f"{' and more' if len(files) > 5 else ''}: check those files, the learning rates and "
+                    f"dreamsac.dt, then resume")
+        else:
+            self.nonfinite_streak = 0
 
     def _log(self, last: dict, bar) -> dict:
         dt = max(time.time() - last["time"], 1e-9)
@@ -262,8 +346,14 @@ class Trainer:
         return path
 
     def close(self) -> None:
-        self.envs.close()
+        """Close the environments (quietly: after a signal their workers may be gone already),
+        the logger and the run lock."""
+        try:
+            self.envs.close()
+        except (BrokenPipeError, EOFError, ConnectionError, OSError):
+            pass
         self.logger.close()
+        self.lock.release()
 
 
 def load_run(run: str | Path, fresh: bool = False):

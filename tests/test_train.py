@@ -90,7 +90,7 @@ def test_cli_refuses_to_overwrite_a_run_and_reports_config_errors(tmp_path, caps
     logdir = tmp_path / "run"
     run_cli("--env", "dmc:cartpole_swingup", "--logdir", str(logdir), "--set", "train.steps=20",
             "train.prefill=20")
-    with pytest.raises(SystemExit, match="already holds a run"):
-        run_cli("--env", "dmc:cartpole_swingup", "--logdir", str(logdir))
+    assert main(["train", "--preset", "tiny", "--env", "dmc:cartpole_swingup", "--logdir", str(logdir)]) == 2
+    assert "already holds a run" in capsys.readouterr().err
     assert main(["train", "--logdir", str(tmp_path / "y"), "--set", "train.stepz=1"]) == 2
     assert "unknown config key 'train.stepz'" in capsys.readouterr().err

@@ -26,6 +26,7 @@ those imports light and guard scripts with ``if __name__ == "__main__":``.
 from __future__ import annotations
 
 import functools
+import signal
 
 import gymnasium as gym
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
@@ -46,10 +47,23 @@ def make_vector_env(name: str, num_envs: int, seed: int = 0, parallel: bool | No
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     if name not in known_envs():  # fail here, not inside a worker
         raise ValueError(f"unknown environment {name!r}; known: {', '.join(known_envs())}")
-    fns = [functools.partial(make_env, name, seed + i, **env_kwargs) for i in range(num_envs)]
     if parallel is None:
         parallel = num_envs > 1
+    make = _worker_env if parallel else make_env
+    fns = [functools.partial(make, name, seed + i, **env_kwargs) for i in range(num_envs)]
     if parallel:
         ensure_gl()  # children inherit MUJOCO_GL and the probe cache through os.environ
         return AsyncVectorEnv(fns, context="spawn", autoreset_mode=AutoresetMode.NEXT_STEP)
     return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.NEXT_STEP)
+
+
+def _worker_env(name: str, seed: int, **env_kwargs):
+    """make_env inside a worker process, which leaves SIGINT and SIGTERM to its parent: a
+    Ctrl-C reaches the whole process group, and the trainer checkpoints and closes the
+    workers itself (a worker killed by the signal would break its pipe first). A worker
+    whose parent dies exits when its pipe closes."""
+    from . import make_env
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    return make_env(name, seed, **env_kwargs)

@@ -24,6 +24,8 @@ import base64
 import html
 import json
 import math
+import re
+import sys
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,9 +86,24 @@ def describe(cfg: dict, run: Path) -> dict:
             "seed": int(cfg.get("seed", 0))}
 
 
-def load_runs(roots: list[Path]) -> list[Run]:
+def safe_name(text: str) -> str:
+    """A file-name part from any text (a task, a variant): letters, digits, '-', '_' and '.'
+    only, no leading dot, so it can never name a folder or leave the output folder."""
+    name = re.sub(r"[^A-Za-z0-9._-]+", "_", str(text)).strip("._") or "_"
+    return name[:100]
+
+
+def md_escape(text) -> str:
+    """Text from a run (names, labels) for a Markdown table cell: no raw HTML, no cell breaks."""
+    return html.escape(str(text)).replace("|", "\\|").replace("\n", " ")
+
+
+def load_runs(roots: list[Path], warn=None) -> list[Run]:
+    """Every run (a folder with checkpoint.pt and config.yaml) under the roots. A run folder
+    whose files cannot be read is skipped with a warning naming it."""
     import yaml
 
+    warn = warn or (lambda msg: print(msg, file=sys.stderr))
     runs = []
     for root in roots:
         if not root.exists():
@@ -95,14 +112,24 @@ def load_runs(roots: list[Path]) -> list[Run]:
             path = ckpt.parent
             if not (path / "config.yaml").exists():
                 continue
-            info = describe(yaml.safe_load((path / "config.yaml").read_text()), path)
-            job = path / "job.json"
-            if job.exists():
-                info.update({k: v for k, v in json.loads(job.read_text()).items() if k in info})
-            run = Run(path=path, **info)
-            if (path / "eval" / "metrics.json").exists():
-                run.eval = json.loads((path / "eval" / "metrics.json").read_text())
-            _read_metrics(run)
+            try:
+                cfg = yaml.safe_load((path / "config.yaml").read_text())
+                if not isinstance(cfg, dict):
+                    raise ValueError("config.yaml is not a mapping")
+                info = describe(cfg, path)
+                job = path / "job.json"
+                if job.exists():
+                    info.update({k: v for k, v in json.loads(job.read_text()).items() if k in info})
+                info["seed"] = int(info["seed"])
+                run = Run(path=path, **info)
+                if (path / "eval" / "metrics.json").exists():
+                    run.eval = json.loads((path / "eval" / "metrics.json").read_text())
+                    if not isinstance(run.eval, dict):
+                        raise ValueError("eval/metrics.json is not a mapping")
+                _read_metrics(run)
+            except (OSError, ValueError, TypeError, KeyError, yaml.YAMLError) as err:
+                warn(f"dreamsac report: skipping {path}: {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}")
+                continue
             runs.append(run)
     if not runs:
         raise FileNotFoundError(f"no runs (folders with checkpoint.pt) under {', '.join(map(str, roots))}")
@@ -162,12 +189,12 @@ class Table:
         return self
 
     def markdown(self) -> str:
-        head = "| " + " | ".join(self.row_names + self.columns) + " |"
+        head = "| " + " | ".join(md_escape(c) for c in self.row_names + self.columns) + " |"
         sep = "|" + "---|" * (len(self.row_names) + len(self.columns))
         lines = [f"### {self.title}", "", head, sep]
         for names, cells in self.rows:
             txt = [f"**{c.text(self.digits)}**" if c.bold else c.text(self.digits) for c in cells]
-            lines.append("| " + " | ".join(names + txt) + " |")
+            lines.append("| " + " | ".join([md_escape(n) for n in names] + txt) + " |")
         if self.note:
             lines += ["", self.note]
         return "\n".join(lines) + "\n"
@@ -277,7 +304,7 @@ def learning_curves(runs: list[Run], out: Path) -> list[Path]:
             ys = np.array([[dict(c)[s] for s in steps] for c in curves])          # (seeds, steps)
             series[f"{label} (n={len(curves)})"] = (np.array(steps), ys.mean(0), ys.std(0))
         if series:
-            name = f"curve_{task.replace(':', '_')}{'_' + variant if variant else ''}.png"
+            name = f"curve_{safe_name(task)}{'_' + safe_name(variant) if variant else ''}.png"
             bands_png(out / name, series, f"{task} {variant or 'ID'}: evaluation return (mean ± std over seeds)")
             files.append(out / name)
     return files
@@ -321,11 +348,11 @@ def build_report(roots: list[Path], out: Path, title: str = "DreamSAC report") -
             for name in ("prediction.png", "energy.png", "tsne.png", "probe_energy.png"):
                 if (r.path / "eval" / name).exists():
                     examples.append((f"{label} ({r.task}, seed {r.seed}, {r.phase})", r.path / "eval" / name))
-    runs_table = "\n".join(f"| {_rel(r.path, roots)} | {r.label} | {r.phase} | {r.task} | {r.variant or '–'} | {r.seed} | "
-                           f"{'yes' if r.eval else 'no'} |" for r in runs)
-    md = [f"# {title}", "", f"{len(runs)} runs from {', '.join(r.name for r in roots)}.", ""]
+    runs_table = "\n".join(f"| {md_escape(_rel(r.path, roots))} | {md_escape(r.label)} | {r.phase} | {md_escape(r.task)} | "
+                           f"{md_escape(r.variant or '–')} | {r.seed} | {'yes' if r.eval else 'no'} |" for r in runs)
+    md = [f"# {md_escape(title)}", "", f"{len(runs)} runs from {md_escape(', '.join(r.name for r in roots))}.", ""]
     md += [t.markdown() for t in tables]
-    md += ["## Learning curves", ""] + [f"![{f.name}](figures/{f.name})" for f in curves]
+    md += ["## Learning curves", ""] + [f"![{md_escape(f.name)}](figures/{f.name})" for f in curves]
     md += ["", "## Runs", "", "| run | label | phase | task | variant | seed | evaluated |",
            "|---|---|---|---|---|---|---|", runs_table, ""]
     atomic_write_text(out / "report.md", "\n".join(md) + "\n")

@@ -1,0 +1,110 @@
+"""A run directory's life: one writer at a time, no silent reuse, exact rollback on resume.
+
+    RunLock(dir)        an OS lock (fcntl.flock on DIR/.lock) held for the whole run; a second
+                        process gets `RunInUse` naming the PID that holds it. The kernel drops
+                        the lock when its process dies, so a killed run never blocks the next.
+    holds_run(dir)      the files that make DIR a run (a fresh `train` refuses such a DIR)
+    clear_run(dir)      `--overwrite`: remove those files (nothing else in DIR)
+    rollback(dir, step) on resume: drop metrics.jsonl rows logged after the checkpoint's step
+                        and the `.tmp` leftovers of interrupted writes
+
+The replay's own rollback (episodes finished after the checkpoint) is `Replay.load`'s.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+from dreamsac import checkpoint as ckpt
+
+RUN_FILES = ("config.yaml", "checkpoint.pt", "checkpoint.prev.pt", "metrics.jsonl", "adaptation.json",
+             "job.json")
+RUN_FOLDERS = ("replay", "tb", "predictions", "eval")
+
+
+class RunError(RuntimeError):
+    """A run directory that cannot be used as asked; the message says what to do."""
+
+
+class RunInUse(RunError):
+    pass
+
+
+class RunLock:
+    """Exclusive lock on a run directory for the life of this object (or `with` block)."""
+
+    def __init__(self, directory: str | os.PathLike):
+        import fcntl
+
+        self.path = Path(directory) / ".lock"
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._fh.seek(0)
+            holder = self._fh.read().strip() or "another process"
+            self._fh.close()
+            raise RunInUse(f"run directory {self.path.parent} is in use by {holder}; wait for it to "
+                           f"finish (or stop it) before starting or resuming a run there") from None
+        self._fh.seek(0)
+        self._fh.truncate()
+        self._fh.write(f"PID {os.getpid()}\n")
+        self._fh.flush()
+
+    def release(self) -> None:
+        if self._fh and not self._fh.closed:
+            self._fh.close()  # closing drops the flock
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def holds_run(directory: str | os.PathLike) -> list[str]:
+    """The run files and non-empty run folders in `directory` (empty list: a fresh directory)."""
+    d = Path(directory)
+    found = [f for f in RUN_FILES if (d / f).exists()]
+    found += [f + "/" for f in RUN_FOLDERS if (d / f).is_dir() and any((d / f).iterdir())]
+    return found
+
+
+def clear_run(directory: str | os.PathLike) -> None:
+    """Remove a run's files and folders (what `holds_run` lists); other files stay."""
+    d = Path(directory)
+    for f in RUN_FILES:
+        (d / f).unlink(missing_ok=True)
+    for f in RUN_FOLDERS:
+        if (d / f).is_dir():
+            shutil.rmtree(d / f)
+    ckpt.remove_leftovers(d)
+
+
+def rollback(directory: str | os.PathLike, step: int) -> dict:
+    """Make DIR's logs agree with a checkpoint taken at agent step `step`: rows of
+    metrics.jsonl after it are dropped (atomically; unreadable lines too), `.tmp` files of
+    interrupted writes are removed. Returns what was done, for the resume message."""
+    d = Path(directory)
+    out = {"metrics_rows_dropped": 0, "tmp_removed": len(ckpt.remove_leftovers(d))}
+    metrics = d / "metrics.jsonl"
+    if metrics.exists():
+        kept, dropped = [], 0
+        for line in metrics.read_text().splitlines():
+            try:
+                row = json.loads(line)
+                ok = isinstance(row, dict) and int(row.get("step", 0)) <= step
+            except (ValueError, TypeError):
+                ok = False
+            if ok:
+                kept.append(line)
+            else:
+                dropped += 1
+        if dropped:
+            ckpt.atomic_write_text(metrics, "".join(f"{line}\n" for line in kept))
+        out["metrics_rows_dropped"] = dropped
+    return out

@@ -1,0 +1,330 @@
+"""Runs that survive a bad day (docs/reliability.md): kills, signals, NaN batches, a second
+process, corrupt or full files, hostile names. Each test reproduces one failure of issue 14."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dreamsac import checkpoint as ckpt
+from dreamsac.cli import main
+from dreamsac.config import load_config
+from dreamsac.replay import Replay, ReplayError
+from dreamsac.rundir import RunError, RunInUse, RunLock
+from dreamsac.train import NonFiniteError, Trainer
+
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_thread")]
+FAST = ["env.name=probe:pendulum", "train.progress=false", "train.prefill=40", "train.log_every=20",
+        "env.time_limit=30", "threads=1"]
+
+
+def cfg(*extra):
+    return load_config(["tiny"], [*FAST, *extra])
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def rows(logdir: Path) -> list[dict]:
+    return [json.loads(line) for line in (logdir / "metrics.jsonl").read_text().splitlines()]
+
+
+def spawn(logdir: Path, *sets: str, resume: bool = False) -> subprocess.Popen:
+    argv = [sys.executable, "-m", "dreamsac.cli", "train", "--logdir", str(logdir)]
+    argv += ["--resume"] if resume else ["--preset", "tiny"]
+    argv += ["--set", *([] if resume else FAST), *sets]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def wait_for(predicate, timeout=240.0):
+    start = time.time()
+    while not predicate():
+        if time.time() - start > timeout:
+            raise TimeoutError("condition not reached")
+        time.sleep(0.2)
+
+
+def saved_step(logdir: Path) -> int:
+    try:
+        return ckpt.load_checkpoint(logdir / "checkpoint.pt")["counters"]["step"]
+    except (FileNotFoundError, ckpt.CorruptCheckpoint):
+        return -1
+
+
+# ----------------------------------------------------------------------------- kill -9, SIGTERM
+def test_kill9_then_resume_keeps_counters_replay_and_metrics_consistent(tmp_path):
+    logdir = tmp_path / "run"
+    proc = spawn(logdir, "train.steps=100000", "train.save_every=25")
+    wait_for(lambda: saved_step(logdir) >= 50)
+    wait_for(lambda: max((r["step"] for r in rows(logdir)), default=0) > saved_step(logdir) + 5)
+    proc.kill()                                                     # SIGKILL: no handler runs
+    proc.wait()
+    at_kill = saved_step(logdir)
+    assert main(["train", "--logdir", str(logdir), "--resume", "--set", f"train.steps={at_kill + 30}"]) == 0
+    state = ckpt.load_checkpoint(logdir / "checkpoint.pt")
+    assert state["counters"]["step"] == at_kill + 30
+    steps = [r["step"] for r in rows(logdir)]
+    assert steps == sorted(set(steps)), "metrics rows repeat or go back in time"
+    listing = dict(state["replay"]["episodes"])
+    on_disk = {}
+    for f in (logdir / "replay").glob("*.npz"):
+        on_disk[f.name.split(".")[0]] = len(np.load(f)["is_first"])
+    assert on_disk == listing, "replay files on disk differ from what the checkpoint counts"
+    finished = sum(bool(np.load(f)["is_last"][-1]) for f in (logdir / "replay").glob("*.npz"))
+    assert finished == state["counters"]["episodes"]
+
+
+def test_sigterm_checkpoints_and_exits_143_then_resumes(tmp_path):
+    logdir = tmp_path / "run"
+    proc = spawn(logdir, "train.steps=100000", "train.save_every=1000")
+    wait_for(lambda: (logdir / "metrics.jsonl").exists() and len(rows(logdir)) >= 3)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    step = saved_step(logdir)
+    assert f"interrupted at step {step}" in err and "--resume" in err
+    assert "done:" not in err
+    assert main(["train", "--logdir", str(logdir), "--resume", "--set", f"train.steps={step + 5}"]) == 0
+    assert saved_step(logdir) == step + 5
+
+
+def test_sigint_with_two_env_workers_is_quiet_and_exits_130(tmp_path):
+    logdir = tmp_path / "run"
+    proc = spawn(logdir, "train.steps=100000", "env.num_envs=2")
+    wait_for(lambda: (logdir / "metrics.jsonl").exists() and len(rows(logdir)) >= 2)
+    os.killpg(os.getpgid(proc.pid), 0)                              # the group exists
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "BrokenPipe" not in err and "Traceback" not in err
+    assert saved_step(logdir) > 0
+
+
+def test_sweep_marks_an_interrupted_job_and_resumes_it(tmp_path, monkeypatch):
+    from dreamsac import sweep
+
+    run = tmp_path / "root" / "job"
+    job = sweep.Job(id="job", argv=["train", "--logdir", str(run)], run=run)
+    monkeypatch.setattr(sweep.subprocess, "call", lambda *a, **k: 143)
+    assert sweep.run_job(job, str(tmp_path / "root"), 1)["status"] == "interrupted"
+    assert sweep.status(tmp_path / "root", job) == "interrupted"      # not done: a rerun runs it
+    run.mkdir(parents=True)
+    (run / "checkpoint.pt").write_bytes(b"x")
+    seen = {}
+    monkeypatch.setattr(sweep.subprocess, "call", lambda argv, **k: seen.setdefault("argv", argv) and 0)
+    assert sweep.run_job(job, str(tmp_path / "root"), 1)["status"] == "done"
+    assert "--resume" in seen["argv"]
+
+
+# ----------------------------------------------------------------------------- non-finite
+def test_nan_batch_skips_the_step_and_a_streak_stops_without_touching_the_checkpoint(tmp_path, monkeypatch):
+    trainer = Trainer(cfg("train.steps=60"), tmp_path)
+    trainer.run()
+    good = digest(tmp_path / "checkpoint.pt")
+    trainer = Trainer(cfg("train.steps=200", "train.max_nonfinite=3", "train.save_every=0"), tmp_path, resume=True)
+    before = {k: v.clone() for k, v in trainer.agent.state_dict().items()}
+    sample = trainer.replay.sample
+
+    def poisoned(*args, **kwargs):
+        batch = sample(*args, **kwargs)
+        batch["reward"][:] = np.nan
+        return batch
+
+    monkeypatch.setattr(trainer.replay, "sample", poisoned)
+    with pytest.raises(NonFiniteError, match=r"3 updates in a row.*replay") as err:
+        trainer.run()
+    assert str(tmp_path / "replay") in str(err.value)               # names the files sampled
+    assert digest(tmp_path / "checkpoint.pt") == good               # not overwritten after the error
+    after = trainer.agent.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)    # every step was skipped
+    assert trainer.agent.ac.retnorm.high.isfinite() and not ckpt.nonfinite_tensors(after)
+
+
+def test_nonfinite_gradient_skips_only_that_optimiser_step():
+    from dreamsac.agent import _step
+
+    w = torch.nn.Parameter(torch.ones(3))
+    opt = torch.optim.AdamW([w], 0.1)
+    norm = _step(opt, (w * torch.tensor([1.0, float("inf"), 1.0])).sum(), [w], 100.0)
+    assert not torch.isfinite(norm) and torch.equal(w.detach(), torch.ones(3)) and not opt.state
+    norm = _step(opt, w.sum(), [w], 100.0)
+    assert torch.isfinite(norm) and not torch.equal(w.detach(), torch.ones(3))
+
+
+def test_a_checkpoint_is_never_written_from_nonfinite_weights(tmp_path):
+    trainer = Trainer(cfg("train.steps=50"), tmp_path)
+    trainer.run()
+    good = digest(tmp_path / "checkpoint.pt")
+    trainer = Trainer(cfg("train.steps=50"), tmp_path, resume=True)
+    with torch.no_grad():
+        next(trainer.agent.wm.parameters()).fill_(float("nan"))
+    assert trainer.save() is False
+    assert digest(tmp_path / "checkpoint.pt") == good
+    trainer.close()
+
+
+def test_a_crash_in_the_update_saves_nothing(tmp_path, monkeypatch):
+    trainer = Trainer(cfg("train.steps=50"), tmp_path)
+    trainer.run()
+    good = digest(tmp_path / "checkpoint.pt")
+    trainer = Trainer(cfg("train.steps=100"), tmp_path, resume=True)
+    monkeypatch.setattr(trainer.agent, "train_step", lambda *a, **k: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        trainer.run()
+    assert digest(tmp_path / "checkpoint.pt") == good
+
+
+# ----------------------------------------------------------------------------- rotation
+def test_resume_falls_back_to_the_previous_checkpoint(tmp_path, capsys):
+    trainer = Trainer(cfg("train.steps=50"), tmp_path)
+    trainer.run()
+    Trainer(cfg("train.steps=70"), tmp_path, resume=True).run()
+    assert ckpt.load_checkpoint(tmp_path / "checkpoint.prev.pt")["counters"]["step"] == 50
+    (tmp_path / "checkpoint.pt").write_bytes(b"truncated")           # a damaged newest file
+    again = Trainer(cfg("train.steps=70"), tmp_path, resume=True)
+    assert again.step == 50 and again.resumed_from.name == "checkpoint.prev.pt"
+    assert "previous checkpoint" in capsys.readouterr().out
+    assert len(again.replay) == sum(n for _, n in ckpt.load_checkpoint(tmp_path / "checkpoint.prev.pt")
+                                    ["replay"]["episodes"])
+    again.close()
+
+
+# ----------------------------------------------------------------------------- one writer
+def test_a_second_process_is_refused_and_a_stale_lock_does_not_block(tmp_path):
+    first = Trainer(cfg("train.steps=50"), tmp_path)
+    with pytest.raises(RunInUse, match=f"PID {os.getpid()}"):
+        Trainer(cfg("train.steps=50"), tmp_path, resume=True)
+    first.run()                                                     # releases the lock at the end
+    Trainer(cfg("train.steps=60"), tmp_path, resume=True).run()
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from dreamsac.rundir import RunLock; "
+                               f"lock = RunLock({str(tmp_path)!r}); print('locked', flush=True); time.sleep(600)"],
+                              stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "locked"
+    with pytest.raises(RunInUse):
+        RunLock(tmp_path)
+    holder.kill()
+    holder.wait()
+    RunLock(tmp_path).release()                                     # the kernel dropped the lock
+
+
+def test_a_fresh_run_refuses_an_old_run_directory_unless_overwrite(tmp_path):
+    Trainer(cfg("train.steps=45"), tmp_path).run()
+    with pytest.raises(RunError, match="already holds a run.*--resume.*--overwrite"):
+        Trainer(cfg("train.steps=45", "env.name=probe:spring"), tmp_path)
+    trainer = Trainer(cfg("train.steps=45", "env.name=probe:spring"), tmp_path, overwrite=True)
+    trainer.run()
+    assert ckpt.load_checkpoint(tmp_path / "checkpoint.pt")["config"]["env"]["name"] == "probe:spring"
+    assert len(rows(tmp_path)) == len([r for r in rows(tmp_path) if r["step"] <= 45])
+    assert trainer.replay.total_added == 46                         # nothing adopted from the old run
+
+
+def test_resume_removes_tmp_leftovers_and_metrics_after_the_checkpoint(tmp_path):
+    Trainer(cfg("train.steps=50"), tmp_path).run()
+    (tmp_path / ".checkpoint.pt.abc.tmp").write_bytes(b"x" * 100)
+    with open(tmp_path / "metrics.jsonl", "a") as f:
+        f.write(json.dumps({"step": 999, "wm/loss": 1.0}) + "\n{cut by a crash\n")
+    trainer = Trainer(cfg("train.steps=50"), tmp_path, resume=True)
+    assert not list(tmp_path.glob(".*.tmp"))
+    assert max(r["step"] for r in rows(tmp_path)) == 50
+    trainer.close()
+
+
+# ----------------------------------------------------------------------------- files
+def test_run_files_get_the_umask_mode_not_0600(tmp_path):
+    old = os.umask(0o022)
+    try:
+        ckpt.atomic_write_text(tmp_path / "a.txt", "x")
+        ckpt.save_rotating(tmp_path / "c.pt", {"x": torch.zeros(1)})
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "c.pt").stat().st_mode & 0o777 == 0o644
+
+
+def test_a_full_disk_is_reported_and_the_previous_checkpoint_kept(tmp_path):
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    if os.geteuid() != 0 or subprocess.call(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)],
+                                            stderr=subprocess.DEVNULL) != 0:
+        pytest.skip("needs root and tmpfs to fill a disk")
+    try:
+        ckpt.save_rotating(mnt / "checkpoint.pt", {"w": torch.ones(1000)})
+        good = digest(mnt / "checkpoint.pt")
+        with pytest.raises(ckpt.DiskFull, match="no space left"):
+            ckpt.save_rotating(mnt / "checkpoint.pt", {"w": torch.ones(1_000_000)})
+        assert digest(mnt / "checkpoint.pt") == good and not list(mnt.glob(".*.tmp"))
+    finally:
+        subprocess.call(["umount", str(mnt)])
+
+
+def test_replay_errors_name_the_file_and_check_images(tmp_path):
+    (tmp_path / "notes.npz").write_text("just text")
+    with pytest.raises(ReplayError, match=r"notes\.npz.*not an \.npz archive"):
+        Replay(tmp_path, 100).load()
+    (tmp_path / "notes.npz").unlink()
+    steps = {"image": np.zeros((5, 8, 8, 3), np.float64), "action": np.zeros((5, 1), np.float32),
+             "reward": np.zeros(5, np.float32), "is_first": np.zeros(5, bool), "is_terminal": np.zeros(5, bool)}
+    np.savez(tmp_path / "float.npz", **steps)
+    with pytest.raises(ReplayError, match=r"float\.npz.*uint8"):
+        Replay(tmp_path, 100).load()
+
+
+def test_cli_errors_are_one_line_and_debug_shows_the_traceback(tmp_path, capsys):
+    Trainer(cfg("train.steps=45"), tmp_path).run()
+    (tmp_path / "config.yaml").write_text("model: [unclosed\n")
+    assert main(["train", "--logdir", str(tmp_path), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "config.yaml" in err and "not valid YAML" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert main(["--debug", "train", "--logdir", str(tmp_path), "--resume"]) == 2
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_resume_may_repair_the_batch_but_not_the_model(tmp_path, capsys):
+    Trainer(cfg("train.steps=45"), tmp_path).run()
+    with pytest.raises(SystemExit, match="cannot change model.deter"):
+        main(["train", "--logdir", str(tmp_path), "--resume", "--set", "model.deter=8"])
+    assert main(["train", "--logdir", str(tmp_path), "--resume", "--set", "replay.batch=0"]) == 2
+    assert "'replay.batch' must be > 0" in capsys.readouterr().err
+    assert main(["train", "--logdir", str(tmp_path), "--resume", "--set", "replay.batch=2",
+                 "replay.length=8", "train.steps=50"]) == 0
+
+
+# ----------------------------------------------------------------------------- reports
+def test_report_stays_under_out_escapes_names_and_skips_bad_runs(tmp_path, capsys):
+    from dreamsac.evaluation.report import build_report
+
+    root = tmp_path / "runs"
+    for i, name in enumerate(["dmc:../../../escaped", "<script>alert(1)</script>"]):
+        run = root / f"r{i}"
+        run.mkdir(parents=True)
+        (run / "checkpoint.pt").write_bytes(b"x")
+        (run / "config.yaml").write_text(json.dumps({"method": "dreamerv3", "seed": 0,
+                                                     "env": {"name": name, "variant": "../up"}}))
+        (run / "metrics.jsonl").write_text("".join(json.dumps({"step": s, "eval/return_mean": float(s)}) + "\n"
+                                                   for s in (10, 20)))
+    bad = root / "broken"
+    bad.mkdir()
+    (bad / "checkpoint.pt").write_bytes(b"x")
+    (bad / "config.yaml").write_text("method: [unclosed")
+    before = set(tmp_path.rglob("*"))
+    out = tmp_path / "report"
+    build_report([root], out)
+    created = set(tmp_path.rglob("*")) - before
+    assert created and all(out in p.parents or p == out for p in created), created
+    md = (out / "report.md").read_text()
+    assert "<script>" not in md and "&lt;script&gt;" in md
+    err = capsys.readouterr().err
+    assert "skipping" in err and "broken" in err
