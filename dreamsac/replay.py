@@ -187,18 +187,28 @@ class Replay:
             if len(steps["is_first"]) < length:
                 raise ReplayError(f"replay file {path} holds {len(steps['is_first'])} steps, the checkpoint "
                                   f"counts {length}; restore it, or start a new run")
-            kept.append({"id": ident, "steps": {k: v[:length] for k, v in steps.items()}, "done": True})
+            full = len(steps["is_first"])
+            steps = {k: v[:length] for k, v in steps.items()}
+            if full > length:  # it went on after the checkpoint: keep the counted part on disk
+                atomic_save_npz(self.dir / f"{ident}.partial.npz", steps)
+                if path.name == f"{ident}.npz":
+                    self._drop(path)
+            kept.append({"id": ident, "steps": steps, "done": True})
         listed = {ident for ident, _ in listing}
         if since is not None:
             for f in self.dir.glob("*.npz"):
                 if f.name.split(".")[0] not in listed and f.stat().st_mtime > since:
-                    (self.dir / "dropped").mkdir(exist_ok=True)
-                    shutil.move(str(f), str(self.dir / "dropped" / f.name))
+                    self._drop(f)
         for f in self.dir.glob("*.partial.npz"):  # listed partials whose episode finished later
             if f.name.split(".")[0] in listed and (self.dir / (f.name.split(".")[0] + ".npz")).exists():
                 f.unlink()
         self.episodes, self.ongoing = kept, {}
         return len(self)
+
+    def _drop(self, path: Path) -> None:
+        """Move a file the checkpoint does not count to DIR/dropped/ (kept for inspection)."""
+        (self.dir / "dropped").mkdir(exist_ok=True)
+        shutil.move(str(path), str(self.dir / "dropped" / path.name))
 
     def _load_newest(self, image_shape: tuple | None) -> int:
         files = sorted(self.dir.glob("*.npz"), key=lambda p: p.stat().st_mtime)
