@@ -4,7 +4,7 @@
     info_nce      NT-Xent over 2K views: each view's positive is the other view of its frame,
                   the other 2(K-1) views of the batch are its negatives; no memory bank
     SlotProjection  slot-order-independent embedding of Z_t: mean over slots of a per-slot MLP,
-                  then a SimCLR-style projection MLP
+                  then a SimCLR-style projection MLP with batch normalisation
 """
 
 from __future__ import annotations
@@ -70,12 +70,20 @@ def info_nce(za: torch.Tensor, zb: torch.Tensor, temperature: float = 0.07) -> t
 
 
 class SlotProjection(nn.Module):
-    """(K, N, Z) slots -> (K, D): mean over slots of MLP(z^i) (so slot order cannot matter), then MLP."""
+    """(K, N, Z) slots -> (K, D): mean over slots of MLP(z^i) (so slot order cannot matter), then
+    SimCLR's projection MLP, whose BatchNorm centres and scales the 2K embeddings over the batch.
+
+    Without it the cosine is dominated by what all frames share: a freshly initialised encoder's
+    slots differ between images by ~2% of their size, every pair of views scores cos ~ 0.9999,
+    and L_vr sits at chance with no usable gradient (measured; docs/dreamsac.md). Batch
+    statistics carry no information about which two views belong together.
+    """
 
     def __init__(self, zdim: int, dim: int = 128):
         super().__init__()
         self.per_slot = nn.Sequential(nn.Linear(zdim, dim), nn.ELU(), nn.Linear(dim, dim))
-        self.head = nn.Sequential(nn.ELU(), nn.Linear(dim, dim), nn.ELU(), nn.Linear(dim, dim))
+        self.head = nn.Sequential(nn.BatchNorm1d(dim), nn.ELU(), nn.Linear(dim, dim), nn.BatchNorm1d(dim),
+                                  nn.ELU(), nn.Linear(dim, dim))
 
     def forward(self, slots: torch.Tensor) -> torch.Tensor:
         return self.head(self.per_slot(slots).mean(-2))

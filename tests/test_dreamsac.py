@@ -171,6 +171,36 @@ def test_view_loss_has_no_shortcut_around_the_pixels(encoder, monkeypatch):
     assert min(losses[-10:]) > 0.8 * chance, (losses[:3], losses[-3:], chance)
 
 
+def scenes(n, rng):
+    """n distinct synthetic frames: two coloured 16x16 squares at random places on black."""
+    img = np.zeros((n, 64, 64, 3), np.uint8)
+    for i in range(n):
+        for _ in range(2):
+            x, y = rng.integers(0, 48, 2)
+            img[i, y:y + 16, x:x + 16] = rng.integers(80, 256, 3)
+    return img
+
+
+@pytest.mark.parametrize("encoder", ["savi", "cnn"])
+def test_view_loss_learns_from_the_pixels(encoder):
+    """The positive control of the shortcut test: with real augmented views of distinct
+    frames, encoder and head lower L_vr well below chance in the same 60 steps."""
+    agent = make([f"dreamsac.encoder={encoder}", "dreamsac.vr_frames=16"])
+    wm = agent.wm
+    opt = torch.optim.Adam([*wm.encoder.parameters(), *wm.vr_head.parameters()], 1e-3)
+    rng = np.random.default_rng(0)
+    losses = []
+    for step in range(60):
+        data = batch(4, 8, seed=step)
+        data["image"] = scenes(32, rng).reshape(4, 8, 64, 64, 3)
+        loss = wm.view_loss(agent.to_torch(data))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-5:]) < 0.6 * math.log(2 * 16 - 1), losses[-5:]
+
+
 def test_view_seed_is_the_first_frame_prior():
     """L_vr's views start from the same slots as the sequence pass's is_first steps."""
     agent = make()
