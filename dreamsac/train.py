@@ -98,6 +98,10 @@ class Trainer:
         try:
             self._setup(resume, overwrite)
         except BaseException:
+            if not resume and getattr(self, "_fresh", False):
+                clear_run(self.dir)  # a fresh run that could not start leaves nothing to refuse later
+            if hasattr(self, "envs"):
+                self.envs.close()
             self.lock.release()
             raise
 
@@ -120,6 +124,7 @@ class Trainer:
             if existing:
                 clear_run(self.dir)
             ckpt.remove_leftovers(self.dir)
+            self._fresh = True
         save_config(cfg, self.dir / "config.yaml")
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
