@@ -359,27 +359,22 @@ def _(tmp):
 
 
 # ----------------------------------------------------------------------------- signals, kills, locks
-@case("signals", "SIGTERM: checkpoint, exit 143, 'interrupted at step N', resumable")
-def _(tmp):
+def _signal(tmp, sig: int, code: int):
     run = tmp / "run"
     proc = spawn(run, "train.steps=100000")
     wait_for(lambda: len(rows(run)) >= 3)
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     step = saved_step(run)
-    ok = proc.returncode == 143 and f"interrupted at step {step}" in err and "done:" not in err
+    ok = proc.returncode == code and f"interrupted at step {step}" in err and "done:" not in err
+    ok = ok and "Traceback" not in err
     rc, _, _ = resume(run, f"train.steps={step + 5}")
     return ok and rc == 0 and consistent(run)[0], f"exit {proc.returncode}; then {consistent(run)[1]}"
 
 
-@case("signals", "SIGINT: checkpoint, exit 130")
-def _(tmp):
-    run = tmp / "run"
-    proc = spawn(run, "train.steps=100000")
-    wait_for(lambda: len(rows(run)) >= 3)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    return proc.returncode == 130 and "Traceback" not in err and saved_step(run) > 0, f"exit {proc.returncode}"
+for _sig, _code in ((signal.SIGTERM, 143), (signal.SIGINT, 130)):
+    case("signals", f"{_sig.name}: checkpoint, exit {_code}, 'interrupted at step N', resumable")(
+        lambda tmp, sig=_sig, code=_code: _signal(tmp, sig, code))
 
 
 @case("signals", "Ctrl-C (SIGINT to the process group) with num_envs=2")
