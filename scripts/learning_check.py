@@ -85,6 +85,7 @@ def main() -> None:
     trainer = Trainer(cfg, args.run, resume=True)
     final = trainer.evaluate(args.episodes)
     step, updates, repeat = trainer.step, trainer.updates, trainer._repeat()
+    actor_grad = trainer.agent.ac.actor_grad
     trainer.close()
     kwargs = env_kwargs(cfg)
     random = random_returns(cfg.env.name, kwargs, args.episodes, seed=cfg.seed + 20_000)
@@ -97,12 +98,13 @@ def main() -> None:
         "agent_final_return_mean": final["eval/return_mean"], "agent_final_return_std": final["eval/return_std"],
         "random_return_mean": float(np.mean(random)), "random_return_std": float(np.std(random)),
         "episodes": args.episodes, "constant_action_return_mean": constants,
-        "action_repeat": repeat,
+        "action_repeat": repeat, "actor_grad": actor_grad,
         "eval_curve": [{"step": r["step"], "mean": r["eval/return_mean"], "std": r.get("eval/return_std")}
                        for r in rows if "eval/return_mean" in r],
     }
     plot(rows, random, (step, final["eval/return_mean"], final["eval/return_std"]),
-         f"DreamerV3 ({cfg.env.name}, action repeat {repeat}, CPU check)", args.out / f"{name}.png", repeat)
+         f"DreamerV3 ({cfg.env.name}, repeat {repeat}, actor grad {actor_grad}, CPU check)",
+         args.out / f"{name}.png", repeat)
     (args.out / f"{name}.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
 
