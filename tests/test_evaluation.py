@@ -87,6 +87,13 @@ def test_evaluate_writes_every_applicable_metric(runs):
     assert set(sac["prediction"]["horizons"]) == {"4", "16"} and len(sac["prediction"]["curve"]) == 16
     curve = np.array(sac["prediction"]["curve"])
     assert sac["prediction"]["horizons"]["4"] == pytest.approx(curve[:4].mean())
+    pred = sac["prediction"]  # blur-proof scores and the references every model must beat
+    for scores in (pred, pred["references"]["copy"], pred["references"]["mean_frame"]):
+        assert set(scores["foreground_mse"]) == {"4", "16"} and set(scores["position_error"]) == {"4", "16"}
+        assert all(0 <= v <= 1 for v in scores["position_lost"].values())
+    copy = pred["references"]["copy"]
+    assert copy["position_error"]["4"] < pred["references"]["mean_frame"]["position_error"]["4"]
+    assert copy["position_lost"]["16"] == 0                       # a real frame always shows the bob
     table8 = sac["energy"]["table8"]
     assert set(table8) == {"euler", "leapfrog"} and all(v["sigma_h"] >= 0 for v in table8.values())
     assert len(sac["energy"]["h_curves"]["zero action, leapfrog"]) == 13

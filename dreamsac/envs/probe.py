@@ -12,6 +12,11 @@ energy balance E_t - E_0 = W_t holds to integrator precision (and E is constant 
 
 Info at reset and every step: `energy` (true H), `work` (cumulative W since reset) and `state`
 (q and p concatenated, float64). The `view` variant rotates and scales the 2-D camera.
+
+Known-answer read-out (for evaluating predicted frames): `body_positions(q)` gives the true
+world position of each coloured body, `locate(images)` reads them back from frames as the
+centroid of the pixels of each body's colour (NaN where a body cannot be found, e.g. in a
+blur, whose colours are mixed with the background).
 """
 
 from __future__ import annotations
@@ -149,6 +154,37 @@ class ProbeEnv(VariantHost, gym.Env):
     def render(self):
         return self._image
 
+    # -------------------------------------------------------------- known-answer read-out
+    body_colors: tuple = ()   # RGB of each body's disc, in the order of body_positions
+
+    def body_positions(self, q: np.ndarray) -> np.ndarray:
+        """World positions (K, 2) of the coloured bodies for coordinates q."""
+        raise NotImplementedError
+
+    def locate(self, images: np.ndarray, tol: float = 40.0, min_pixels: int = 3) -> np.ndarray:
+        """Body positions read from frames: images (..., S, S, 3) uint8 or float in [0, 1] ->
+        world positions (..., K, 2), the centroid of the pixels within `tol` (max over RGB) of
+        body k's colour, mapped back through this env's camera; NaN where fewer than
+        `min_pixels` such pixels exist (the body is lost)."""
+        images = np.asarray(images)
+        if images.dtype != np.uint8:
+            images = np.clip(images * 255.0, 0, 255)
+        lead = images.shape[:-3]
+        flat = images.reshape(-1, *images.shape[-3:]).astype(np.float32)
+        out = np.full((flat.shape[0], len(self.body_colors), 2), np.nan)
+        inv = np.linalg.inv(self.raster.rot)
+        for k, color in enumerate(self.body_colors):
+            mask = (np.abs(flat - np.asarray(color, np.float32)).max(-1) <= tol)      # (M, S, S)
+            count = mask.sum((1, 2))
+            ok = count >= min_pixels
+            cx = (mask * self.raster.px).sum((1, 2)) / np.maximum(count, 1)
+            cy = (mask * self.raster.py).sum((1, 2)) / np.maximum(count, 1)
+            centre = self.raster.size / 2
+            p = np.stack([cx - centre, centre - cy], -1) / self.raster.ppu             # (M, 2), rotated world
+            world = p @ inv.T
+            out[ok, k] = world[ok]
+        return out.reshape(*lead, len(self.body_colors), 2)
+
     def _info(self) -> dict:
         return {"energy": float(self.energy(self.q, self.p)), "work": self.work,
                 "state": np.concatenate([self.q, self.p])}
@@ -179,6 +215,11 @@ class Pendulum(ProbeEnv):
     def sample_state(self, rng):
         return rng.uniform(-np.pi, np.pi, 1), rng.uniform(-2.0, 2.0, 1)
 
+    body_colors = ((230, 80, 60),)
+
+    def body_positions(self, q):
+        return (self.l * np.array([np.sin(q[0]), -np.cos(q[0])]))[None]
+
     def draw(self, q):
         img = self.raster.canvas()
         bob = self.l * np.array([np.sin(q[0]), -np.cos(q[0])])
@@ -207,6 +248,11 @@ class Spring(ProbeEnv):
 
     def sample_state(self, rng):
         return rng.uniform(-0.8, 0.8, 2), rng.uniform(-1.0, 1.0, 2)
+
+    body_colors = ((70, 170, 230),)
+
+    def body_positions(self, q):
+        return np.asarray(q, float)[None]
 
     def draw(self, q):
         img = self.raster.canvas()
@@ -248,6 +294,11 @@ class TwoBody(ProbeEnv):
         v = np.sqrt(self.G * self.m2 / (4 * r)) * rng.uniform(0.8, 1.1)
         v1 = v * np.array([-np.sin(a), np.cos(a)])
         return np.concatenate([x1, -x1]), np.concatenate([self.m1 * v1, -self.m2 * v1])
+
+    body_colors = ((240, 190, 60), (90, 200, 120))
+
+    def body_positions(self, q):
+        return np.stack(self._split(np.asarray(q, float)))
 
     def draw(self, q):
         img = self.raster.canvas()

@@ -1,6 +1,8 @@
 """`dreamsac evaluate RUN`: the paper's world-model evaluations of one run, into RUN/eval/.
 
-    prediction   open-loop image MSE at the paper's horizons (Table 1; SPEC §8)
+    prediction   open-loop image MSE at the paper's horizons (Table 1; SPEC §8), foreground
+                 MSE, on probes the known-answer position error, and the same scores for the
+                 "copy" and "mean frame" references (`evaluate_prediction`)
     energy       sigma_H over a zero-action rollout, Euler vs leapfrog, and each one's MSE (Table 8)
     h_curves     H_phi over time, zero-action and random-action rollouts (Fig. 3b)
     invariance   latents of the same states from several camera azimuths: score and t-SNE (Fig. 3a)
@@ -62,7 +64,7 @@ def collect(env, agent, opts: EvalOptions) -> list[dict]:
         obs, info = env.reset(seed=opts.seed + e)
         keys = [k for k in obs if k == "image" or k in agent.wm.vector_keys]
         ep = {k: [obs[k]] for k in keys}
-        ep["action"], energy = [], [info.get("energy")]
+        ep["action"], energy, states = [], [info.get("energy")], [info.get("state")]
         state = agent.initial_policy_state(1)
         for _ in range(opts.max_steps):
             if opts.policy == "agent":
@@ -77,11 +79,14 @@ def collect(env, agent, opts: EvalOptions) -> list[dict]:
                 ep[k].append(obs[k])
             ep["action"].append(np.asarray(action, np.float32))
             energy.append(info.get("energy"))
+            states.append(info.get("state"))
             if terminated or truncated:
                 break
         out = {k: np.stack(v) for k, v in ep.items()}
         if energy[0] is not None:
             out["energy"] = np.asarray(energy, float)
+        if states[0] is not None:
+            out["state"] = np.stack(states)
         episodes.append(out)
     return episodes
 
@@ -92,29 +97,65 @@ def windows(episodes: list[dict], horizon: int, count: int, rng: np.random.Gener
     if not valid:
         raise ValueError(f"no episode is longer than the horizon {horizon}; raise --max-steps")
     pick = [valid[i] for i in rng.choice(len(valid), size=min(count, len(valid)), replace=False)]
-    keys = [k for k in episodes[0] if k not in ("action", "energy")]
+    keys = [k for k in episodes[0] if k not in ("action", "energy", "state")]
     obs0 = {k: np.stack([episodes[e][k][t] for e, t in pick]) for k in keys}
     actions = np.stack([episodes[e]["action"][t:t + horizon] for e, t in pick])
     truth = np.stack([episodes[e]["image"][t + 1:t + 1 + horizon] for e, t in pick])
-    return {"obs0": obs0, "actions": actions, "truth": truth}
+    out = {"obs0": obs0, "actions": actions, "truth": truth}
+    if "state" in episodes[0]:  # probes: the true (q, p) of the predicted frames
+        out["states"] = np.stack([episodes[e]["state"][t + 1:t + 1 + horizon] for e, t in pick])
+    return out
 
 
 def _torch(d: dict) -> dict:
     return {k: torch.as_tensor(v) for k, v in d.items()}
 
 
-def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int) -> dict:
+def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames: np.ndarray, env=None) -> dict:
+    """Open-loop prediction scored three ways, with two references every model must beat.
+
+    mse             per-pixel MSE (the paper's Table 1)
+    foreground_mse  MSE on the pixels where truth or prediction leave the background
+    position        probes only: the bodies' positions read from the predicted frames against
+                    the true ones (world units; a body that cannot be found counts as the
+                    image width `2 * half_width`), and the share of bodies lost
+    references      the same scores for "copy" (the observed frame held still) and
+                    "mean_frame" (the mean of the evaluation frames: the best constant under MSE)
+    Each score at horizon h is the mean over the first h predicted steps; `curves` per step.
+    """
     obs0, actions = _torch(win["obs0"]), torch.as_tensor(win["actions"])
+    truth = torch.as_tensor(win["truth"])
     pred = M.open_loop(wm, obs0, actions)                                  # (K, H, h, w, 3)
-    curve, _ = M.prediction_mse(pred, torch.as_tensor(win["truth"]))
-    strip_h = min(16, actions.shape[1])
-    truth = np.concatenate([win["obs0"]["image"][:strips, None], win["truth"][:strips, :strip_h]], 1)
-    first = torch.as_tensor(win["obs0"]["image"][:strips, None]).float() / 255.0
-    shown = torch.cat([first, pred[:strips, :strip_h]], 1).numpy()
-    plots.prediction_strip_png(out / "prediction.png", truth, shown)
-    plots.curve_png(out / "mse_curve.png", {"open-loop MSE": curve}, "prediction step", "MSE per pixel")
-    return {"horizons": {str(h): float(curve[:h].mean()) for h in horizons}, "curve": curve.tolist(),
-            "windows": int(actions.shape[0])}
+    bg = M.background(frames)
+    K, H = actions.shape[:2]
+    first = torch.as_tensor(win["obs0"]["image"]).float() / 255.0          # (K, h, w, 3)
+    refs = {"copy": first[:, None].expand(K, H, *first.shape[1:]),
+            "mean_frame": torch.as_tensor(frames.reshape(-1, *frames.shape[-3:]).mean(0) / 255.0,
+                                          dtype=torch.float32).expand(K, H, *first.shape[1:])}
+    probe = env is not None and hasattr(env.unwrapped, "locate")
+    true_pos = np.stack([[env.unwrapped.body_positions(s[: env.unwrapped.dim]) for s in states]
+                         for states in win["states"]]) if probe else None     # (K, H, bodies, 2)
+
+    def score(frames_pred: torch.Tensor) -> dict:
+        curves = {"mse": M.prediction_mse(frames_pred, truth)[0], "foreground_mse": M.foreground_mse(frames_pred, truth, bg)}
+        if probe:
+            found = env.unwrapped.locate(frames_pred.numpy())
+            pos = M.position_error(found, true_pos, 2 * env.unwrapped.half_width)
+            curves.update({"position_error": pos["error"], "position_lost": pos["lost"]})
+        at = {name: {str(h): float(np.mean(c[:h])) for h in horizons} for name, c in curves.items()}
+        return {**at, "curves": {name: c.tolist() for name, c in curves.items()}}
+
+    model = score(pred)
+    strip_h = min(16, H)
+    shown_truth = np.concatenate([win["obs0"]["image"][:strips, None], win["truth"][:strips, :strip_h]], 1)
+    shown = torch.cat([first[:strips, None], pred[:strips, :strip_h]], 1).numpy()
+    plots.prediction_strip_png(out / "prediction.png", shown_truth, shown)
+    plots.curve_png(out / "mse_curve.png", {"model": np.asarray(model["curves"]["foreground_mse"]),
+                                            **{f"{k} (reference)": np.asarray(score(v)["curves"]["foreground_mse"])
+                                               for k, v in refs.items()}},
+                    "prediction step", "foreground MSE per pixel")
+    return {"horizons": model["mse"], "curve": model["curves"]["mse"], **{k: v for k, v in model.items() if k != "mse"},
+            "references": {k: score(v) for k, v in refs.items()}, "windows": int(K)}
 
 
 def evaluate_energy(wm, win: dict, opts: EvalOptions, out: Path) -> dict:
@@ -175,7 +216,7 @@ def evaluate_probe(wm, episodes: list[dict], out: Path) -> dict:
     learned, true = [], []
     for ep in episodes:
         T = len(ep["image"])
-        batch = {k: torch.as_tensor(v)[None] for k, v in ep.items() if k not in ("action", "energy")}
+        batch = {k: torch.as_tensor(v)[None] for k, v in ep.items() if k not in ("action", "energy", "state")}
         action = torch.cat([torch.zeros(1, wm.action_dim), torch.as_tensor(ep["action"])])[None]
         is_first = torch.zeros(1, T, dtype=torch.bool)
         is_first[0, 0] = True
@@ -212,7 +253,8 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
         episodes = collect(env, agent, opts)
         rng = np.random.default_rng(opts.seed)
         win = windows(episodes, max(horizons), opts.windows, rng)
-        result["prediction"] = evaluate_prediction(wm, win, horizons, out, opts.strip_windows)
+        frames = np.concatenate([ep["image"] for ep in episodes])
+        result["prediction"] = evaluate_prediction(wm, win, horizons, out, opts.strip_windows, frames, env)
         has_h = getattr(wm.dynamics, "hamiltonian", None) is not None
         if has_h:
             result["energy"] = evaluate_energy(wm, win, opts, out)

@@ -62,6 +62,44 @@ def prediction_mse(pred: torch.Tensor, truth: torch.Tensor) -> tuple[np.ndarray,
     return curve, float(curve.mean())
 
 
+def background(frames: np.ndarray) -> np.ndarray:
+    """The static background of a set of frames (N, h, w, 3) uint8: the per-pixel median, in
+    [0, 1] (moving objects cover any one pixel in few frames, so they drop out)."""
+    return np.median(np.asarray(frames).reshape(-1, *frames.shape[-3:]), 0).astype(np.float32) / 255.0
+
+
+def foreground_mse(pred: torch.Tensor, truth: torch.Tensor, bg: np.ndarray, tol: float = 0.1) -> np.ndarray:
+    """Per-step MSE over the foreground only: the pixels where the truth *or* the prediction
+    differs from the background by more than `tol` (max over RGB). pred (B, H, h, w, 3) in
+    [0, 1], truth uint8 alike, bg (h, w, 3) in [0, 1] -> (H,).
+
+    A blur that draws the background everywhere is scored on the object's pixels, which it
+    misses, instead of being averaged with the (correct) background; a sharp object in a
+    slightly wrong place is counted on both its true and its predicted pixels, so this metric
+    alone is not enough either: see `position_error`.
+    """
+    p, t = pred.float(), truth.float() / 255.0
+    b = torch.as_tensor(bg, dtype=p.dtype)
+    mask = ((t - b).abs().amax(-1) > tol) | ((p - b).abs().amax(-1) > tol)          # (B, H, h, w)
+    err = ((p - t) ** 2).mean(-1)                                                   # (B, H, h, w)
+    num = (err * mask).sum((0, 2, 3))
+    den = mask.sum((0, 2, 3)).clamp(min=1)
+    return (num / den).cpu().numpy().astype(float)
+
+
+def position_error(found: np.ndarray, true: np.ndarray, lost_penalty: float) -> dict:
+    """Known-answer position error of predicted frames. found (B, H, K, 2) positions read from
+    the predictions (NaN: lost), true (B, H, K, 2) -> per-step curves (H,): `error` (world
+    units, a lost body counts as `lost_penalty`), `lost` (fraction of bodies not found) and
+    `error_found` (mean over the bodies found only; NaN where none was)."""
+    dist = np.linalg.norm(found - true, axis=-1)                                     # (B, H, K)
+    lost = np.isnan(dist)
+    scored = np.where(lost, lost_penalty, dist)
+    count = (~lost).sum((0, 2))
+    found_err = np.where(count > 0, np.where(lost, 0.0, dist).sum((0, 2)) / np.maximum(count, 1), np.nan)
+    return {"error": scored.mean((0, 2)), "lost": lost.mean((0, 2)), "error_found": found_err}
+
+
 def energy_drift(energies: torch.Tensor) -> float:
     """energies (T, B) = H_phi along B rollouts -> sigma_H: std over time, mean over rollouts."""
     return float(energies.float().std(0, unbiased=True).mean())
