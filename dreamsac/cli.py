@@ -155,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--windows", type=int, default=16, help="prediction start frames (default 16)")
     p.add_argument("--drift-steps", type=int, default=100, help="zero-action rollout for sigma_H (default 100)")
     p.add_argument("--view-states", type=int, default=8, help="states rendered from every view (default 8)")
+    p.add_argument("--context", type=int, default=0,
+                   help="also score predictions conditioned on C real frames (prediction_context); "
+                        "default: 5 on the probes, none elsewhere (the paper conditions on 1)")
     p.add_argument("--no-tsne", action="store_true", help="skip the t-SNE plot")
     p.add_argument("--seed", type=int, default=12345, help="seed of the episodes and samples (default 12345)")
 
@@ -251,7 +254,7 @@ def cmd_evaluate(args) -> int:
     for run in args.runs:
         opts = EvalOptions(episodes=args.episodes, max_steps=args.max_steps, policy=args.policy,
                            horizons=tuple(args.horizons or ()), windows=args.windows,
-                           drift_steps=args.drift_steps, view_states=args.view_states,
+                           drift_steps=args.drift_steps, view_states=args.view_states, context=args.context,
                            tsne=not args.no_tsne, seed=args.seed)
         res = evaluate_run(run, opts)
         pred = ", ".join(f"H={h} {v:.4f}" for h, v in res["prediction"]["horizons"].items())

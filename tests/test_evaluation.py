@@ -94,6 +94,10 @@ def test_evaluate_writes_every_applicable_metric(runs):
     copy = pred["references"]["copy"]
     assert copy["position_error"]["4"] < pred["references"]["mean_frame"]["position_error"]["4"]
     assert copy["position_lost"]["16"] == 0                       # a real frame always shows the bob
+    ctx = sac["prediction_context"]                               # probes: also after 5 real frames
+    assert ctx["context"] == 5 and set(ctx["foreground_mse"]) == {"4", "16"}
+    assert ctx["references"]["copy"] == pred["references"]["copy"]   # the same windows
+    assert (runs / "sac" / "eval" / "context_prediction.png").exists()
     table8 = sac["energy"]["table8"]
     assert set(table8) == {"euler", "leapfrog"} and all(v["sigma_h"] >= 0 for v in table8.values())
     assert len(sac["energy"]["h_curves"]["zero action, leapfrog"]) == 13

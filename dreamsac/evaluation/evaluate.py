@@ -52,6 +52,7 @@ class EvalOptions:
     tsne: bool = True
     seed: int = 12345
     strip_windows: int = 2
+    context: int = 0                       # extra run conditioned on C real frames; 0 = 5 on probes, else none
     notes: list[str] = field(default_factory=list)
 
 
@@ -91,9 +92,10 @@ def collect(env, agent, opts: EvalOptions) -> list[dict]:
     return episodes
 
 
-def windows(episodes: list[dict], horizon: int, count: int, rng: np.random.Generator) -> dict:
-    """`count` windows of 1 + horizon frames: obs0 (K, ...), actions (K, H, A), truth (K, H, ...)."""
-    valid = [(e, t) for e, ep in enumerate(episodes) for t in range(len(ep["action"]) - horizon + 1)]
+def windows(episodes: list[dict], horizon: int, count: int, rng: np.random.Generator, context: int = 1) -> dict:
+    """`count` windows of 1 + horizon frames: obs0 (K, ...), actions (K, H, A), truth (K, H, ...);
+    with context C > 1 also the C frames ending at obs0 and their previous actions."""
+    valid = [(e, t) for e, ep in enumerate(episodes) for t in range(context - 1, len(ep["action"]) - horizon + 1)]
     if not valid:
         raise ValueError(f"no episode is longer than the horizon {horizon}; raise --max-steps")
     pick = [valid[i] for i in rng.choice(len(valid), size=min(count, len(valid)), replace=False)]
@@ -102,6 +104,11 @@ def windows(episodes: list[dict], horizon: int, count: int, rng: np.random.Gener
     actions = np.stack([episodes[e]["action"][t:t + horizon] for e, t in pick])
     truth = np.stack([episodes[e]["image"][t + 1:t + 1 + horizon] for e, t in pick])
     out = {"obs0": obs0, "actions": actions, "truth": truth}
+    if context > 1:
+        out["context"] = {"obs": {k: np.stack([episodes[e][k][t - context + 1:t + 1] for e, t in pick]) for k in keys},
+                          "prev_actions": np.stack([np.concatenate([np.zeros((1, actions.shape[-1]), np.float32),
+                                                                    episodes[e]["action"][t - context + 1:t]])
+                                                    for e, t in pick])}
     if "state" in episodes[0]:  # probes: the true (q, p) of the predicted frames
         out["states"] = np.stack([episodes[e]["state"][t + 1:t + 1 + horizon] for e, t in pick])
     return out
@@ -111,7 +118,8 @@ def _torch(d: dict) -> dict:
     return {k: torch.as_tensor(v) for k, v in d.items()}
 
 
-def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames: np.ndarray, env=None) -> dict:
+def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames: np.ndarray, env=None,
+                        use_context: bool = False) -> dict:
     """Open-loop prediction scored three ways, with two references every model must beat.
 
     mse             per-pixel MSE (the paper's Table 1)
@@ -122,10 +130,15 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
     references      the same scores for "copy" (the observed frame held still) and
                     "mean_frame" (the mean of the evaluation frames: the best constant under MSE)
     Each score at horizon h is the mean over the first h predicted steps; `curves` per step.
+    use_context: condition on the window's C context frames (files get a `context_` prefix).
     """
     obs0, actions = _torch(win["obs0"]), torch.as_tensor(win["actions"])
     truth = torch.as_tensor(win["truth"])
-    pred = M.open_loop(wm, obs0, actions)                                  # (K, H, h, w, 3)
+    context = None
+    if use_context:
+        context = {"obs": _torch(win["context"]["obs"]), "prev_actions": torch.as_tensor(win["context"]["prev_actions"])}
+    pred = M.open_loop(wm, obs0, actions, context=context)                 # (K, H, h, w, 3)
+    tag = "context_" if use_context else ""
     bg = M.background(frames)
     K, H = actions.shape[:2]
     first = torch.as_tensor(win["obs0"]["image"]).float() / 255.0          # (K, h, w, 3)
@@ -149,8 +162,8 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
     strip_h = min(16, H)
     shown_truth = np.concatenate([win["obs0"]["image"][:strips, None], win["truth"][:strips, :strip_h]], 1)
     shown = torch.cat([first[:strips, None], pred[:strips, :strip_h]], 1).numpy()
-    plots.prediction_strip_png(out / "prediction.png", shown_truth, shown)
-    plots.curve_png(out / "mse_curve.png", {"model": np.asarray(model["curves"]["foreground_mse"]),
+    plots.prediction_strip_png(out / f"{tag}prediction.png", shown_truth, shown)
+    plots.curve_png(out / f"{tag}mse_curve.png", {"model": np.asarray(model["curves"]["foreground_mse"]),
                                             **{f"{k} (reference)": np.asarray(score(v)["curves"]["foreground_mse"])
                                                for k, v in refs.items()}},
                     "prediction step", "foreground MSE per pixel")
@@ -252,9 +265,13 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
     try:
         episodes = collect(env, agent, opts)
         rng = np.random.default_rng(opts.seed)
-        win = windows(episodes, max(horizons), opts.windows, rng)
+        context = opts.context or (5 if cfg.env.name.startswith("probe:") else 1)
+        win = windows(episodes, max(horizons), opts.windows, rng, context)
         frames = np.concatenate([ep["image"] for ep in episodes])
         result["prediction"] = evaluate_prediction(wm, win, horizons, out, opts.strip_windows, frames, env)
+        if context > 1:  # the same windows, the model first observing C real frames
+            result["prediction_context"] = {"context": context, **evaluate_prediction(
+                wm, win, horizons, out, opts.strip_windows, frames, env, use_context=True)}
         has_h = getattr(wm.dynamics, "hamiltonian", None) is not None
         if has_h:
             result["energy"] = evaluate_energy(wm, win, opts, out)

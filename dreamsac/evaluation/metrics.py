@@ -1,7 +1,7 @@
 """The paper's evaluation quantities as functions of tensors (SPEC §8; paper §4, Supp. E, F).
 
-    open_loop        condition on one real frame, roll the prior out with the recorded actions,
-                     decode: predicted frames (B, H, h, w, 3) in [0, 1]
+    open_loop        condition on one real frame (or C context frames), roll the prior out with
+                     the recorded actions, decode: predicted frames (B, H, h, w, 3) in [0, 1]
     prediction_mse   mean squared error per pixel on [0, 1] intensities, per step (H,) and mean
     energy_drift     sigma_H = std over time of H_phi(z_t), averaged over rollouts (Supp. F)
     invariance       mean latent distance across views of one state / across states in one view
@@ -26,6 +26,19 @@ def first_frame(wm, obs: dict[str, torch.Tensor]) -> dict:
     return {**post, "stoch": wm.dynamics.sample(post["logits"], mode=True)}
 
 
+def observe_context(wm, obs: dict[str, torch.Tensor], prev_actions: torch.Tensor) -> dict:
+    """Posterior state at the last of C real frames: obs {key: (B, C, ...)}, prev_actions
+    (B, C, A) = a_{t-1} of each frame (the first is ignored: it starts from the initial state)."""
+    B, C = obs["image"].shape[:2]
+    is_first = torch.zeros(B, C, dtype=torch.bool)
+    is_first[:, 0] = True
+    post, _ = wm.dynamics.observe(wm.embed(obs), prev_actions, is_first)
+    last = {k: v[:, -1] for k, v in post.items()}
+    if "mean" in last:
+        return {**last, "stoch": last["mean"]}
+    return {**last, "stoch": wm.dynamics.sample(last["logits"], mode=True)}
+
+
 def latent(post: dict) -> torch.Tensor:
     """A deterministic summary of a posterior state (B, D): slot means (DreamSAC) or the
     deterministic state with the categorical probabilities (DreamerV3)."""
@@ -47,10 +60,12 @@ def rollout(wm, state: dict, actions: torch.Tensor, integrator: str | None = Non
 
 @torch.no_grad()
 def open_loop(wm, obs0: dict[str, torch.Tensor], actions: torch.Tensor,
-              integrator: str | None = None) -> torch.Tensor:
+              integrator: str | None = None, context: dict | None = None) -> torch.Tensor:
     """obs0 (B, ...) one real frame; actions (B, H, A) = a_0..a_{H-1}, where a_t leads from
-    frame t to t+1 -> predicted frames 1..H (B, H, h, w, 3) in [0, 1]."""
-    state = first_frame(wm, obs0)
+    frame t to t+1 -> predicted frames 1..H (B, H, h, w, 3) in [0, 1]. With `context`
+    ({"obs": {key: (B, C, ...)}, "prev_actions": (B, C, A)}, ending at frame 0) the model
+    observes C real frames first, as DreamerV3's open-loop videos do."""
+    state = first_frame(wm, obs0) if context is None else observe_context(wm, context["obs"], context["prev_actions"])
     frames = [wm.decoder(wm.dynamics.feat(s)).float() for s in rollout(wm, state, actions, integrator)]
     return torch.stack(frames, 1).clamp(0, 1)
 
