@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from dreamsac.behavior import ActorCritic
+from dreamsac.rundir import NonFiniteError
 from dreamsac.world_model.model import METHODS, WorldModel
 
 
@@ -142,6 +143,10 @@ class Agent(nn.Module):
         is_first = torch.as_tensor(obs["is_first"], device=self.device).bool()
         with self.autocast():
             embed = self.wm.embed({k: v[:, None] for k, v in data.items()})[:, 0]
+            if not torch.isfinite(embed).all():  # diverged weights: stop clearly, keep the last checkpoint
+                raise NonFiniteError("the world model's encoder gives non-finite outputs while acting: the "
+                                     "weights have diverged (learning rates too large?); the last good "
+                                     "checkpoint is kept, fix the settings and resume from it")
             latent, _ = self.wm.dynamics.obs_step(latent, prev_action, embed, is_first)
             dist = self.behavior_actor(self.wm.dynamics.feat(latent))
             action = dist.sample() if explore else dist.base_dist.mean

@@ -44,7 +44,10 @@ class Actor(nn.Module):
     def forward(self, feat: torch.Tensor) -> torch.distributions.Distribution:
         mean, std = self.net(feat).float().chunk(2, -1)            # (..., A) each
         std = (self.max_std - self.min_std) * torch.sigmoid(std + 2.0) + self.min_std
-        return torch.distributions.Independent(torch.distributions.Normal(torch.tanh(mean), std), 1)
+        # validate_args=False: a non-finite mean must reach the loss (and the non-finite guard),
+        # not raise inside the update
+        normal = torch.distributions.Normal(torch.tanh(mean), std, validate_args=False)
+        return torch.distributions.Independent(normal, 1, validate_args=False)
 
 
 class Critic(nn.Module):

@@ -305,8 +305,9 @@ def _error_line(err: Exception) -> str | None:
     if isinstance(err, KeyError):
         return f"dreamsac: error: an expected entry {err} is missing (a run file from another version, or damaged?)"
     if isinstance(err, OSError):
-        name = f" {err.filename}" if err.filename else ""
-        return f"dreamsac: error: cannot access{name}: {err.strerror or err}; check the path and its permissions"
+        if not err.filename:
+            return f"dreamsac: error: {err}"
+        return f"dreamsac: error: cannot access {err.filename}: {err.strerror or err}; check the path and its permissions"
     return None
 
 

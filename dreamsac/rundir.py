@@ -33,6 +33,10 @@ class RunInUse(RunError):
     pass
 
 
+class NonFiniteError(RunError):
+    """The run's numbers stopped being finite (a streak of skipped updates, or acting)."""
+
+
 class RunLock:
     """Exclusive lock on a run directory for the life of this object (or `with` block)."""
 

@@ -35,12 +35,8 @@ from dreamsac.config import Config, save_config
 from dreamsac.envs import make_env, make_vector_env
 from dreamsac.logger import Logger
 from dreamsac.replay import Replay
-from dreamsac.rundir import RunError, RunLock, clear_run, holds_run, rollback
+from dreamsac.rundir import NonFiniteError, RunError, RunLock, clear_run, holds_run, rollback
 from dreamsac.visualize import prediction_strip, save_png
-
-
-class NonFiniteError(RunError):
-    """Too many updates in a row with a non-finite loss or gradient."""
 
 
 def env_kwargs(cfg: Config) -> dict:

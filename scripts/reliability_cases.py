@@ -417,8 +417,8 @@ def _(tmp):
 @case("locks", "a second `train` into a running run's directory")
 def _(tmp):
     run = tmp / "run"
-    proc = spawn(run, "train.steps=100000")
-    wait_for(lambda: len(rows(run)) >= 2)
+    proc = spawn(run, "train.steps=100000", "train.save_every=20")
+    wait_for(lambda: saved_step(run) > 0)
     ok, detail = refused(*train(run)[::2], "in use by PID")
     ok2, _ = refused(*resume(run)[::2], "in use by PID")
     proc.send_signal(signal.SIGTERM)
@@ -444,7 +444,7 @@ def _(tmp):
     before = digest(run / "checkpoint.pt")
     rc, _, err = cli("train", "--logdir", str(tmp / "div"), "--preset", "tiny", "--set", *FAST, "model.lr=1e30",
                      "train.steps=400", "train.save_every=0")
-    ok, detail = refused(rc, err, "non-finite", "replay")
+    ok, detail = refused(rc, err, "non-finite")
     state_ok = not (tmp / "div" / "checkpoint.pt").exists() or not ckpt.nonfinite_tensors(
         ckpt.load_checkpoint(tmp / "div" / "checkpoint.pt")["agent"])
     return ok and state_ok and digest(run / "checkpoint.pt") == before, detail

@@ -21,7 +21,8 @@ from dreamsac.cli import main
 from dreamsac.config import load_config
 from dreamsac.replay import Replay, ReplayError
 from dreamsac.rundir import RunError, RunInUse, RunLock
-from dreamsac.train import NonFiniteError, Trainer
+from dreamsac.rundir import NonFiniteError
+from dreamsac.train import Trainer
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_thread")]
 FAST = ["env.name=probe:pendulum", "train.progress=false", "train.prefill=40", "train.log_every=20",

@@ -59,12 +59,17 @@ class RSSM(nn.Module):
 
     @staticmethod
     def sample(logits: torch.Tensor, mode: bool = False) -> torch.Tensor:
-        """One-hot sample with straight-through gradients. (B, K, C) -> (B, K, C)."""
+        """One-hot sample with straight-through gradients. (B, K, C) -> (B, K, C).
+
+        Sampling is Gumbel-max, argmax(log p + G), the same categorical draw as
+        torch.multinomial; unlike it, non-finite logits give a non-finite sample, which the
+        non-finite guard then skips, instead of an error in the middle of an update."""
         probs = logits.exp()
         if mode:
             idx = probs.argmax(-1)
         else:
-            idx = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1).reshape(probs.shape[:-1])
+            gumbel = -torch.log(-torch.log(torch.rand_like(probs).clamp_(min=1e-20)))
+            idx = (logits.detach() + gumbel).argmax(-1)
         onehot = F.one_hot(idx, probs.shape[-1]).to(probs.dtype)
         return onehot + probs - probs.detach()
 
