@@ -91,19 +91,14 @@ class Agent(nn.Module):
         the task actor-critic (unless explore.train_task_actor); `env_step` drives w_t.
         """
         data = self.to_torch(batch, pin=True)
-        with self.autocast():
-            wm_loss, post, metrics = self.wm.loss(data)
-        if not torch.isfinite(wm_loss):
-            # non-finite guard: nothing is stepped and no running statistic moves; the trainer
-            # counts such updates and stops the run after train.max_nonfinite in a row
+        post, metrics = self.world_model_step(data)
+        if post is None:  # skipped: nothing else trains on a non-finite world-model loss
             self.updates += 1
-            return {"wm/loss": float(wm_loss.detach()), "train/nonfinite": 1.0, "train/skipped_steps": 1.0}
-        wm_metrics = _step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
+            return {k: float(v) for k, v in metrics.items()}
 
         # Imagination starts from every posterior state of the batch: N = B * T.
         start = {k: v.detach().reshape(-1, *v.shape[2:]) for k, v in post.items()}
         start_cont = 1.0 - data["is_terminal"].reshape(-1).float()
-        metrics["wm/grad_norm"] = wm_metrics
         if self.explorer is not None:
             with self.autocast():
                 metrics.update(self.explorer.train_step(self.wm, data, post, start, start_cont, env_step))
@@ -122,6 +117,21 @@ class Agent(nn.Module):
         metrics["train/skipped_steps"] = float(skipped)
         metrics["train/nonfinite"] = float(skipped > 0)
         return {k: float(v) for k, v in metrics.items()}
+
+    def world_model_step(self, data: dict[str, torch.Tensor]) -> tuple[dict | None, dict]:
+        """One world-model update on a (B, T) batch of tensors: (posterior states, metrics).
+
+        Non-finite guard: a non-finite loss steps nothing and moves no running statistic, and
+        the posterior comes back as None; the trainer counts such updates and stops the run
+        after train.max_nonfinite in a row. (Used alone by `dreamsac fit`.)
+        """
+        with self.autocast():
+            wm_loss, post, metrics = self.wm.loss(data)
+        if not torch.isfinite(wm_loss):
+            return None, {"wm/loss": wm_loss.detach(), "train/nonfinite": torch.tensor(1.0),
+                          "train/skipped_steps": torch.tensor(1.0)}
+        metrics["wm/grad_norm"] = _step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
+        return post, metrics
 
     # ------------------------------------------------------------------ acting
     @property

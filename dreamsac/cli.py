@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import json
 import sys
 import traceback
 import zipfile
@@ -135,6 +136,26 @@ def build_parser() -> argparse.ArgumentParser:
     _run_args(p, "run directory of the adaptation (new)", "continue the adaptation run in LOGDIR")
     _config_args(p)
 
+    p = sub.add_parser("fit", help="train a world model alone on a fixed dataset (no env, no actor-critic)",
+                       description="Offline world-model training (docs/evaluation.md): every method sees the "
+                                   "same episodes of DATA and an update costs the world model alone. "
+                                   "train.steps counts world-model updates. LOGDIR is an ordinary run "
+                                   "directory that `dreamsac evaluate` scores.")
+    p.add_argument("--data", type=Path, help="folder of episodes (from `dreamsac collect`; required)")
+    _run_args(p, "run directory (created if missing)", "continue the fit in LOGDIR (same --data)")
+    _config_args(p)
+
+    p = sub.add_parser("collect", help="write a fixed dataset of episodes (random or a run's policy)",
+                       description="Act in --env for --episodes episodes from --seed and write them to --out "
+                                   "in the replay format (probes keep the true state). Never mixes datasets.")
+    p.add_argument("--env", required=True, help="environment name, e.g. probe:pendulum")
+    p.add_argument("--out", required=True, type=Path, help="new folder for the episodes")
+    p.add_argument("--episodes", type=int, default=20, help="episodes (default 20)")
+    p.add_argument("--steps", type=int, help="agent steps per episode at most (default: the env's limit)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the env resets and random actions (default 0)")
+    p.add_argument("--size", type=int, default=64, help="image side (default 64)")
+    p.add_argument("--policy", default="random", help="random (default) or a run directory whose behaviour acts")
+
     p = sub.add_parser("config", help="print the resolved configuration as YAML",
                        description="Resolve presets and overrides and print the result.")
     _config_args(p)
@@ -209,39 +230,76 @@ def _finetune_config(args):
                                      f"adapt.source={file.resolve()}", *args.overrides], base=base)
 
 
-def cmd_train(args) -> int:
-    from dreamsac.train import Trainer
-
+def _run_config(args) -> "Config":  # noqa: F821
+    """The configuration of a train / pretrain / finetune / fit command: the saved one (plus
+    the safe --set keys) on --resume, else presets and overrides (finetune: on the source's)."""
     saved = args.logdir / "config.yaml"
     if args.resume and args.overwrite:
         raise SystemExit("dreamsac: --resume and --overwrite contradict each other; give one")
-    if args.resume:
-        if not any((args.logdir / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt")):
-            raise SystemExit(f"dreamsac: nothing to resume: {args.logdir / 'checkpoint.pt'} does not exist")
-        cfg = load_saved(saved)
-        over = parse_overrides(args.overrides)
-        explore_given = getattr(args, "explore", None) is not None
-        if (args.preset or args.env or args.method or args.seed is not None or explore_given or args.variant
-                or args.split):
-            raise SystemExit("dreamsac: with --resume the run keeps its saved config.yaml; only --set "
-                             f"{', '.join(RESUME_KEYS)} may change")
-        bad = _resume_changes(over)
-        if bad:
-            raise SystemExit(f"dreamsac: --resume cannot change {', '.join(bad)} (it is part of the saved state); "
-                             f"only {', '.join(RESUME_KEYS)} may change (docs/config.md)")
-        from dreamsac.config import Config, validate
-        cfg = Config(validate(merge(cfg.to_dict(), over), f"{saved} with --set"))
-    else:
-        cfg = _finetune_config(args) if args.command == "finetune" else _resolve(args)
+    if not args.resume:
+        return _finetune_config(args) if args.command == "finetune" else _resolve(args)
+    if not any((args.logdir / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt")):
+        raise SystemExit(f"dreamsac: nothing to resume: {args.logdir / 'checkpoint.pt'} does not exist")
+    cfg = load_saved(saved)
+    over = parse_overrides(args.overrides)
+    explore_given = getattr(args, "explore", None) is not None
+    if (args.preset or args.env or args.method or args.seed is not None or explore_given or args.variant
+            or args.split):
+        raise SystemExit("dreamsac: with --resume the run keeps its saved config.yaml; only --set "
+                         f"{', '.join(RESUME_KEYS)} may change")
+    bad = _resume_changes(over)
+    if bad:
+        raise SystemExit(f"dreamsac: --resume cannot change {', '.join(bad)} (it is part of the saved state); "
+                         f"only {', '.join(RESUME_KEYS)} may change (docs/config.md)")
+    from dreamsac.config import Config, validate
+    return Config(validate(merge(cfg.to_dict(), over), f"{saved} with --set"))
+
+
+def _interrupted(args, step: int, signum: int) -> int:
+    print(f"dreamsac: interrupted at step {step} (signal {signum}); checkpoint saved; "
+          f"resume with: dreamsac {args.command} --logdir {args.logdir} --resume", file=sys.stderr)
+    return 128 + int(signum)
+
+
+def cmd_train(args) -> int:
+    from dreamsac.train import Trainer
+
+    cfg = _run_config(args)
     trainer = Trainer(cfg, args.logdir, resume=args.resume, overwrite=args.overwrite)
     summary = trainer.run()
     if trainer.interrupted is not None:
-        print(f"dreamsac: interrupted at step {trainer.step} (signal {trainer.interrupted}); checkpoint saved; "
-              f"resume with: dreamsac {args.command} --logdir {args.logdir} --resume", file=sys.stderr)
-        return 128 + int(trainer.interrupted)
+        return _interrupted(args, trainer.step, trainer.interrupted)
     keys = [k for k in ("episode/return", "eval/return_mean", "eval/success_rate", "wm/loss") if k in summary]
     print(f"done: step {trainer.step}, updates {trainer.updates}; "
           + ", ".join(f"{k} {summary[k]:.3f}" for k in keys) + f"; run directory {args.logdir}")
+    return 0
+
+
+def cmd_fit(args) -> int:
+    from dreamsac.offline import fit
+
+    cfg = _run_config(args)
+    data = args.data
+    record = args.logdir / "offline.json"
+    if data is None and args.resume and record.exists():
+        data = Path(json.loads(record.read_text())["data"])
+    if data is None:
+        raise SystemExit("dreamsac fit: --data DIR is required (a folder written by `dreamsac collect`)")
+    res = fit(cfg, data, args.logdir, resume=args.resume, overwrite=args.overwrite)
+    if res["interrupted"] is not None:
+        return _interrupted(args, res["updates"], res["interrupted"])
+    print(f"done: {res['updates']} world-model updates; wm/loss {res.get('wm/loss', float('nan')):.3f}; "
+          f"run directory {args.logdir}")
+    return 0
+
+
+def cmd_collect(args) -> int:
+    from dreamsac.offline import collect
+
+    kwargs = {"size": args.size, "shadows": False}
+    res = collect(args.env, args.out, args.episodes, args.seed, args.steps,
+                  "random" if args.policy == "random" else Path(args.policy), kwargs)
+    print(f"collected {res['episodes']} episodes, {res['steps']} steps -> {res['out']}")
     return 0
 
 
@@ -314,6 +372,10 @@ def _error_line(err: Exception) -> str | None:
 def _dispatch(args) -> int:
     if args.command in ("train", "pretrain", "finetune"):
         return cmd_train(args)
+    if args.command == "fit":
+        return cmd_fit(args)
+    if args.command == "collect":
+        return cmd_collect(args)
     if args.command == "config":
         print(yaml.safe_dump(_resolve(args).to_dict(), sort_keys=False), end="")
         return 0

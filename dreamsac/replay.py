@@ -160,6 +160,19 @@ class Replay:
                     break
         return out
 
+    @classmethod
+    def from_folder(cls, directory: str | os.PathLike, capacity: int, seed: int = 0,
+                    image_shape: tuple | None = None) -> "Replay":
+        """An in-memory replay of the episodes in a folder (a fixed dataset): the folder is
+        read once, checked file by file, and never written."""
+        replay = cls(None, capacity, seed)
+        replay.dir = Path(directory)
+        try:
+            replay._load_newest(image_shape)
+        finally:
+            replay.dir = None
+        return replay
+
     # ------------------------------------------------------------------ resume
     def listing(self) -> list[list]:
         """[id, length] of every episode in memory, oldest first (stored in checkpoints)."""

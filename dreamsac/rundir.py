@@ -21,7 +21,7 @@ from pathlib import Path
 from dreamsac import checkpoint as ckpt
 
 RUN_FILES = ("config.yaml", "checkpoint.pt", "checkpoint.prev.pt", "metrics.jsonl", "adaptation.json",
-             "job.json")
+             "job.json", "offline.json")
 RUN_FOLDERS = ("replay", "tb", "predictions", "eval")
 
 

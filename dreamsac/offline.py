@@ -1,0 +1,187 @@
+"""Offline world models (issue 15): fixed datasets, and world-model training on them alone.
+
+    dreamsac collect --env probe:pendulum --episodes 40 --out data/pendulum_random --seed 0
+    dreamsac fit --data data/pendulum_random --env probe:pendulum --method dreamsac \\
+        --logdir runs/fit_sac --preset tiny --set train.steps=600
+
+`collect` writes episodes of one environment to a folder in the replay format (one
+`<id>.npz` per episode, the true state kept as `state` on the probes), acting with a
+uniform-random policy or with a pretrained run's behaviour (`--policy RUN`, e.g. the
+symmetry explorer), from a fixed seed. `fit` trains a method's world model on such a folder
+with no environment and no actor-critic: every method sees the same data, and an update
+costs the world model alone. For `fit`, `train.steps` counts world-model updates
+(`train.log_every`, `train.save_every` too). The run directory is an ordinary one
+(`config.yaml`, `checkpoint.pt`, `metrics.jsonl`), so `dreamsac evaluate` scores it; the
+data folder is only read. Resume, signals, the lock and the non-finite guard work as in
+`dreamsac train` (docs/reliability.md).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dreamsac import checkpoint as ckpt
+from dreamsac.agent import Agent, load_optimizer_state, resolve_device
+from dreamsac.config import Config, save_config
+from dreamsac.logger import Logger
+from dreamsac.replay import KEYS, Replay, ReplayError
+from dreamsac.rundir import NonFiniteError, RunError, RunLock, clear_run, holds_run, rollback
+
+
+def data_shapes(data_dir: Path) -> tuple[dict[str, tuple], int]:
+    """Observation shapes and action size of a dataset folder, from its first episode."""
+    from dreamsac.replay import read_episode
+
+    files = sorted(Path(data_dir).glob("*.npz"))
+    if not files:
+        raise ReplayError(f"{data_dir} holds no episodes (*.npz); make one with `dreamsac collect`")
+    steps = read_episode(files[0])
+    obs = {"image": tuple(steps["image"].shape[1:])}
+    obs.update({k: tuple(v.shape[1:]) for k, v in steps.items()
+                if k not in (*KEYS, "is_last", "state") and v.ndim == 2})
+    return obs, int(steps["action"].shape[-1])
+
+
+def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = False,
+        overwrite: bool = False) -> dict:
+    """Train cfg's world model on the episodes in `data_dir` for `train.steps` updates.
+    Returns the last logged row, plus "interrupted" (a signal number) when a signal stopped it."""
+    data_dir, logdir = Path(data_dir), Path(logdir)
+    with RunLock(logdir):
+        state = None
+        if resume:
+            state, _ = ckpt.load_latest(logdir / "checkpoint.pt")
+            rollback(logdir, state["counters"]["updates"])
+        else:
+            existing = holds_run(logdir)
+            if existing and not overwrite:
+                raise RunError(f"{logdir} already holds a run ({', '.join(existing)}); pass --resume to continue "
+                               f"it, --overwrite to replace it, or choose another --logdir")
+            if existing:
+                clear_run(logdir)
+        obs, action_dim = data_shapes(data_dir)
+        if obs["image"][0] != cfg.env.size:
+            raise RunError(f"{data_dir} holds {obs['image'][0]}x{obs['image'][1]} images; set env.size={obs['image'][0]}")
+        save_config(cfg, logdir / "config.yaml")
+        ckpt.atomic_write_text(logdir / "offline.json", json.dumps({"data": str(data_dir.resolve())}) + "\n")
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        agent = Agent(obs, action_dim, cfg, resolve_device(cfg.device))
+        replay = Replay.from_folder(data_dir, cfg.replay.capacity, cfg.seed, obs["image"])
+        steps = len(replay)
+        if steps < cfg.replay.length:
+            raise ReplayError(f"{data_dir} holds {steps} steps, fewer than one chunk of replay.length={cfg.replay.length}")
+        updates = 0
+        if state is not None:
+            agent.load_state_dict(state["agent"])
+            for name, opt in agent.optimizers().items():
+                load_optimizer_state(opt, state["optimizers"][name])
+            updates = state["counters"]["updates"]
+            ckpt.set_rng_state(state["rng"])
+            replay.rng.bit_generator.state = state["replay"]["rng"]
+        logger = Logger(logdir, purge_step=updates + 1 if resume else None)
+        t = cfg.train
+
+        def save() -> None:
+            bad = ckpt.nonfinite_tensors({"agent": agent.state_dict()})
+            if bad:
+                print(f"dreamsac: not saving: {len(bad)} non-finite tensors (e.g. {bad[0]}); the last good checkpoint is kept")
+                return
+            ckpt.save_rotating(logdir / "checkpoint.pt", {
+                "format": "dreamsac-1", "method": cfg.method, "config": cfg.to_dict(), "explore": "none",
+                "offline_data": str(data_dir.resolve()), "agent": agent.state_dict(),
+                "optimizers": {k: o.state_dict() for k, o in agent.optimizers().items()},
+                "counters": {"step": updates, "updates": updates, "episodes": 0, "credit": 0.0},
+                "rng": ckpt.rng_state(), "replay": {"rng": replay.rng.bit_generator.state, "total_added": 0}})
+
+        stop: dict = {"signal": None}
+        old = {s: signal.signal(s, lambda signum, _f: stop.__setitem__("signal", signum))
+               for s in (signal.SIGTERM, signal.SIGINT)}
+        row: dict = {}
+        streak, start, last = 0, time.time(), updates
+        try:
+            while updates < t.steps and stop["signal"] is None:
+                batch = agent.to_torch(replay.sample(cfg.replay.batch, cfg.replay.length), pin=True)
+                post, metrics = agent.world_model_step(batch)
+                updates += 1
+                logger.add({k: float(v) for k, v in metrics.items()})
+                streak = streak + 1 if post is None else 0
+                if t.max_nonfinite and streak >= t.max_nonfinite:
+                    raise NonFiniteError(f"{streak} updates in a row had a non-finite loss (skipped); check {data_dir} "
+                                         f"and the learning rates, then resume")
+                if updates % t.log_every == 0 or updates == t.steps:
+                    dt = max(time.time() - start, 1e-9)
+                    row = logger.write(updates, {"perf/updates_per_s": (updates - last) / dt})
+                    start, last = time.time(), updates
+                if t.save_every and updates % t.save_every == 0:
+                    save()
+        except BaseException:
+            logger.close()
+            raise
+        finally:
+            for s, handler in old.items():
+                signal.signal(s, handler)
+        save()
+        logger.close()
+        return {**row, "updates": updates, "interrupted": stop["signal"]}
+
+
+def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps: int | None = None,
+            policy: str | Path = "random", env_kwargs: dict | None = None) -> dict:
+    """Write `episodes` episodes of `env_name` into `out` (replay format, one file each).
+
+    policy "random": uniform actions from np.random.default_rng(seed); or a run directory,
+    whose behaviour policy acts (sampling, as during collection). Probes also store the true
+    (q, p) as `state`. Returns counts.
+    """
+    from dreamsac.envs import make_env
+
+    out = Path(out)
+    if out.exists() and any(out.glob("*.npz")):
+        raise RunError(f"{out} already holds episodes; choose another --out (datasets are never mixed)")
+    agent = None
+    if policy != "random":
+        from dreamsac.train import load_run
+
+        _, agent, _ = load_run(policy)
+    env = make_env(env_name, seed=seed, **(env_kwargs or {}))
+    rng = np.random.default_rng(seed)
+    replay = Replay(out, capacity=10**9, seed=seed)
+    total = 0
+    try:
+        for e in range(episodes):
+            obs, info = env.reset(seed=seed + e)
+            state = agent.initial_policy_state(1) if agent is not None else None
+            action, reward = np.zeros(env.action_space.shape, np.float32), 0.0
+            first, done, terminated, t = True, False, False, 0
+            while True:
+                step = {**{k: np.asarray(v) for k, v in obs.items()}, "action": action,
+                        "reward": np.float32(reward), "is_first": np.bool_(first),
+                        "is_terminal": np.bool_(terminated), "is_last": np.bool_(done)}
+                if "state" in info:
+                    step["state"] = np.asarray(info["state"], np.float32)
+                replay.add(step)
+                total += 1
+                if done:
+                    break
+                if agent is None:
+                    action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+                else:
+                    batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+                    batch["is_first"] = np.array([first])
+                    a, state = agent.policy(batch, state, explore=True)
+                    action = a[0].astype(np.float32)
+                obs, reward, terminated, truncated, info = env.step(action)
+                t += 1
+                first = False
+                done = bool(terminated or truncated or (steps is not None and t >= steps))
+    finally:
+        env.close()
+    return {"episodes": episodes, "steps": total, "out": str(out)}
