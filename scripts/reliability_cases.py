@@ -560,6 +560,31 @@ def _(tmp):
     return ok, f"first {first['status']} (exit {first['rc']}), then {second['status']} with --resume"
 
 
+@case("offline", "`fit` on a folder with no episodes")
+def _(tmp):
+    (tmp / "empty").mkdir()
+    return refused(*cli("fit", "--data", str(tmp / "empty"), "--logdir", str(tmp / "r"), "--preset", "tiny",
+                        "--set", *FAST)[::2], "no episodes")
+
+
+@case("offline", "`fit` on images of another size than env.size")
+def _(tmp):
+    rc, _, err = cli("collect", "--env", "probe:pendulum", "--out", str(tmp / "d"), "--episodes", "1",
+                     "--steps", "20", "--size", "32")
+    ok, detail = refused(*cli("fit", "--data", str(tmp / "d"), "--logdir", str(tmp / "r"), "--preset", "tiny",
+                              "--set", *FAST)[::2], "env.size=32")
+    return rc == 0 and ok, detail
+
+
+@case("offline", "`collect` into a folder that already holds episodes")
+def _(tmp):
+    args = ["collect", "--env", "probe:pendulum", "--out", str(tmp / "d"), "--episodes", "1", "--steps", "10"]
+    rc, _, _ = cli(*args)
+    before = sorted(p.name for p in (tmp / "d").iterdir())
+    ok, detail = refused(*cli(*args)[::2], "already holds episodes")
+    return rc == 0 and ok and sorted(p.name for p in (tmp / "d").iterdir()) == before, detail
+
+
 # ----------------------------------------------------------------------------- main
 def main_(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
