@@ -82,8 +82,10 @@ class SlotProjection(nn.Module):
     def __init__(self, zdim: int, dim: int = 128):
         super().__init__()
         self.per_slot = nn.Sequential(nn.Linear(zdim, dim), nn.ELU(), nn.Linear(dim, dim))
-        self.head = nn.Sequential(nn.BatchNorm1d(dim), nn.ELU(), nn.Linear(dim, dim), nn.BatchNorm1d(dim),
-                                  nn.ELU(), nn.Linear(dim, dim))
+        # batch statistics always (no running averages): the head only ever sees 2K-view batches,
+        # and a frozen encoder (adaptation) then stays bit-identical
+        self.head = nn.Sequential(nn.BatchNorm1d(dim, track_running_stats=False), nn.ELU(), nn.Linear(dim, dim),
+                                  nn.BatchNorm1d(dim, track_running_stats=False), nn.ELU(), nn.Linear(dim, dim))
 
     def forward(self, slots: torch.Tensor) -> torch.Tensor:
         return self.head(self.per_slot(slots).mean(-2))
