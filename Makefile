@@ -6,8 +6,9 @@ RUN ?= runs/demo-$(shell date +%Y%m%d-%H%M%S)
 setup:
 	bash scripts/setup.sh
 
-demo: setup  ## a ~3-minute CPU run: writes $(RUN)/ with logs, checkpoint, prediction strip
-	.venv/bin/dreamsac train --env dmc:cartpole_swingup --preset demo --logdir $(RUN)
+demo: setup  ## a ~3-minute CPU run of DreamSAC on the pendulum probe: writes $(RUN)/ and $(RUN)/eval/
+	.venv/bin/dreamsac train --env probe:pendulum --method dreamsac --preset demo --logdir $(RUN)
+	.venv/bin/dreamsac evaluate $(RUN) --episodes 2 --max-steps 120 --windows 8 --no-tsne
 
 test: setup  ## the whole test suite (CI runs exactly this)
 	$(PY) -m pytest -q

@@ -144,12 +144,14 @@ presets:
             save_every: 0}
     env: {shadows: false}
 
-  # The README demo: about two minutes on 2 idle CPU cores.
+  # The README demo (`make demo`: DreamSAC on probe:pendulum): about three minutes on 2 CPU cores.
   demo:
     model: {size: tiny, stoch: 8, classes: 8, bins: 63}
+    dreamsac: {slots: 3, coord_dim: 16, slot_dim: 32, backbone_width: 8, h_layers: 1, h_heads: 2,
+               h_width: 32, g_hidden: 32, vr_frames: 16}
     replay: {batch: 8, length: 32}
-    train: {steps: 1000, prefill: 300, train_ratio: 64, log_every: 250, eval_every: 500,
-            eval_episodes: 1, save_every: 500}
+    train: {steps: 800, prefill: 300, train_ratio: 32, log_every: 200, eval_every: 0,
+            eval_episodes: 1, save_every: 400}
     env: {shadows: false}
 
   # DreamerV3 12M-parameter model with the paper's batch; for a GPU.
