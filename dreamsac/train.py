@@ -260,13 +260,15 @@ class Trainer:
             for s, handler in old.items():
                 signal.signal(s, handler)
             bar.close()
-            if clean:  # a finished run or a signal: checkpoint; after an exception: keep the last one
-                self.interrupted = stop["signal"]
-                self.save()
-                if self.step > last_log["step"]:
-                    summary = self._log(last_log, bar)
-                self.write_predictions()
-            self.close()
+            try:
+                if clean:  # a finished run or a signal: checkpoint; after an exception: keep the last one
+                    self.interrupted = stop["signal"]
+                    self.save()
+                    if self.step > last_log["step"]:
+                        summary = self._log(last_log, bar)
+                    self.write_predictions()
+            finally:
+                self.close()
         return summary
 
     def _update(self) -> None:
