@@ -94,6 +94,10 @@ def test_evaluate_writes_every_applicable_metric(runs):
     copy = pred["references"]["copy"]
     assert copy["position_error"]["4"] < pred["references"]["mean_frame"]["position_error"]["4"]
     assert copy["position_lost"]["16"] == 0                       # a real frame always shows the bob
+    for res in (sac, json.loads((runs / "v3_0" / "eval" / "metrics.json").read_text())):
+        ro = res["state_readout"]                                 # both methods: a linear probe of (pos, p)
+        assert set(ro) >= {"model", "copy", "mean"} and all(v["16"] >= 0 for v in (ro["model"], ro["copy"], ro["mean"]))
+        assert len(ro["model"]["curve"]) == 16 and ro["copy"]["curve"][0] < ro["copy"]["curve"][-1]
     ctx = sac["prediction_context"]                               # probes: also after 5 real frames
     assert ctx["context"] == 5 and set(ctx["foreground_mse"]) == {"4", "16"}
     assert ctx["references"]["copy"] == pred["references"]["copy"]   # the same windows

@@ -7,6 +7,8 @@
     h_curves     H_phi over time, zero-action and random-action rollouts (Fig. 3b)
     invariance   latents of the same states from several camera azimuths: score and t-SNE (Fig. 3a)
     probe        correlation of the learned H with the true energy along real trajectories
+    state_readout  probes: a linear read-out of the true positions and momenta from the latent,
+                 its open-loop error per horizon on held-out episodes (`evaluate_readout`)
 
 Data: fresh episodes of the run's environment (its variant and split), with a uniform-random
 policy by default, so that every run of a task is scored on the same trajectories (the seed
@@ -171,6 +173,61 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
             "references": {k: score(v) for k, v in refs.items()}, "windows": int(K)}
 
 
+def readout_target(env, states: np.ndarray) -> np.ndarray:
+    """What the state read-out predicts: each body's world position and the momenta p,
+    (..., 2K + dim) from true states (..., 2 dim). Positions, not the raw q, so that the
+    pendulum's angle does not wrap."""
+    base = env.unwrapped
+    lead = states.shape[:-1]
+    flat = states.reshape(-1, states.shape[-1])
+    pos = np.stack([base.body_positions(s[: base.dim]).ravel() for s in flat])
+    return np.concatenate([pos, flat[:, base.dim:]], -1).reshape(*lead, -1)
+
+
+def evaluate_readout(wm, env, episodes: list[dict], horizons, windows_count: int, seed: int) -> dict:
+    """Latent state read-out (probes): a ridge regression from the posterior latent to the true
+    body positions and momenta, fit on the first half of the episodes; then on windows of the
+    held-out half, its prediction from the open-loop latents against the truth per step, as
+    RMSE in world units; "copy" holds the first frame's read-out still, "mean" predicts the
+    mean target of the fit half. Returns scores at each horizon and the curves."""
+    half = max(1, len(episodes) // 2)
+    fit_eps, test_eps = episodes[:half], episodes[half:] or episodes[:half]
+    xs, ys = [], []
+    for ep in fit_eps:
+        T = len(ep["image"])
+        batch = {k: torch.as_tensor(v)[None] for k, v in ep.items() if k not in ("action", "energy", "state")}
+        action = torch.cat([torch.zeros(1, wm.action_dim), torch.as_tensor(ep["action"])])[None]
+        is_first = torch.zeros(1, T, dtype=torch.bool)
+        is_first[0, 0] = True
+        post, _ = wm.dynamics.observe(wm.embed(batch), action, is_first)
+        post = {k: v[0] for k, v in post.items()}
+        if "mean" in post:
+            post = {**post, "stoch": post["mean"]}
+        xs.append(M.latent(post).numpy())
+        ys.append(readout_target(env, ep["state"]))
+    params = M.ridge_fit(np.concatenate(xs), np.concatenate(ys))
+    H = max(horizons)
+    win = windows(test_eps, H, windows_count, np.random.default_rng(seed + 7))
+    start = M.first_frame(wm, _torch(win["obs0"]))
+    states = M.rollout(wm, start, torch.as_tensor(win["actions"]))
+    pred = np.stack([ridge_predict_latent(params, s) for s in states], 1)              # (K, H, D)
+    truth = readout_target(env, win["states"])                                       # (K, H, D)
+    copy = np.repeat(ridge_predict_latent(params, start)[:, None], H, 1)
+    mean = np.broadcast_to(np.concatenate(ys).mean(0), truth.shape)
+
+    def rmse(p):
+        c = np.sqrt(((p - truth) ** 2).mean((0, 2)))
+        return {**{str(h): float(c[:h].mean()) for h in horizons}, "curve": c.tolist()}
+
+    return {"model": rmse(pred), "copy": rmse(copy), "mean": rmse(mean),
+            "fit_frames": int(sum(len(x) for x in xs)), "windows": int(len(truth)),
+            "target": "body positions (world units) and momenta p"}
+
+
+def ridge_predict_latent(params, state: dict) -> np.ndarray:
+    return M.ridge_predict(params, M.latent(state).numpy())
+
+
 def evaluate_energy(wm, win: dict, opts: EvalOptions, out: Path) -> dict:
     dyn = wm.dynamics
     obs0 = _torch(win["obs0"])
@@ -283,6 +340,7 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
         else:
             opts.notes.append(f"view invariance skipped: {cfg.env.name} has no view variant")
         if cfg.env.name.startswith("probe:"):
+            result["state_readout"] = evaluate_readout(wm, env, episodes, horizons, opts.windows, opts.seed)
             if has_h:
                 result["probe"] = evaluate_probe(wm, episodes, out)
             else:

@@ -115,6 +115,21 @@ def position_error(found: np.ndarray, true: np.ndarray, lost_penalty: float) -> 
     return {"error": scored.mean((0, 2)), "lost": lost.mean((0, 2)), "error_found": found_err}
 
 
+def ridge_fit(x: np.ndarray, y: np.ndarray, alpha: float = 1e-2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear read-out y ~ x W + b by ridge regression on standardised x: x (N, D), y (N, K)
+    -> (W, b, (mean, std) of x) for `ridge_predict`."""
+    mu, sd = x.mean(0), x.std(0) + 1e-6
+    z = (x - mu) / sd
+    ym = y.mean(0)
+    w = np.linalg.solve(z.T @ z + alpha * len(z) * np.eye(z.shape[1]), z.T @ (y - ym))
+    return w, ym, np.stack([mu, sd])
+
+
+def ridge_predict(params, x: np.ndarray) -> np.ndarray:
+    w, b, (mu, sd) = params
+    return ((x - mu) / sd) @ w + b
+
+
 def energy_drift(energies: torch.Tensor) -> float:
     """energies (T, B) = H_phi along B rollouts -> sigma_H: std over time, mean over rollouts."""
     return float(energies.float().std(0, unbiased=True).mean())
