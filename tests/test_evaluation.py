@@ -132,6 +132,10 @@ def test_report_tables_from_real_runs(runs, tmp_path):
     row = next(line for line in md.splitlines() if line.startswith("| probe:pendulum | – | 4 |"))
     assert cell in row
     assert "Table 8" in md and "| probe:pendulum | – | DreamSAC+Random | leapfrog |" in md
+    # Table 1b: blur-proof scores beside the copy and mean-frame references
+    sac = json.loads((runs / "sac" / "eval" / "metrics.json").read_text())["prediction"]
+    pos = next(line for line in md.splitlines() if line.startswith("| probe:pendulum | – | 4 | position error |"))
+    assert f"{sac['references']['copy']['position_error']['4']:.4f}" in pos
     # Table 3 (ID reward): the final evaluation returns of the two seeds
     returns = [r["final_return"] for r in summary["runs"] if r["label"] == "DreamerV3+Policy"]
     assert len(returns) == 2 and all(r is not None for r in returns)

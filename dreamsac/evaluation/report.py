@@ -245,6 +245,35 @@ def table1(runs: list[Run]) -> Table | None:
                  note="Each run is scored on its own environment (variant and split).").bold_best(lower=True)
 
 
+def table1b(runs: list[Run]) -> Table | None:
+    """Blur-proof prediction scores (foreground MSE; on probes the position error) of every
+    method beside the "copy" and "mean frame" references, which a model has to beat."""
+    evaluated = [r for r in runs if r.eval and r.phase in ("pretrain", "train")
+                 and "foreground_mse" in r.eval.get("prediction", {})]
+    labels = sorted({r.label for r in evaluated}, key=_label_order)
+    rows = []
+    metrics = (("foreground_mse", "fg MSE"), ("position_error", "position error"))
+    keys = sorted({(r.task, r.variant, int(h)) for r in evaluated for h in r.eval["prediction"]["foreground_mse"]})
+    for task, variant, h in keys:
+        sel = lambda lab: [r for r in evaluated if (r.task, r.variant, r.label) == (task, variant, lab)]
+        for key, name in metrics:
+            have = [r for r in evaluated if (r.task, r.variant) == (task, variant) and key in r.eval["prediction"]]
+            if not have:
+                continue
+            cells = [Cell([r.eval["prediction"][key][str(h)] for r in sel(lab) if key in r.eval["prediction"]])
+                     for lab in labels]
+            for ref in ("copy", "mean_frame"):
+                cells.append(Cell([r.eval["prediction"]["references"][ref][key][str(h)] for r in have][:1]))
+            rows.append(([task, variant or "–", str(h), name], cells))
+    if not rows:
+        return None
+    return Table("Table 1b: blur-proof prediction scores and the references every model must beat (lower is better)",
+                 ["task", "variant", "H", "score"], labels + ["copy (ref.)", "mean frame (ref.)"], rows, digits=4,
+                 note="fg MSE: MSE on the pixels where truth or prediction leave the background; position error: "
+                      "world units, a lost body counts as the image width (probes only). The references are the "
+                      "same for every run of a task (fixed evaluation seed).").bold_best(lower=True)
+
+
 def table8(runs: list[Run]) -> Table | None:
     rows = []
     groups = sorted({(r.task, r.variant, r.label) for r in runs if r.eval and "energy" in r.eval})
@@ -335,7 +364,7 @@ def build_report(roots: list[Path], out: Path, title: str = "DreamSAC report") -
     out.mkdir(parents=True, exist_ok=True)
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
-    tables = [t for t in (table1(runs), table8(runs),
+    tables = [t for t in (table1(runs), table1b(runs), table8(runs),
                           reward_table(runs, "Table 2: OOD reward after adaptation (higher is better)", "ood"),
                           reward_table(runs, "Table 3: in-distribution reward (higher is better)", "id"),
                           reward_table(runs, "Table 4: ablations (higher is better)", "ablation"))
