@@ -173,6 +173,17 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
             "references": {k: score(v) for k, v in refs.items()}, "windows": int(K)}
 
 
+def episode_posterior(wm, ep: dict) -> dict:
+    """The posterior states (T, ...) along one recorded episode, from its first frame."""
+    T = len(ep["image"])
+    batch = {k: torch.as_tensor(v)[None] for k, v in ep.items() if k not in ("action", "energy", "state")}
+    action = torch.cat([torch.zeros(1, wm.action_dim), torch.as_tensor(ep["action"])])[None]
+    is_first = torch.zeros(1, T, dtype=torch.bool)
+    is_first[0, 0] = True
+    post, _ = wm.dynamics.observe(wm.embed(batch), action, is_first)
+    return {k: v[0] for k, v in post.items()}
+
+
 def readout_target(env, states: np.ndarray) -> np.ndarray:
     """What the state read-out predicts: each body's world position and the momenta p,
     (..., 2K + dim) from true states (..., 2 dim). Positions, not the raw q, so that the
@@ -194,13 +205,7 @@ def evaluate_readout(wm, env, episodes: list[dict], horizons, windows_count: int
     fit_eps, test_eps = episodes[:half], episodes[half:] or episodes[:half]
     xs, ys = [], []
     for ep in fit_eps:
-        T = len(ep["image"])
-        batch = {k: torch.as_tensor(v)[None] for k, v in ep.items() if k not in ("action", "energy", "state")}
-        action = torch.cat([torch.zeros(1, wm.action_dim), torch.as_tensor(ep["action"])])[None]
-        is_first = torch.zeros(1, T, dtype=torch.bool)
-        is_first[0, 0] = True
-        post, _ = wm.dynamics.observe(wm.embed(batch), action, is_first)
-        post = {k: v[0] for k, v in post.items()}
+        post = episode_posterior(wm, ep)
         if "mean" in post:
             post = {**post, "stoch": post["mean"]}
         xs.append(M.latent(post).numpy())
@@ -285,13 +290,7 @@ def evaluate_probe(wm, episodes: list[dict], out: Path) -> dict:
     """Learned H_phi along the posterior of each real episode vs the true energy."""
     learned, true = [], []
     for ep in episodes:
-        T = len(ep["image"])
-        batch = {k: torch.as_tensor(v)[None] for k, v in ep.items() if k not in ("action", "energy", "state")}
-        action = torch.cat([torch.zeros(1, wm.action_dim), torch.as_tensor(ep["action"])])[None]
-        is_first = torch.zeros(1, T, dtype=torch.bool)
-        is_first[0, 0] = True
-        post, _ = wm.dynamics.observe(wm.embed(batch), action, is_first)
-        learned.append(wm.dynamics.energy(post["mean"][0]).numpy())
+        learned.append(wm.dynamics.energy(episode_posterior(wm, ep)["mean"]).numpy())
         true.append(ep["energy"])
     per_episode = [M.pearson(a, b) for a, b in zip(learned, true)]
     plots.scatter_png(out / "probe_energy.png", np.concatenate(true), np.concatenate(learned),
