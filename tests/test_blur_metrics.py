@@ -26,6 +26,11 @@ def test_foreground_mse_ranks_truth_then_sharp_then_blur_and_plain_mse_does_not(
     t = torch.as_tensor(truth)
     fg = {k: foreground_mse(v, t, bg).mean() for k, v in (("exact", exact), ("off", off), ("blur", blur))}
     assert fg["exact"] < 1e-12 < fg["off"] and fg["exact"] < fg["blur"]
+    empty = torch.as_tensor(bg).expand_as(exact)                        # the background alone: a miss
+    haze = (empty + 0.12).clamp(0, 1)                                   # a faint haze that clears the threshold
+    miss, hazy = foreground_mse(empty, t, bg).mean(), foreground_mse(haze, t, bg).mean()
+    assert hazy >= miss > fg["exact"]                                   # a haze cannot buy a lower score
+    assert fg["blur"] >= 0.8 * miss and fg["off"] <= 2.05 * miss        # mean frame 0.90 of a miss; 25 deg off <= 2 misses
     plain = {k: prediction_mse(v, t)[1] for k, v in (("off", off), ("blur", blur))}
     assert plain["blur"] < plain["off"]          # the failure the metrics above exist for
 

@@ -88,17 +88,20 @@ def foreground_mse(pred: torch.Tensor, truth: torch.Tensor, bg: np.ndarray, tol:
     differs from the background by more than `tol` (max over RGB). pred (B, H, h, w, 3) in
     [0, 1], truth uint8 alike, bg (h, w, 3) in [0, 1] -> (H,).
 
-    A blur that draws the background everywhere is scored on the object's pixels, which it
-    misses, instead of being averaged with the (correct) background; a sharp object in a
-    slightly wrong place is counted on both its true and its predicted pixels, so this metric
-    alone is not enough either: see `position_error`.
+    The squared error summed over that union is divided by the number of *true* foreground
+    pixels (the objects' size), not by the union's: a blur that draws the background is
+    scored on the object it misses (close to a miss: the mean frame scores 0.9 of one), a faint
+    haze cannot lower the score by enlarging the mask, and a sharp object in a slightly wrong
+    place is counted on both its true and its predicted pixels (up to 2x a miss), so this
+    metric alone is not enough either: see `position_error`.
     """
     p, t = pred.float(), truth.float() / 255.0
     b = torch.as_tensor(bg, dtype=p.dtype)
-    mask = ((t - b).abs().amax(-1) > tol) | ((p - b).abs().amax(-1) > tol)          # (B, H, h, w)
+    true_fg = (t - b).abs().amax(-1) > tol                                          # (B, H, h, w)
+    mask = true_fg | ((p - b).abs().amax(-1) > tol)
     err = ((p - t) ** 2).mean(-1)                                                   # (B, H, h, w)
     num = (err * mask).sum((0, 2, 3))
-    den = mask.sum((0, 2, 3)).clamp(min=1)
+    den = true_fg.sum((0, 2, 3)).clamp(min=1)
     return (num / den).cpu().numpy().astype(float)
 
 
