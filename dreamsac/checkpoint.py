@@ -154,6 +154,12 @@ def nonfinite_tensors(state: Any, prefix: str = "") -> list[str]:
     return bad
 
 
+def nonfinite_message(state: dict) -> str | None:
+    """Why a run state must not be saved (its weights or optimiser state hold NaN / inf), or None."""
+    bad = nonfinite_tensors({k: state[k] for k in ("agent", "optimizers") if k in state})
+    return f"{len(bad)} tensors are non-finite (e.g. {bad[0]})" if bad else None
+
+
 def load_latest(path: str | os.PathLike, map_location: str | torch.device = "cpu", echo=print) -> tuple[dict, Path]:
     """The newest readable, finite checkpoint of `path` and `previous_path(path)`.
 

@@ -333,25 +333,25 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _dispatch(args)
     except Exception as err:
-        if args.debug:
-            traceback.print_exc()
         message = _error_line(err)
         if message is None:  # not a bad input: a bug or a resource problem, shown in full
             raise
+        if args.debug:
+            traceback.print_exc()
         print(message + ("" if args.debug else " (--debug shows the traceback)"), file=sys.stderr)
         return 2
 
 
 def _error_line(err: Exception) -> str | None:
     """One line for errors that bad input, files or settings cause; None for everything else."""
-    from dreamsac.checkpoint import CorruptCheckpoint, DiskFull
+    from dreamsac.checkpoint import CorruptCheckpoint
     from dreamsac.replay import ReplayError
     from dreamsac.rundir import RunError
 
     if isinstance(err, ConfigError):
         return f"dreamsac: config error: {err}"
-    if isinstance(err, DiskFull) or (isinstance(err, OSError) and err.errno == errno.ENOSPC):
-        return f"dreamsac: disk full: {err.strerror if not isinstance(err, DiskFull) else err.args[-1]}"
+    if isinstance(err, OSError) and err.errno == errno.ENOSPC:  # DiskFull, or a raw ENOSPC
+        return f"dreamsac: disk full: {err.strerror}"
     if isinstance(err, (RunError, ReplayError, CorruptCheckpoint, ValueError)):
         return f"dreamsac: error: {err}"
     if isinstance(err, yaml.YAMLError):

@@ -141,8 +141,7 @@ def load_config(
 
 # ----------------------------------------------------------------------------- ranges
 # Every numeric setting's valid range, checked by `validate` whenever a config is resolved or
-# read back. "pos" > 0, "nonneg" >= 0, "prob" in [0, 1], "open01" in (0, 1); floats must also be
-# finite. Keys not listed are free (names, flags) or checked where they are used.
+# read back. "pos" > 0, "nonneg" >= 0, "prob" in [0, 1]; floats must also be finite. Keys not listed are free (names, flags) or checked where they are used.
 RANGES: dict[str, str] = {
     **{f"replay.{k}": "pos" for k in ("batch", "length", "capacity")},
     **{f"train.{k}": "pos" for k in ("steps", "train_ratio", "log_every")},

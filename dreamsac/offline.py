@@ -30,14 +30,12 @@ from dreamsac import checkpoint as ckpt
 from dreamsac.agent import Agent, load_optimizer_state, resolve_device
 from dreamsac.config import Config, save_config
 from dreamsac.logger import Logger
-from dreamsac.replay import KEYS, Replay, ReplayError
-from dreamsac.rundir import NonFiniteError, RunError, RunLock, clear_run, holds_run, rollback
+from dreamsac.replay import KEYS, Replay, ReplayError, read_episode
+from dreamsac.rundir import NonFiniteError, RunError, RunLock, open_run
 
 
 def data_shapes(data_dir: Path) -> tuple[dict[str, tuple], int]:
     """Observation shapes and action size of a dataset folder, from its first episode."""
-    from dreamsac.replay import read_episode
-
     files = sorted(Path(data_dir).glob("*.npz"))
     if not files:
         raise ReplayError(f"{data_dir} holds no episodes (*.npz); make one with `dreamsac collect`")
@@ -54,17 +52,7 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
     Returns the last logged row, plus "interrupted" (a signal number) when a signal stopped it."""
     data_dir, logdir = Path(data_dir), Path(logdir)
     with RunLock(logdir):
-        state = None
-        if resume:
-            state, _ = ckpt.load_latest(logdir / "checkpoint.pt")
-            rollback(logdir, state["counters"]["updates"])
-        else:
-            existing = holds_run(logdir)
-            if existing and not overwrite:
-                raise RunError(f"{logdir} already holds a run ({', '.join(existing)}); pass --resume to continue "
-                               f"it, --overwrite to replace it, or choose another --logdir")
-            if existing:
-                clear_run(logdir)
+        state, _ = open_run(logdir, resume, overwrite)  # the checkpoint's step counts updates here
         obs, action_dim = data_shapes(data_dir)
         if obs["image"][0] != cfg.env.size:
             raise RunError(f"{data_dir} holds {obs['image'][0]}x{obs['image'][1]} images; set env.size={obs['image'][0]}")
@@ -90,16 +78,16 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
         t = cfg.train
 
         def save() -> None:
-            bad = ckpt.nonfinite_tensors({"agent": agent.state_dict()})
-            if bad:
-                print(f"dreamsac: not saving: {len(bad)} non-finite tensors (e.g. {bad[0]}); the last good checkpoint is kept")
+            state = {"format": "dreamsac-1", "method": cfg.method, "config": cfg.to_dict(), "explore": "none",
+                     "offline_data": str(data_dir.resolve()), "agent": agent.state_dict(),
+                     "optimizers": {k: o.state_dict() for k, o in agent.optimizers().items()},
+                     "counters": {"step": updates, "updates": updates, "episodes": 0, "credit": 0.0},
+                     "rng": ckpt.rng_state(), "replay": {"rng": replay.rng.bit_generator.state, "total_added": 0}}
+            why = ckpt.nonfinite_message(state)
+            if why:
+                print(f"dreamsac: not saving a checkpoint at update {updates}: {why}; the last good one is kept")
                 return
-            ckpt.save_rotating(logdir / "checkpoint.pt", {
-                "format": "dreamsac-1", "method": cfg.method, "config": cfg.to_dict(), "explore": "none",
-                "offline_data": str(data_dir.resolve()), "agent": agent.state_dict(),
-                "optimizers": {k: o.state_dict() for k, o in agent.optimizers().items()},
-                "counters": {"step": updates, "updates": updates, "episodes": 0, "credit": 0.0},
-                "rng": ckpt.rng_state(), "replay": {"rng": replay.rng.bit_generator.state, "total_added": 0}})
+            ckpt.save_rotating(logdir / "checkpoint.pt", state)
 
         stop: dict = {"signal": None}
         old = {s: signal.signal(s, lambda signum, _f: stop.__setitem__("signal", signum))

@@ -166,11 +166,7 @@ class Replay:
         """An in-memory replay of the episodes in a folder (a fixed dataset): the folder is
         read once, checked file by file, and never written."""
         replay = cls(None, capacity, seed)
-        replay.dir = Path(directory)
-        try:
-            replay._load_newest(image_shape)
-        finally:
-            replay.dir = None
+        replay._load_newest(Path(directory), image_shape)
         return replay
 
     # ------------------------------------------------------------------ resume
@@ -189,7 +185,7 @@ class Replay:
         if not self.dir:
             return 0
         if listing is None:
-            return self._load_newest(image_shape)
+            return self._load_newest(self.dir, image_shape)
         kept = []
         for ident, length in listing:
             path = next((p for p in (self.dir / f"{ident}.npz", self.dir / f"{ident}.partial.npz") if p.exists()), None)
@@ -197,10 +193,10 @@ class Replay:
                 raise ReplayError(f"replay episode {ident} that the checkpoint counts is missing from {self.dir} "
                                   f"(neither {ident}.npz nor {ident}.partial.npz); restore it, or start a new run")
             steps = read_episode(path, image_shape)
-            if len(steps["is_first"]) < length:
-                raise ReplayError(f"replay file {path} holds {len(steps['is_first'])} steps, the checkpoint "
-                                  f"counts {length}; restore it, or start a new run")
             full = len(steps["is_first"])
+            if full < length:
+                raise ReplayError(f"replay file {path} holds {full} steps, the checkpoint "
+                                  f"counts {length}; restore it, or start a new run")
             steps = {k: v[:length] for k, v in steps.items()}
             if full > length:  # it went on after the checkpoint: keep the counted part on disk
                 atomic_save_npz(self.dir / f"{ident}.partial.npz", steps)
@@ -223,8 +219,8 @@ class Replay:
         (self.dir / "dropped").mkdir(exist_ok=True)
         shutil.move(str(path), str(self.dir / "dropped" / path.name))
 
-    def _load_newest(self, image_shape: tuple | None) -> int:
-        files = sorted(self.dir.glob("*.npz"), key=lambda p: p.stat().st_mtime)
+    def _load_newest(self, directory: Path, image_shape: tuple | None) -> int:
+        files = sorted(directory.glob("*.npz"), key=lambda p: p.stat().st_mtime)
         finished = {f.name.split(".")[0] for f in files if not f.name.endswith(".partial.npz")}
         kept, size = [], 0
         for f in reversed(files):

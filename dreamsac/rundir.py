@@ -7,6 +7,8 @@
     clear_run(dir)      `--overwrite`: remove those files (nothing else in DIR)
     rollback(dir, step) on resume: drop metrics.jsonl rows logged after the checkpoint's step
                         and the `.tmp` leftovers of interrupted writes
+    open_run(dir, ...)  both sides of starting in DIR: resume (the newest usable checkpoint,
+                        rolled back to) or fresh (refuse a reused DIR unless overwrite)
 
 The replay's own rollback (episodes finished after the checkpoint) is `Replay.load`'s.
 """
@@ -112,3 +114,27 @@ def rollback(directory: str | os.PathLike, step: int) -> dict:
             ckpt.atomic_write_text(metrics, "".join(f"{line}\n" for line in kept))
         out["metrics_rows_dropped"] = dropped
     return out
+
+
+def open_run(directory: str | os.PathLike, resume: bool, overwrite: bool) -> tuple[dict | None, Path | None]:
+    """Start in a run directory (call while holding its `RunLock`). resume: load the newest
+    usable checkpoint (`checkpoint.load_latest`), roll the logs back to its step and return
+    (state, the file it came from). Fresh: refuse a directory that holds a run unless
+    `overwrite` (then clear it), remove leftovers and return (None, None)."""
+    d = Path(directory)
+    if resume:
+        state, source = ckpt.load_latest(d / "checkpoint.pt")
+        step = state["counters"]["step"]
+        undone = rollback(d, step)
+        if undone["metrics_rows_dropped"] or undone["tmp_removed"]:
+            print(f"resume: back to step {step}: dropped {undone['metrics_rows_dropped']} metrics rows logged "
+                  f"after the checkpoint, removed {undone['tmp_removed']} leftover .tmp files")
+        return state, source
+    existing = holds_run(d)
+    if existing and not overwrite:
+        raise RunError(f"{d} already holds a run ({', '.join(existing)}); pass --resume to continue it, "
+                       f"--overwrite to replace it, or choose another --logdir")
+    if existing:
+        clear_run(d)
+    ckpt.remove_leftovers(d)
+    return None, None

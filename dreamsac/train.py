@@ -35,7 +35,7 @@ from dreamsac.config import Config, save_config
 from dreamsac.envs import make_env, make_vector_env
 from dreamsac.logger import Logger
 from dreamsac.replay import Replay
-from dreamsac.rundir import NonFiniteError, RunError, RunLock, clear_run, holds_run, rollback
+from dreamsac.rundir import NonFiniteError, RunError, RunLock, clear_run, open_run
 from dreamsac.visualize import prediction_strip, save_png
 
 
@@ -103,24 +103,8 @@ class Trainer:
 
     def _setup(self, resume: bool, overwrite: bool) -> None:
         cfg = self.cfg
-        state = None
-        if resume:
-            state, source = ckpt.load_latest(self.ckpt_path, map_location="cpu")
-            self.resumed_from = source
-            undone = rollback(self.dir, state["counters"]["step"])
-            if undone["metrics_rows_dropped"] or undone["tmp_removed"]:
-                print(f"resume: back to step {state['counters']['step']}: dropped "
-                      f"{undone['metrics_rows_dropped']} metrics rows logged after the checkpoint, "
-                      f"removed {undone['tmp_removed']} leftover .tmp files")
-        else:
-            existing = holds_run(self.dir)
-            if existing and not overwrite:
-                raise RunError(f"{self.dir} already holds a run ({', '.join(existing)}); pass --resume to "
-                               f"continue it, --overwrite to replace it, or choose another --logdir")
-            if existing:
-                clear_run(self.dir)
-            ckpt.remove_leftovers(self.dir)
-            self._fresh = True
+        state, self.resumed_from = open_run(self.dir, resume, overwrite)
+        self._fresh = state is None
         save_config(cfg, self.dir / "config.yaml")
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
@@ -154,26 +138,24 @@ class Trainer:
     def save(self) -> bool:
         """Checkpoint the run (the previous checkpoint becomes checkpoint.prev.pt). Refuses, and
         says so, when any weight or optimiser state is non-finite: the last good one is kept."""
-        agent_state = self.agent.state_dict()
-        optimizers = {k: o.state_dict() for k, o in self.agent.optimizers().items()}
-        bad = ckpt.nonfinite_tensors({"agent": agent_state, "optimizers": optimizers})
-        if bad:
-            print(f"dreamsac: not saving a checkpoint at step {self.step}: {len(bad)} tensors are non-finite "
-                  f"(e.g. {bad[0]}); {self.ckpt_path} keeps the last good state", flush=True)
-            return False
         saved_at = time.time()
-        self.replay.save_ongoing()
         state = {
             "format": "dreamsac-1", "method": self.cfg.method, "config": self.cfg.to_dict(),
             "explore": self.cfg.explore.kind,
-            "agent": agent_state,
-            "optimizers": optimizers,
+            "agent": self.agent.state_dict(),
+            "optimizers": {k: o.state_dict() for k, o in self.agent.optimizers().items()},
             "counters": {"step": self.step, "updates": self.updates, "episodes": self.episodes,
                          "credit": self.credit},
             "rng": ckpt.rng_state(),
             "replay": {"rng": self.replay.rng.bit_generator.state, "total_added": self.replay.total_added,
                        "episodes": self.replay.listing(), "saved_at": saved_at},
         }
+        why = ckpt.nonfinite_message(state)
+        if why:
+            print(f"dreamsac: not saving a checkpoint at step {self.step}: {why}; {self.ckpt_path} keeps "
+                  f"the last good state", flush=True)
+            return False
+        self.replay.save_ongoing()  # the partial files of the episodes the listing counts
         ckpt.save_rotating(self.ckpt_path, state)
         return True
 
@@ -182,7 +164,7 @@ class Trainer:
             raise RunError(f"checkpoint {self.ckpt_path} is of method '{state.get('method')}', "
                            f"the config says '{self.cfg.method}'")
         try:
-            self.agent.load_state_dict({k: v.to(self.device) for k, v in state["agent"].items()})
+            self.agent.load_state_dict(state["agent"])
         except RuntimeError as err:
             raise RunError(f"checkpoint {self.ckpt_path} does not fit this model "
                            f"(was the config changed?): {str(err).splitlines()[0]}") from err

@@ -136,6 +136,14 @@ def consistent(logdir: Path) -> tuple[bool, str]:
     return not problems, "; ".join(problems) or f"consistent at step {state['counters']['step']}"
 
 
+def resume_consistent(run: Path, more: int) -> tuple[bool, str]:
+    """Resume `run` for `more` agent steps past its checkpoint; did it work, and does the run
+    directory then agree with its checkpoint?"""
+    rc, _, _ = resume(run, f"train.steps={saved_step(run) + more}")
+    ok, detail = consistent(run) if rc == 0 else (False, "")
+    return rc == 0 and ok, f"exit {rc}; {detail}"
+
+
 def base_run(tmp: Path, steps: int = 60, *sets: str) -> Path:
     run = tmp / "run"
     rc, _, err = train(run, "train.save_every=20", *sets, steps=steps)
@@ -277,32 +285,21 @@ def _(tmp):
     return refused(*resume(run)[::2], "checkpoint")
 
 
-@case("resume", "config.yaml is not valid YAML")
-def _(tmp):
+def _config_damage(tmp, text: str | None, word: str):
     run = base_run(tmp)
-    (run / "config.yaml").write_text("model: [unclosed\n")
-    return refused(*resume(run)[::2], "YAML")
+    if text is None:
+        (run / "config.yaml").unlink()
+    else:
+        (run / "config.yaml").write_text(text)
+    return refused(*resume(run)[::2], word)
 
 
-@case("resume", "config.yaml holds a Python object tag (hostile)")
-def _(tmp):
-    run = base_run(tmp)
-    (run / "config.yaml").write_text("!!python/object/apply:os.system ['echo pwned']\n")
-    return refused(*resume(run)[::2], "config.yaml")
-
-
-@case("resume", "config.yaml is a list")
-def _(tmp):
-    run = base_run(tmp)
-    (run / "config.yaml").write_text("- 1\n- 2\n")
-    return refused(*resume(run)[::2], "config.yaml")
-
-
-@case("resume", "config.yaml deleted")
-def _(tmp):
-    run = base_run(tmp)
-    (run / "config.yaml").unlink()
-    return refused(*resume(run)[::2], "config.yaml")
+for _text, _word, _what in (("model: [unclosed\n", "YAML", "is not valid YAML"),
+                            ("!!python/object/apply:os.system ['echo pwned']\n", "config.yaml",
+                             "holds a Python object tag (hostile)"),
+                            ("- 1\n- 2\n", "config.yaml", "is a list"),
+                            (None, "config.yaml", "deleted")):
+    case("resume", f"config.yaml {_what}")(lambda tmp, text=_text, word=_word: _config_damage(tmp, text, word))
 
 
 def _replay_damage(tmp, how: str):
@@ -368,8 +365,8 @@ def _signal(tmp, sig: int, code: int):
     step = saved_step(run)
     ok = proc.returncode == code and f"interrupted at step {step}" in err and "done:" not in err
     ok = ok and "Traceback" not in err
-    rc, _, _ = resume(run, f"train.steps={step + 5}")
-    return ok and rc == 0 and consistent(run)[0], f"exit {proc.returncode}; then {consistent(run)[1]}"
+    resumed, detail = resume_consistent(run, 5)
+    return ok and resumed, f"exit {proc.returncode}; then {detail}"
 
 
 for _sig, _code in ((signal.SIGTERM, 143), (signal.SIGINT, 130)):
@@ -396,8 +393,7 @@ def _(tmp):
     wait_for(lambda: max((r["step"] for r in rows(run)), default=0) > saved_step(run) + 5)
     proc.kill()
     proc.wait()
-    rc, _, _ = resume(run, f"train.steps={saved_step(run) + 30}")
-    return rc == 0 and consistent(run)[0], f"exit {rc}; {consistent(run)[1]}"
+    return resume_consistent(run, 30)
 
 
 @case("signals", "five kill -9 with save_every=3, then resume")
@@ -410,8 +406,7 @@ def _(tmp):
         wait_for(lambda: saved_step(run) >= target)
         proc.kill()
         proc.wait()
-    rc, _, _ = resume(run, f"train.steps={saved_step(run) + 10}")
-    return rc == 0 and consistent(run)[0], f"exit {rc}; {consistent(run)[1]}"
+    return resume_consistent(run, 10)
 
 
 @case("locks", "a second `train` into a running run's directory")

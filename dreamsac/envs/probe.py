@@ -71,7 +71,8 @@ class _Raster:
 
 class ProbeEnv(VariantHost, gym.Env):
     """Base class: subclasses define `dim` (of q), `force_dim`, `energy(q, p)`, `dHdq`, `dHdp`,
-    `force_map` (action -> generalised force on q), `sample_state(rng)` and `draw(q)`."""
+    `force_map` (action -> generalised force on q), `sample_state(rng)`, `draw(q)`, and for
+    the read-out `body_colors` and `body_positions(q)` (world positions (K, 2) of those bodies)."""
 
     metadata = {"render_modes": ["rgb_array"]}
     render_mode = "rgb_array"
@@ -156,10 +157,6 @@ class ProbeEnv(VariantHost, gym.Env):
 
     # -------------------------------------------------------------- known-answer read-out
     body_colors: tuple = ()   # RGB of each body's disc, in the order of body_positions
-
-    def body_positions(self, q: np.ndarray) -> np.ndarray:
-        """World positions (K, 2) of the coloured bodies for coordinates q."""
-        raise NotImplementedError
 
     def locate(self, images: np.ndarray, tol: float = 40.0, min_pixels: int = 3) -> np.ndarray:
         """Body positions read from frames: images (..., S, S, 3) uint8 or float in [0, 1] ->

@@ -148,8 +148,7 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
             "mean_frame": torch.as_tensor(frames.reshape(-1, *frames.shape[-3:]).mean(0) / 255.0,
                                           dtype=torch.float32).expand(K, H, *first.shape[1:])}
     probe = env is not None and hasattr(env.unwrapped, "locate")
-    true_pos = np.stack([[env.unwrapped.body_positions(s[: env.unwrapped.dim]) for s in states]
-                         for states in win["states"]]) if probe else None     # (K, H, bodies, 2)
+    true_pos = true_positions(env, win["states"]) if probe else None         # (K, H, bodies, 2)
 
     def score(frames_pred: torch.Tensor) -> dict:
         curves = {"mse": M.prediction_mse(frames_pred, truth)[0], "foreground_mse": M.foreground_mse(frames_pred, truth, bg)}
@@ -161,16 +160,17 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
         return {**at, "curves": {name: c.tolist() for name, c in curves.items()}}
 
     model = score(pred)
+    ref_scores = {k: score(v) for k, v in refs.items()}
     strip_h = min(16, H)
     shown_truth = np.concatenate([win["obs0"]["image"][:strips, None], win["truth"][:strips, :strip_h]], 1)
     shown = torch.cat([first[:strips, None], pred[:strips, :strip_h]], 1).numpy()
     plots.prediction_strip_png(out / f"{tag}prediction.png", shown_truth, shown)
     plots.curve_png(out / f"{tag}mse_curve.png", {"model": np.asarray(model["curves"]["foreground_mse"]),
-                                            **{f"{k} (reference)": np.asarray(score(v)["curves"]["foreground_mse"])
-                                               for k, v in refs.items()}},
+                                            **{f"{k} (reference)": np.asarray(v["curves"]["foreground_mse"])
+                                               for k, v in ref_scores.items()}},
                     "prediction step", "foreground MSE per pixel")
     return {"horizons": model["mse"], "curve": model["curves"]["mse"], **{k: v for k, v in model.items() if k != "mse"},
-            "references": {k: score(v) for k, v in refs.items()}, "windows": int(K)}
+            "references": ref_scores, "windows": int(K)}
 
 
 def episode_posterior(wm, ep: dict) -> dict:
@@ -184,15 +184,20 @@ def episode_posterior(wm, ep: dict) -> dict:
     return {k: v[0] for k, v in post.items()}
 
 
+def true_positions(env, states: np.ndarray) -> np.ndarray:
+    """World positions (..., K, 2) of a probe's bodies from true states (..., 2 dim) = (q, p)."""
+    base = env.unwrapped
+    flat = states.reshape(-1, states.shape[-1])
+    pos = np.stack([base.body_positions(s[: base.dim]) for s in flat])              # (M, K, 2)
+    return pos.reshape(*states.shape[:-1], *pos.shape[1:])
+
+
 def readout_target(env, states: np.ndarray) -> np.ndarray:
     """What the state read-out predicts: each body's world position and the momenta p,
     (..., 2K + dim) from true states (..., 2 dim). Positions, not the raw q, so that the
     pendulum's angle does not wrap."""
-    base = env.unwrapped
-    lead = states.shape[:-1]
-    flat = states.reshape(-1, states.shape[-1])
-    pos = np.stack([base.body_positions(s[: base.dim]).ravel() for s in flat])
-    return np.concatenate([pos, flat[:, base.dim:]], -1).reshape(*lead, -1)
+    pos = true_positions(env, states)
+    return np.concatenate([pos.reshape(*pos.shape[:-2], -1), states[..., env.unwrapped.dim:]], -1)
 
 
 def evaluate_readout(wm, env, episodes: list[dict], horizons, windows_count: int, seed: int) -> dict:
@@ -205,10 +210,7 @@ def evaluate_readout(wm, env, episodes: list[dict], horizons, windows_count: int
     fit_eps, test_eps = episodes[:half], episodes[half:] or episodes[:half]
     xs, ys = [], []
     for ep in fit_eps:
-        post = episode_posterior(wm, ep)
-        if "mean" in post:
-            post = {**post, "stoch": post["mean"]}
-        xs.append(M.latent(post).numpy())
+        xs.append(M.latent(M.mode_state(wm, episode_posterior(wm, ep))).numpy())
         ys.append(readout_target(env, ep["state"]))
     params = M.ridge_fit(np.concatenate(xs), np.concatenate(ys))
     H = max(horizons)

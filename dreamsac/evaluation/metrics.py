@@ -21,7 +21,13 @@ def first_frame(wm, obs: dict[str, torch.Tensor]) -> dict:
     zeros = torch.zeros(B, wm.action_dim, device=embed.device)       # no action before a first frame
     first = torch.ones(B, dtype=torch.bool, device=embed.device)
     post, _ = wm.dynamics.obs_step(wm.dynamics.initial(B), zeros, embed, first)
-    if "mean" in post:                                      # DreamSAC: slot means, no noise
+    return mode_state(wm, post)
+
+
+def mode_state(wm, post: dict) -> dict:
+    """A posterior state with its sample replaced by the mode: slot means (DreamSAC) or the
+    argmax latents (DreamerV3), so that what follows from it is deterministic."""
+    if "mean" in post:
         return {**post, "stoch": post["mean"]}
     return {**post, "stoch": wm.dynamics.sample(post["logits"], mode=True)}
 
@@ -33,10 +39,7 @@ def observe_context(wm, obs: dict[str, torch.Tensor], prev_actions: torch.Tensor
     is_first = torch.zeros(B, C, dtype=torch.bool)
     is_first[:, 0] = True
     post, _ = wm.dynamics.observe(wm.embed(obs), prev_actions, is_first)
-    last = {k: v[:, -1] for k, v in post.items()}
-    if "mean" in last:
-        return {**last, "stoch": last["mean"]}
-    return {**last, "stoch": wm.dynamics.sample(last["logits"], mode=True)}
+    return mode_state(wm, {k: v[:, -1] for k, v in post.items()})
 
 
 def latent(post: dict) -> torch.Tensor:
@@ -108,14 +111,10 @@ def foreground_mse(pred: torch.Tensor, truth: torch.Tensor, bg: np.ndarray, tol:
 def position_error(found: np.ndarray, true: np.ndarray, lost_penalty: float) -> dict:
     """Known-answer position error of predicted frames. found (B, H, K, 2) positions read from
     the predictions (NaN: lost), true (B, H, K, 2) -> per-step curves (H,): `error` (world
-    units, a lost body counts as `lost_penalty`), `lost` (fraction of bodies not found) and
-    `error_found` (mean over the bodies found only; NaN where none was)."""
+    units, a lost body counts as `lost_penalty`) and `lost` (fraction of bodies not found)."""
     dist = np.linalg.norm(found - true, axis=-1)                                     # (B, H, K)
     lost = np.isnan(dist)
-    scored = np.where(lost, lost_penalty, dist)
-    count = (~lost).sum((0, 2))
-    found_err = np.where(count > 0, np.where(lost, 0.0, dist).sum((0, 2)) / np.maximum(count, 1), np.nan)
-    return {"error": scored.mean((0, 2)), "lost": lost.mean((0, 2)), "error_found": found_err}
+    return {"error": np.where(lost, lost_penalty, dist).mean((0, 2)), "lost": lost.mean((0, 2))}
 
 
 def ridge_fit(x: np.ndarray, y: np.ndarray, alpha: float = 1e-2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
