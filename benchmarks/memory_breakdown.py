@@ -65,7 +65,7 @@ def breakdown(method: str, presets: list[str], overrides: list[str], B: int, T: 
         phases["posterior_filter"] = m.mb
         with SavedBytes() as m:
             feat = wm.dynamics.feat(post)
-            image = ((wm.decoder(feat) - batch["image"].float() / 255.0) ** 2).sum()
+            image = ((wm.decode(post) - batch["image"].float() / 255.0) ** 2).sum()
             reward = -wm.reward(feat).log_prob(batch["reward"]).sum()
             cont = wm.cont_logits(feat).sum()
             kl = wm.dynamics.kl(post, prior).sum()

@@ -8,6 +8,9 @@
     dreamsac finetune --from runs/p --env dmc:walker_walk --variant gravity --mode finetune --logdir runs/g
     dreamsac evaluate runs/p runs/f                  # world-model evaluations into RUN/eval/
     dreamsac report runs/ --out report               # paper-style tables, curves, one HTML page
+    dreamsac collect --env probe:pendulum --out data/pend --episodes 60   # a fixed dataset
+    dreamsac fit --data data/pend --env probe:pendulum --method dreamsac --logdir runs/fp --preset probe
+    dreamsac sweep probe --local --report            # the offline probe study (docs/results/probe/)
     dreamsac sweep small --local                     # a grid of jobs (Ray without --local)
     dreamsac config --preset 12m paper               # print the resolved config
     dreamsac envs                                    # list environment names
@@ -80,7 +83,7 @@ def _variant(args) -> list[str]:
         if args.split is not None:
             raise SystemExit("dreamsac: --split needs --variant")
         return []
-    split = args.split or ("test" if args.command == "finetune" else "train")
+    split = args.split or ("test" if args.command == "finetune" or getattr(args, "source", None) else "train")
     return [f"env.variant={args.variant}", f"env.split={split}"]
 
 
@@ -142,6 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "train.steps counts world-model updates. LOGDIR is an ordinary run "
                                    "directory that `dreamsac evaluate` scores.")
     p.add_argument("--data", type=Path, help="folder of episodes (from `dreamsac collect`; required)")
+    p.add_argument("--from", dest="source", help="adapt this run's world model offline (needs --mode)")
+    p.add_argument("--mode", choices=("finetune", "finetune-h"),
+                   help="with --from: what is fine-tuned, as in `dreamsac finetune` (docs/adaptation.md)")
     _run_args(p, "run directory (created if missing)", "continue the fit in LOGDIR (same --data)")
     _config_args(p)
 
@@ -154,6 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="agent steps per episode at most (default: the env's limit)")
     p.add_argument("--seed", type=int, default=0, help="seed of the env resets and random actions (default 0)")
     p.add_argument("--size", type=int, default=64, help="image side (default 64)")
+    p.add_argument("--variant", help="OOD variant (docs/envs.md), e.g. gravity")
+    p.add_argument("--split", choices=("train", "test"), default="test",
+                   help="side of --variant (default test: the changed physics)")
     p.add_argument("--policy", default="random", help="random (default) or a run directory whose behaviour acts")
 
     p = sub.add_parser("config", help="print the resolved configuration as YAML",
@@ -191,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("roots", nargs="+", type=Path, metavar="RUN_DIR", help="run directories or folders of runs")
     p.add_argument("--out", type=Path, default=Path("report"), help="output folder (default ./report)")
     p.add_argument("--title", default="DreamSAC report", help="page title")
+    p.add_argument("--probe", action="store_true",
+                   help="the physics-probe study's report (offline fits and adaptations; docs/results/probe/)")
 
     p = sub.add_parser("sweep", help="run a grid of pretrain/finetune/evaluate jobs (Ray or one by one)",
                        description="Expand GRID (a YAML file, or the name of a shipped grid: small, "
@@ -216,7 +227,7 @@ def _finetune_config(args):
     from dreamsac.adaptation import source_checkpoint
 
     if args.source is None or args.mode is None:
-        raise SystemExit("dreamsac finetune: --from and --mode are required for a new adaptation run")
+        raise SystemExit(f"dreamsac {args.command}: --from and --mode are required for a new adaptation run")
     file = source_checkpoint(args.source)
     state = ckpt.load_checkpoint(file)
     base = state.get("config") or load_saved(file.parent / "config.yaml").to_dict()
@@ -237,7 +248,8 @@ def _run_config(args) -> "Config":  # noqa: F821
     if args.resume and args.overwrite:
         raise SystemExit("dreamsac: --resume and --overwrite contradict each other; give one")
     if not args.resume:
-        return _finetune_config(args) if args.command == "finetune" else _resolve(args)
+        adapting = args.command == "finetune" or (args.command == "fit" and (args.source or args.mode))
+        return _finetune_config(args) if adapting else _resolve(args)
     if not any((args.logdir / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt")):
         raise SystemExit(f"dreamsac: nothing to resume: {args.logdir / 'checkpoint.pt'} does not exist")
     cfg = load_saved(saved)
@@ -297,6 +309,8 @@ def cmd_collect(args) -> int:
     from dreamsac.offline import collect
 
     kwargs = {"size": args.size, "shadows": False}
+    if args.variant:
+        kwargs.update(variant=args.variant, split=args.split)
     res = collect(args.env, args.out, args.episodes, args.seed, args.steps,
                   "random" if args.policy == "random" else Path(args.policy), kwargs)
     print(f"collected {res['episodes']} episodes, {res['steps']} steps -> {res['out']}")
@@ -382,9 +396,15 @@ def _dispatch(args) -> int:
     if args.command == "evaluate":
         return cmd_evaluate(args)
     if args.command == "report":
-        from dreamsac.evaluation.report import build_report
+        if args.probe:
+            from dreamsac.evaluation.probe_report import build_probe_report
 
-        summary = build_report(args.roots, args.out, args.title)
+            summary = build_probe_report(args.roots, args.out, args.title if args.title != "DreamSAC report"
+                                         else "Physics probes: offline world models")
+        else:
+            from dreamsac.evaluation.report import build_report
+
+            summary = build_report(args.roots, args.out, args.title)
         print(f"report of {len(summary['runs'])} runs: {args.out / 'report.md'}, {args.out / 'report.html'}")
         return 0
     if args.command == "sweep":
@@ -392,10 +412,11 @@ def _dispatch(args) -> int:
 
         res = run_sweep(args.grid, args.root, local=args.local, address=args.address, dry_run=args.dry_run)
         if args.report and not args.dry_run and res["ran"] + res["skipped"] > 0:
+            from dreamsac.evaluation.probe_report import build_probe_report
             from dreamsac.evaluation.report import build_report
 
             out = Path(res["root"]) / "report"
-            build_report([Path(res["root"])], out, f"Sweep {args.grid}")
+            (build_probe_report if res["offline"] else build_report)([Path(res["root"])], out, f"Sweep {args.grid}")
             print(f"report: {out / 'report.md'}")
         return 1 if res["failed"] or res["blocked"] else 0
     if args.command == "envs":

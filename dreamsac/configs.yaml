@@ -50,6 +50,8 @@ defaults:
     backbone_width: 64       # truncated ResNet-18 stem width (stage 2 has twice this)
     checkpoint_backbone: false  # recompute the backbone in backward: 0.78x memory, ~+10% time (estimate; docs/performance.md)
     post_min_std: 0.1
+    decoder_input: full      # full: p(x | Z, h), the paper's | slots: p(x | Z), so that only the slots
+                             # (and hence H) can carry a predicted frame (docs/dreamsac.md)
     dynamics: hamiltonian    # hamiltonian | mlp (a black-box prior, for comparison)
     hamiltonian: lie         # lie (SE(3)-invariant Lie Transformer) | mlp ("w/o H_phi" ablation)
     separable: false         # H = K(p) + V(q) (leapfrog is symplectic only then)
@@ -153,6 +155,19 @@ presets:
     train: {steps: 800, prefill: 300, train_ratio: 32, log_every: 200, eval_every: 0,
             eval_episodes: 1, save_every: 400}
     env: {shadows: false}
+
+  # The offline physics-probe study (`dreamsac sweep probe`, docs/results/probe/): the
+  # cpu_learn_fast DreamerV3 model and the tiny DreamSAC slots/H, one learning rate for all.
+  probe:
+    model: {size: small, deter: 256, hidden: 128, stoch: 16, classes: 16, depth: 16, units: 128,
+            layers: 1, lr: 3.0e-4}
+    dreamsac: {slots: 3, coord_dim: 16, slot_dim: 32, backbone_width: 8, h_layers: 1, h_heads: 2,
+               h_width: 32, g_hidden: 32, vr_frames: 16}
+    replay: {batch: 16, length: 32}
+    train: {steps: 600, log_every: 100, save_every: 200, eval_every: 0}
+    env: {shadows: false}
+    precision: bfloat16
+    threads: 1
 
   # DreamerV3 12M-parameter model with the paper's batch; for a GPU.
   12m:

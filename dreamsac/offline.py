@@ -10,7 +10,14 @@ uniform-random policy or with a pretrained run's behaviour (`--policy RUN`, e.g.
 symmetry explorer), from a fixed seed. `fit` trains a method's world model on such a folder
 with no environment and no actor-critic: every method sees the same data, and an update
 costs the world model alone. For `fit`, `train.steps` counts world-model updates
-(`train.log_every`, `train.save_every` too). The run directory is an ordinary one
+(`train.log_every`, `train.save_every` too).
+
+`fit --from RUN --mode finetune|finetune-h` adapts a fitted (or trained) world model offline,
+with the freezing of `dreamsac finetune` (docs/adaptation.md), e.g. to a dataset of the
+`gravity` variant. With `train.eval_every` > 0, every that many updates (and at update 0) the
+model is scored on fresh episodes of the config's env (variant and split included) and one row
+is appended to `LOGDIR/curve.jsonl`: foreground MSE, probe position error and state read-out
+error at horizons 16 and 50 (`progress_scores`). The run directory is an ordinary one
 (`config.yaml`, `checkpoint.pt`, `metrics.jsonl`), so `dreamsac evaluate` scores it; the
 data folder is only read. Resume, signals, the lock and the non-finite guard work as in
 `dreamsac train` (docs/reliability.md).
@@ -19,6 +26,7 @@ data folder is only read. Resume, signals, the lock and the non-finite guard wor
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import time
 from pathlib import Path
@@ -62,6 +70,10 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         agent = Agent(obs, action_dim, cfg, resolve_device(cfg.device))
+        if cfg.adapt.mode != "none":  # fit --from: load the source world model, freeze per mode
+            from dreamsac.adaptation import prepare
+
+            prepare(agent, cfg, logdir, load_source=state is None)
         replay = Replay.from_folder(data_dir, cfg.replay.capacity, cfg.seed, obs["image"])
         steps = len(replay)
         if steps < cfg.replay.length:
@@ -94,7 +106,18 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
                for s in (signal.SIGTERM, signal.SIGINT)}
         row: dict = {}
         streak, start, last = 0, time.time(), updates
+        scorer = ProgressScores(cfg) if t.eval_every else None
+        if scorer is not None:
+            _trim_curve(logdir / "curve.jsonl", updates if state is not None else -1)
+
+        def score() -> None:
+            scores = scorer(agent, logdir / "curve")
+            with open(logdir / "curve.jsonl", "a") as fh:
+                fh.write(json.dumps({"updates": updates, **scores}) + "\n")
+
         try:
+            if scorer is not None and updates == 0:
+                score()
             while updates < t.steps and stop["signal"] is None:
                 batch = agent.to_torch(replay.sample(cfg.replay.batch, cfg.replay.length), pin=True)
                 post, metrics = agent.world_model_step(batch)
@@ -108,6 +131,8 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
                     dt = max(time.time() - start, 1e-9)
                     row = logger.write(updates, {"perf/updates_per_s": (updates - last) / dt})
                     start, last = time.time(), updates
+                if scorer is not None and (updates % t.eval_every == 0 or updates == t.steps):
+                    score()
                 if t.save_every and updates % t.save_every == 0:
                     save()
         except BaseException:
@@ -116,9 +141,84 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
         finally:
             for s, handler in old.items():
                 signal.signal(s, handler)
+            if scorer is not None:
+                scorer.close()
         save()
         logger.close()
         return {**row, "updates": updates, "interrupted": stop["signal"]}
+
+
+def _trim_curve(path: Path, updates: int) -> None:
+    """Keep the curve rows up to `updates` (a resumed fit recomputes those after its checkpoint);
+    a torn last line from a crash is dropped."""
+    if not path.exists():
+        return
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict) and row.get("updates", 0) <= updates:
+            rows.append(line)
+    ckpt.atomic_write_text(path, "".join(r + "\n" for r in rows))
+
+
+class ProgressScores:
+    """Scores of a world model on fixed fresh episodes of cfg's env, for learning curves.
+
+    The episodes (random actions, seed `seed`) are collected once; each call returns, at
+    horizons 16 and 50 of the open-loop prediction from C = 5 context frames (probes) or one
+    frame: `foreground_mse_h*`, on the probes `position_error_h*` and `state_rmse_h*` (the
+    latent read-out of `dreamsac evaluate`, refitted on the first half of the episodes at
+    every call), and the "copy" reference of each.
+    """
+
+    def __init__(self, cfg: Config, episodes: int = 4, windows: int = 8, seed: int = 12345,
+                 horizons: tuple[int, ...] = (16, 50)):
+        from dreamsac.envs import make_env
+        from dreamsac.evaluation import evaluate as E
+        from dreamsac.train import env_kwargs
+
+        self.horizons, self.windows, self.seed = horizons, windows, seed
+        self.env = make_env(cfg.env.name, seed=seed, **env_kwargs(cfg))
+        self.probe = cfg.env.name.startswith("probe:")
+        self.opts = E.EvalOptions(episodes=episodes, max_steps=max(horizons) + 60, seed=seed)
+        self.episodes = None
+        self.context = 5 if self.probe else 1
+
+    @torch.no_grad()
+    def __call__(self, agent, out: Path) -> dict:
+        from dreamsac.evaluation import evaluate as E
+
+        if self.episodes is None:  # random actions: the agent does not act
+            self.episodes = E.collect(self.env, agent, self.opts)
+        out.mkdir(parents=True, exist_ok=True)
+        was_training = agent.wm.training
+        agent.wm.eval()
+        try:
+            win = E.windows(self.episodes, max(self.horizons), self.windows, np.random.default_rng(self.seed),
+                            self.context)
+            frames = np.concatenate([ep["image"] for ep in self.episodes])
+            pred = E.evaluate_prediction(agent.wm, win, self.horizons, out, 1, frames, self.env if self.probe else None,
+                                         use_context=self.context > 1)
+            row = {}
+            for h in map(str, self.horizons):
+                for key in ("foreground_mse", "position_error"):
+                    if key in pred:
+                        row[f"{key}_h{h}"] = pred[key][h]
+                        row[f"copy/{key}_h{h}"] = pred["references"]["copy"][key][h]
+            if self.probe:
+                ro = E.evaluate_readout(agent.wm, self.env, self.episodes, self.horizons, self.windows, self.seed)
+                for h in map(str, self.horizons):
+                    row[f"state_rmse_h{h}"] = ro["model"][h]
+                    row[f"copy/state_rmse_h{h}"] = ro["copy"][h]
+        finally:
+            agent.wm.train(was_training)
+        return row
+
+    def close(self) -> None:
+        self.env.close()
 
 
 def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps: int | None = None,
@@ -141,7 +241,12 @@ def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps:
         _, agent, _ = load_run(policy)
     env = make_env(env_name, seed=seed, **(env_kwargs or {}))
     rng = np.random.default_rng(seed)
-    replay = Replay(out, capacity=10**9, seed=seed)
+    # written into a sibling folder and renamed when complete: a crash or signal never leaves
+    # a partial dataset under `out` (a leftover .partial folder is ours and is started afresh)
+    partial = out.with_name(out.name + ".partial")
+    if partial.exists():
+        shutil.rmtree(partial)
+    replay = Replay(partial, capacity=10**9, seed=seed)
     total = 0
     try:
         for e in range(episodes):
@@ -172,4 +277,7 @@ def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps:
                 done = bool(terminated or truncated or (steps is not None and t >= steps))
     finally:
         env.close()
+    if out.exists():  # an empty folder (checked above): replaced by the complete dataset
+        out.rmdir()
+    partial.rename(out)
     return {"episodes": episodes, "steps": total, "out": str(out)}

@@ -28,6 +28,10 @@ section's) to every variant's test split, and to the plain task for ""; a method
 Variants not defined for a task are left out. `evaluate` runs on every pretrained and trained
 run (Tables 1, 8); adapted runs are scored by their final evaluation (Tables 2-4).
 
+An offline grid (phases collect / fit / evaluate / adapt, e.g. `dreamsac sweep probe`) instead
+collects one fixed dataset per task and fits every method's world model on it for the same
+number of updates; see `expand_offline` and dreamsac/grids/probe.yaml.
+
 Each job's state is ROOT/_status/<job>.json (done / interrupted / failed) and its output
 ROOT/_logs/<job>.log. A job whose run exits 130 / 143 (SIGINT / SIGTERM, checkpointed) is
 interrupted, not done: it is left out of the report, its dependants wait, and a rerun
@@ -51,8 +55,10 @@ from dreamsac.checkpoint import atomic_write_text
 from dreamsac.rundir import holds_run
 
 GRID_KEYS = {"name", "root", "preset", "set", "tasks", "variants", "seeds", "phases", "methods",
-             "pretrain", "finetune", "train", "evaluate", "cpus_per_job"}
-PHASES = ("pretrain", "finetune", "train", "evaluate")
+             "pretrain", "finetune", "train", "evaluate", "cpus_per_job", "collect", "fit", "adapt"}
+PHASES = ("pretrain", "finetune", "train", "evaluate", "collect", "fit", "adapt")
+ONLINE = PHASES[:4]  # a grid's phases when it names none
+OFFLINE = {"collect", "fit", "adapt"}  # the offline world-model study (`dreamsac sweep probe`)
 METHOD_KEYS = {"method", "explore", "set", "mode", "share"}
 OWN_TRAIN_SPLIT = {"view", "goal", "objects", "dist"}   # variants whose train split is not the plain task
 GRID_DIR = Path(__file__).parent / "grids"
@@ -87,9 +93,18 @@ def load_grid(path: Path) -> dict:
     for key in ("tasks", "methods", "seeds"):
         if not grid.get(key):
             raise ValueError(f"grid {path} needs a non-empty '{key}'")
-    bad = set(grid.get("phases", PHASES)) - set(PHASES)
+    bad = set(grid.get("phases", ONLINE)) - set(PHASES)
     if bad:
         raise ValueError(f"unknown phases {sorted(bad)}; valid: {list(PHASES)}")
+    phases = set(grid.get("phases", ONLINE))
+    if phases & OFFLINE and phases & {"pretrain", "finetune", "train"}:
+        raise ValueError("a grid is either online (pretrain / finetune / train) or offline (collect / fit / "
+                         f"adapt), not both; phases: {sorted(phases)}")
+    for label, modes in ((grid.get("adapt") or {}).get("methods") or {}).items():
+        if label not in grid["methods"]:
+            raise ValueError(f"adapt.methods names {label!r}, which is not one of the grid's methods")
+        if set(modes) - {"finetune", "finetune-h"}:
+            raise ValueError(f"adapt.methods[{label!r}]: modes {modes}; valid: finetune, finetune-h")
     for label, m in grid["methods"].items():
         if set(m) - METHOD_KEYS or "method" not in m:
             raise ValueError(f"method {label!r}: keys {sorted(m)}; needs 'method', may have {sorted(METHOD_KEYS)}")
@@ -112,7 +127,9 @@ def _variants(grid: dict, task: str) -> list[str]:
 
 def expand(grid: dict, root: Path) -> list[Job]:
     """The jobs of a grid, dependencies before dependants."""
-    phases = set(grid.get("phases", PHASES))
+    phases = set(grid.get("phases", ONLINE))
+    if phases & OFFLINE:
+        return expand_offline(grid, root)
     common = [*(["--preset", *grid["preset"]] if grid.get("preset") else [])]
     base_set = [str(x) for x in grid.get("set", [])]
     stage = lambda name, key="set": [str(x) for x in (grid.get(name) or {}).get(key, [])]  # noqa: E731
@@ -164,6 +181,73 @@ def expand(grid: dict, root: Path) -> list[Job]:
                                             "--set", *base_set, *mset, *stage("train")],
                                       root / tid, meta={**meta, "phase": "train", "variant": variant}))
                         evaluate(job)
+    return list(jobs.values())
+
+
+def expand_offline(grid: dict, root: Path) -> list[Job]:
+    """The offline study: per task one dataset (`collect`), per task, method and seed one world
+    model fitted on it (`fit`) and evaluated (`evaluate`); then (`adapt`) each listed method and
+    mode fine-tunes its fitted models on a dataset of the variant's test split, scored every
+    `train.eval_every` updates into curve.jsonl. The grid's sections:
+
+        collect: {episodes: 60, seed: 0, size: 64}          # random actions, one dataset per task
+                                                            # (steps: N caps the episode length)
+        fit:     {set: [train.steps=1000]}                  # world-model updates
+        adapt:   {tasks: [probe:pendulum], variant: gravity,
+                  methods: {DreamSAC: [finetune, finetune-h], DreamerV3: [finetune]},
+                  set: [train.steps=400, train.eval_every=50]}
+    """
+    phases = set(grid.get("phases", ONLINE))
+    common = [*(["--preset", *grid["preset"]] if grid.get("preset") else [])]
+    base_set = [str(x) for x in grid.get("set", [])]
+    col = grid.get("collect") or {}
+    ad = grid.get("adapt") or {}
+    stage = lambda name: [str(x) for x in (grid.get(name) or {}).get("set", [])]  # noqa: E731
+    jobs: dict[str, Job] = {}
+
+    def add(job: Job) -> Job:
+        return jobs.setdefault(job.id, job)
+
+    def data_job(task: str, variant: str = "") -> Job:
+        did = f"data/{_slug(task)}{'_' + _slug(variant) if variant else ''}"
+        argv = ["collect", "--env", task, "--out", str(root / did), "--episodes", str(col.get("episodes", 60)),
+                "--seed", str(col.get("seed", 0)), "--size", str(col.get("size", 64)),
+                *(["--steps", str(col["steps"])] if col.get("steps") else []),
+                *(["--variant", variant, "--split", "test"] if variant else [])]
+        job = Job(did, argv, root / did, meta={"task": task, "variant": variant, "phase": "collect"}, resumable=False)
+        return add(job) if "collect" in phases else job
+
+    for task in grid["tasks"]:
+        data = data_job(task)
+        for label, m in grid["methods"].items():
+            mset = [str(x) for x in m.get("set", [])]
+            for seed in grid["seeds"]:
+                fid = f"{_slug(task)}/{_slug(label)}/seed{seed}/fit"
+                meta = {"label": label, "task": task, "seed": int(seed), "variant": "", "phase": "train"}
+                fit = Job(fid, ["fit", "--data", str(data.run), "--env", task, "--method", m["method"],
+                                "--seed", str(seed), "--logdir", str(root / fid), *common,
+                                "--set", *base_set, *mset, *stage("fit")],
+                          root / fid, deps=[data.id] if data.id in jobs else [], meta=meta)
+                if "fit" in phases:
+                    fit = add(fit)
+                    if "evaluate" in phases:
+                        add(Job(fid + "/eval", ["evaluate", str(fit.run), *[str(a) for a in
+                                                                             (grid.get("evaluate") or {}).get("args", [])]],
+                                fit.run, deps=[fid], meta={**meta, "phase": "evaluate"}, resumable=False))
+                modes = (ad.get("methods") or {}).get(label, [])
+                if "adapt" not in phases or task not in ad.get("tasks", []) or not modes:
+                    continue
+                variant = ad.get("variant", "gravity")
+                vdata = data_job(task, variant)
+                for mode in modes:
+                    aid = f"{_slug(task)}/{_slug(label)}/seed{seed}/adapt_{_slug(variant)}_{mode}"
+                    add(Job(aid, ["fit", "--from", str(fit.run), "--mode", mode, "--data", str(vdata.run),
+                                  "--env", task, "--variant", variant, "--split", "test", "--seed", str(seed),
+                                  "--logdir", str(root / aid), *common, "--set", *base_set,
+                                  *[str(x) for x in ad.get("set", [])]],
+                            root / aid, deps=[d for d in (fit.id, vdata.id) if d in jobs],
+                            meta={**meta, "label": f"{label} ({mode})", "variant": variant, "phase": "adapt",
+                                  "mode": mode}))
     return list(jobs.values())
 
 
@@ -236,6 +320,7 @@ def run_sweep(grid_path: str | Path, root: Path | None = None, local: bool = Fal
     grid = load_grid(grid_path)
     root = Path(root or grid.get("root") or f"runs/sweep_{grid.get('name', grid_path.stem)}").resolve()
     jobs = expand(grid, root)
+    offline = bool(set(grid.get("phases", ONLINE)) & OFFLINE)
     cpus = int(grid.get("cpus_per_job", 1))
     done = {j.id for j in jobs if status(root, j) == "done"}
     todo = [j for j in jobs if j.id not in done]
@@ -243,7 +328,8 @@ def run_sweep(grid_path: str | Path, root: Path | None = None, local: bool = Fal
     if dry_run:
         for j in todo:
             echo(f"  {j.id}: dreamsac {' '.join(j.argv)}")
-        return {"jobs": len(jobs), "skipped": len(done), "ran": 0, "failed": [], "blocked": []}
+        return {"jobs": len(jobs), "skipped": len(done), "ran": 0, "failed": [], "blocked": [], "root": str(root),
+                "offline": offline}
     failed, blocked, ran = [], [], 0
 
     def finished(rec: dict) -> None:
@@ -319,4 +405,4 @@ def run_sweep(grid_path: str | Path, root: Path | None = None, local: bool = Fal
         blocked.append(j.id)
     echo(f"sweep finished: {ran} ran, {len(done)} done in all, {len(failed)} failed, {len(blocked)} skipped")
     return {"jobs": len(jobs), "skipped": len(jobs) - len(todo), "ran": ran, "failed": failed, "blocked": blocked,
-            "root": str(root)}
+            "root": str(root), "offline": offline}

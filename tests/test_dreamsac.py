@@ -32,7 +32,8 @@ def make(overrides=(), goal=False):
 
 
 @pytest.mark.parametrize("overrides", [[], ["dreamsac.encoder=cnn"], ["dreamsac.hamiltonian=mlp"],
-                                       ["dreamsac.dynamics=mlp"], ["dreamsac.separable=true"]])
+                                       ["dreamsac.dynamics=mlp"], ["dreamsac.separable=true"],
+                                       ["dreamsac.decoder_input=slots"]])
 def test_one_update_shapes_and_gradient_flow(overrides):
     agent, data = make(overrides, goal=True), batch(goal=True)
     d = agent.to_torch(data)
@@ -54,6 +55,24 @@ def test_one_update_shapes_and_gradient_flow(overrides):
     else:  # the dynamics loss reaches H and g through the Euler step (second-order graph)
         assert moved("wm.dynamics.hamiltonian") and moved("wm.dynamics.input_matrix")
         assert "dyn/abs_delta_h" in metrics and "dyn/energy_drift" in metrics
+
+
+@pytest.mark.parametrize("decoder_input", ["full", "slots"])
+def test_decoder_input_decides_whether_the_gru_reaches_the_image(decoder_input):
+    """With decoder_input=slots the predicted frame is a function of Z alone: changing h
+    leaves it unchanged, and the image loss sends no gradient into h; with full it does."""
+    wm = make([f"dreamsac.decoder_input={decoder_input}"]).wm
+    d = wm.dynamics
+    state = d.img_step(d.initial(3), torch.zeros(3, 2), mode=True)
+    deter = state["deter"].detach().requires_grad_(True)
+    image = wm.decode({**state, "deter": deter})                         # (3, 64, 64, 3)
+    assert image.shape == (3, 64, 64, 3)
+    other = wm.decode({**state, "deter": torch.randn_like(deter)})
+    grad, = torch.autograd.grad(image.square().sum(), deter, allow_unused=True)
+    if decoder_input == "slots":
+        assert torch.equal(image, other) and grad is None
+    else:
+        assert not torch.allclose(image, other) and grad.abs().sum() > 0
 
 
 def test_gamma_zero_removes_the_view_loss():

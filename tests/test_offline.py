@@ -56,3 +56,99 @@ def test_fit_trains_the_world_model_alone_and_resumes(data, tmp_path, method):
     steps = [json.loads(line)["step"] for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert steps == [3, 6, 9]
     assert folder_digest(data) == before                              # the dataset is only read
+
+
+OFFLINE_GRID = """
+name: tiny_probe
+preset: [tiny]
+set: [threads=1, train.progress=false, train.log_every=2]
+tasks: [probe:pendulum]
+seeds: [0]
+phases: [collect, fit, evaluate, adapt]
+collect: {episodes: 2, seed: 3, size: 64, steps: 70}
+methods:
+  DreamSAC: {method: dreamsac}
+  DreamerV3: {method: dreamerv3}
+fit: {set: [train.steps=4]}
+evaluate: {args: [--episodes, 2, --max-steps, 40, --horizons, 4, 8, --windows, 2, --no-tsne]}
+adapt:
+  tasks: [probe:pendulum]
+  variant: gravity
+  methods: {DreamSAC: [finetune-h], DreamerV3: [finetune]}
+  set: [train.steps=4, train.eval_every=2]
+"""
+
+
+def test_offline_sweep_collects_fits_evaluates_adapts_and_reports(tmp_path):
+    """The probe study's pipeline end to end at toy size: one dataset per task shared by every
+    method, fits of equal updates, evaluations, adaptations on the variant's data with their
+    curves, and the probe report with its targets; a rerun skips everything."""
+    from dreamsac.evaluation.probe_report import build_probe_report
+    from dreamsac.sweep import expand, load_grid, run_sweep
+
+    grid = tmp_path / "g.yaml"
+    grid.write_text(OFFLINE_GRID)
+    root = tmp_path / "sweep"
+    jobs = {j.id: j for j in expand(load_grid(grid), root)}
+    fit = jobs["probe_pendulum/DreamSAC/seed0/fit"]
+    assert fit.deps == ["data/probe_pendulum"]
+    assert fit.argv[fit.argv.index("--data") + 1] == str(root / "data" / "probe_pendulum")
+    adapt = jobs["probe_pendulum/DreamSAC/seed0/adapt_gravity_finetune-h"]
+    assert sorted(adapt.deps) == ["data/probe_pendulum_gravity", "probe_pendulum/DreamSAC/seed0/fit"]
+    assert "probe_pendulum/DreamerV3/seed0/adapt_gravity_finetune-h" not in jobs   # only the listed modes
+    lines = []
+    res = run_sweep(grid, root, local=True, echo=lines.append)
+    assert res["offline"] and not res["failed"] and not res["blocked"], "\n".join(lines)
+    assert res["ran"] == len(jobs) == 8
+
+    def gravity_of(folder):  # least squares g from dp/dt = -g sin q + a (m = l = 1, dt = 0.05)
+        eps = [np.load(f) for f in sorted(folder.glob("*.npz"))]
+        q = np.concatenate([(e["state"][1:, 0] + e["state"][:-1, 0]) / 2 for e in eps])
+        dp = np.concatenate([np.diff(e["state"][:, 1]) / 0.05 - e["action"][1:, 0] for e in eps])
+        return float(-(np.sin(q) @ dp) / (np.sin(q) @ np.sin(q)))
+
+    g_test, g_train = gravity_of(root / "data" / "probe_pendulum_gravity"), gravity_of(root / "data" / "probe_pendulum")
+    assert abs(g_train / 9.81 - 1) < 0.05 and abs(g_test / g_train / 1.5 - 1) < 0.05   # the variant's test split
+    for label in ("DreamSAC", "DreamerV3"):
+        run = root / "probe_pendulum" / label / "seed0"
+        assert ckpt.load_checkpoint(run / "fit" / "checkpoint.pt")["counters"]["updates"] == 4
+        assert "state_readout" in json.loads((run / "fit" / "eval" / "metrics.json").read_text())
+        mode = "finetune-h" if label == "DreamSAC" else "finetune"
+        rows = [json.loads(x) for x in (run / f"adapt_gravity_{mode}" / "curve.jsonl").read_text().splitlines()]
+        assert [r["updates"] for r in rows] == [0, 2, 4]
+        assert all(np.isfinite(r["foreground_mse_h16"]) and "state_rmse_h16" in r for r in rows)
+        plan = json.loads((run / f"adapt_gravity_{mode}" / "adaptation.json").read_text())
+        assert plan["mode"] == mode and plan["variant"] == "gravity" and plan["split"] == "test"
+    res2 = run_sweep(grid, root, local=True, echo=lines.append)
+    assert res2["ran"] == 0 and res2["skipped"] == 8
+    summary = build_probe_report([root], tmp_path / "report")
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "probe:pendulum: open-loop prediction from 5 real frames" in text and "Pearson(H, E)" in text
+    assert "updates to DreamerV3" in text and "fg MSE at end" in text and "<img" in (tmp_path / "report" / "report.html").read_text()
+    names = {t["target"] for t in summary["targets"]}
+    assert any("beats copy and mean frame" in n for n in names) and any("σ_H leapfrog" in n for n in names)
+    assert all(t["met"] in (True, False, None) for t in summary["targets"])
+
+
+def test_collect_leaves_no_partial_dataset(tmp_path, monkeypatch):
+    """A collection that dies half way leaves nothing under --out, and the next one starts clean."""
+    from dreamsac import offline
+
+    out = tmp_path / "d"
+    calls = {"n": 0}
+    real = offline.Replay.add
+
+    def dying_add(self, step):
+        calls["n"] += 1
+        if calls["n"] == 50:
+            raise KeyboardInterrupt
+        return real(self, step)
+
+    monkeypatch.setattr(offline.Replay, "add", dying_add)
+    with pytest.raises(KeyboardInterrupt):
+        offline.collect("probe:spring", out, episodes=3, steps=30)
+    assert not out.exists() or not any(out.glob("*.npz"))
+    monkeypatch.setattr(offline.Replay, "add", real)
+    res = offline.collect("probe:spring", out, episodes=3, steps=30)
+    assert res["steps"] == 93 and len(list(out.glob("*.npz"))) == 3
+    assert not (tmp_path / "d.partial").exists()

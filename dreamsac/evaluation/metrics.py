@@ -69,7 +69,7 @@ def open_loop(wm, obs0: dict[str, torch.Tensor], actions: torch.Tensor,
     ({"obs": {key: (B, C, ...)}, "prev_actions": (B, C, A)}, ending at frame 0) the model
     observes C real frames first, as DreamerV3's open-loop videos do."""
     state = first_frame(wm, obs0) if context is None else observe_context(wm, context["obs"], context["prev_actions"])
-    frames = [wm.decoder(wm.dynamics.feat(s)).float() for s in rollout(wm, state, actions, integrator)]
+    frames = [wm.decode(s).float() for s in rollout(wm, state, actions, integrator)]
     return torch.stack(frames, 1).clamp(0, 1)
 
 

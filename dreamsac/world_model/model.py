@@ -29,6 +29,7 @@ class WorldModel(nn.Module):
             raise ValueError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
         m = cfg.model
         self.cfg, self.method, self.action_dim = m, cfg.method, action_dim
+        self.decoder_input = "full"  # what the image decoder sees; dreamsac may set "slots"
         # reward-free pretraining (paper §3.3): no task reward reaches any parameter, so the
         # reward head is not trained (its loss is still logged); `explore.train_task_actor`
         # asks for the task reward and so keeps it
@@ -61,12 +62,16 @@ class WorldModel(nn.Module):
                 raise ValueError(f"unknown dreamsac.encoder '{d.encoder}'; valid: ['cnn', 'savi']")
             self.dynamics = HamiltonianSSM(self.encoder, action_dim, cfg)
             act = "elu"
+            if d.decoder_input not in ("full", "slots"):
+                raise ValueError(f"unknown dreamsac.decoder_input '{d.decoder_input}'; valid: ['full', 'slots']")
+            self.decoder_input = d.decoder_input
             if m.loss_scales.vr > 0:  # L_vr (gamma = 0 is the "w/o L_vr" ablation)
                 self.augment = ViewAugment(size)
                 self.vr_head = SlotProjection(zdim, d.vr_dim)
                 self.vr_frames, self.vr_temperature = d.vr_frames, d.vr_temperature
         feat = self.dynamics.feat_dim
-        self.decoder = ConvDecoder(feat, m.depth, size, act=act)
+        dec_in = self.dynamics.slots * self.dynamics.zdim if self.decoder_input == "slots" else feat
+        self.decoder = ConvDecoder(dec_in, m.depth, size, act=act)
         if vec_dim:
             self.vector_decoder = mlp(feat, m.units, m.layers, vec_dim)
         self.reward_head = zero_init_last(mlp(feat, m.units, m.layers, m.bins))
@@ -85,6 +90,16 @@ class WorldModel(nn.Module):
 
     def _vector(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         return torch.cat([obs[k].float() for k in self.vector_keys], -1)
+
+    def decode(self, state: State) -> torch.Tensor:
+        """Mean of p(x_t | s_t): states (B, [T,] ...) -> images (B, [T,] H, W, 3) in [0, 1].
+
+        The decoder reads feat = (h, Z) (`decoder_input: full`, the paper's), or the slots Z
+        alone (`slots`), so that a predicted frame can only come from the Hamiltonian's flow."""
+        if self.decoder_input == "slots":
+            z = state["stoch"]
+            return self.decoder(z.reshape(*z.shape[:-2], -1))
+        return self.decoder(self.dynamics.feat(state))
 
     def reward(self, feat: torch.Tensor) -> TwoHot:
         return TwoHot(self.reward_head(feat))
@@ -107,7 +122,7 @@ class WorldModel(nn.Module):
 
         # L_pred: -log p(x_t | s_t) - log p(r_t | s_t) - log p(c_t | s_t), summed over pixels
         target = batch["image"].float() / 255.0
-        image_loss = ((self.decoder(feat) - target) ** 2).sum((-3, -2, -1))   # (B, T)
+        image_loss = ((self.decode(post) - target) ** 2).sum((-3, -2, -1))    # (B, T)
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.reward_free):
             reward_loss = -self.reward(feat).log_prob(batch["reward"])         # (B, T)
         cont = 1.0 - batch["is_terminal"].float()
@@ -180,12 +195,12 @@ class WorldModel(nn.Module):
         """
         embed = self.embed({k: v[:, :context] for k, v in batch.items()})
         post, _ = self.dynamics.observe(embed, batch["action"][:, :context], batch["is_first"][:, :context])
-        recon = self.decoder(self.dynamics.feat(post))
+        recon = self.decode(post)
         state = {k: v[:, -1] for k, v in post.items()}
         preds = []
         for t in range(context, batch["action"].shape[1]):
             state = self.dynamics.img_step(state, batch["action"][:, t], mode=True)
-            preds.append(self.decoder(self.dynamics.feat(state)))
+            preds.append(self.decode(state))
         return torch.cat([recon, *[p[:, None] for p in preds]], 1).clamp(0, 1)
 
 

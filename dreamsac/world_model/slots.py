@@ -20,6 +20,21 @@ from torch import nn
 from dreamsac.nets import ConvEncoder, mlp
 
 
+class GroupNorm(nn.GroupNorm):
+    """nn.GroupNorm computed in float32 and returned in the input's dtype. Under bfloat16
+    autocast on CPU, PyTorch's bf16 group norm is the slowest kernel of the update (its
+    forward and backward took 26% of a DreamSAC update at the `probe` preset, 4x their fp32
+    time); the statistics are also more accurate in fp32. Same parameters and state dict."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(x.device.type, enabled=False):
+            return F.group_norm(x.float(), self.num_groups, self.weight, self.bias, self.eps).to(x.dtype)
+
+
+def _norm(channels: int) -> GroupNorm:
+    return GroupNorm(min(32, channels // 4) or 1, channels)
+
+
 class BasicBlock(nn.Module):
     """ResNet basic block; GroupNorm instead of BatchNorm (batch statistics would differ
     between B x T training batches and single-frame acting)."""
@@ -27,10 +42,10 @@ class BasicBlock(nn.Module):
     def __init__(self, inp: int, out: int, stride: int = 1):
         super().__init__()
         self.conv1 = nn.Conv2d(inp, out, 3, stride, 1, bias=False)
-        self.norm1 = nn.GroupNorm(min(32, out // 4) or 1, out)
+        self.norm1 = _norm(out)
         self.conv2 = nn.Conv2d(out, out, 3, 1, 1, bias=False)
-        self.norm2 = nn.GroupNorm(min(32, out // 4) or 1, out)
-        self.skip = (nn.Sequential(nn.Conv2d(inp, out, 1, stride, bias=False), nn.GroupNorm(min(32, out // 4) or 1, out))
+        self.norm2 = _norm(out)
+        self.skip = (nn.Sequential(nn.Conv2d(inp, out, 1, stride, bias=False), _norm(out))
                      if stride != 1 or inp != out else nn.Identity())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -50,7 +65,7 @@ class ResNetBackbone(nn.Module):
         super().__init__()
         self.checkpoint = checkpoint
         self.stem = nn.Sequential(nn.Conv2d(3, width, 3, 2, 1, bias=False),
-                                  nn.GroupNorm(min(32, width // 4) or 1, width), nn.ReLU())
+                                  _norm(width), nn.ReLU())
         self.stages = nn.Sequential(BasicBlock(width, width), BasicBlock(width, width),
                                     BasicBlock(width, 2 * width, 2), BasicBlock(2 * width, 2 * width))
         self.out_dim, side = 2 * width, size // 4

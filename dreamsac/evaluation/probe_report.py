@@ -1,0 +1,307 @@
+"""The physics-probe report (`dreamsac sweep probe --report`, `dreamsac report --probe`).
+
+From the runs of an offline probe study (docs/results/probe/): the fitted world models (phase
+"train", each with RUN/eval/metrics.json) and the offline adaptations (phase "adapt", each
+with RUN/curve.jsonl). Writes OUT/report.md, OUT/report.html (images inlined), the figures
+under OUT/figures/, and OUT/summary.json with every number and the targets' verdicts.
+
+Tables, mean ± std over seeds (best model in bold; the references are the same data for every
+run of a task, so they have no spread):
+    per probe   foreground MSE, position error, share of bodies lost, state read-out RMSE at
+                each horizon, conditioned on C = 5 real frames and on 1, beside "copy" and
+                "mean frame"
+    energy      Pearson(H_phi, true energy) and sigma_H with Euler vs leapfrog
+    adaptation  the curves' first and last points, and the updates each mode needs to reach
+                DreamerV3's final fine-tuned foreground MSE
+Targets (issue 15) are checked from the same numbers and printed as met / not met.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import shutil
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from dreamsac.checkpoint import atomic_write_text
+from dreamsac.evaluation.report import CSS, Cell, Run, Table, _img, _label_order, load_runs, md_escape, safe_name
+
+SCORES = (("foreground_mse", "fg MSE"), ("position_error", "position error"), ("position_lost", "bodies lost"))
+REFS = (("copy", "copy (ref.)"), ("mean_frame", "mean frame (ref.)"))
+
+
+def _fits(runs: list[Run]) -> list[Run]:
+    return [r for r in runs if r.phase == "train" and r.eval and "prediction" in r.eval]
+
+
+def _by(runs, *keys):
+    out = defaultdict(list)
+    for r in runs:
+        out[tuple(getattr(r, k) for k in keys)].append(r)
+    return out
+
+
+def _horizons(runs: list[Run]) -> list[str]:
+    hs = {h for r in runs for h in r.eval["prediction"]["foreground_mse"]}
+    return sorted(hs, key=int)
+
+
+def prediction_table(runs: list[Run], task: str, key: str) -> Table | None:
+    """key: "prediction_context" (C real frames) or "prediction" (one frame)."""
+    sel = [r for r in _fits(runs) if r.task == task and key in r.eval]
+    if not sel:
+        return None
+    labels = sorted({r.label for r in sel}, key=_label_order)
+    hs = _horizons(sel)
+    rows = []
+    for score, name in SCORES:
+        if not any(score in r.eval[key] for r in sel):
+            continue
+        for h in hs:
+            cells = [Cell([r.eval[key][score][h] for r in sel if r.label == lab and score in r.eval[key]])
+                     for lab in labels]
+            cells += [Cell([sel[0].eval[key]["references"][ref][score][h]]) for ref, _ in REFS]
+            rows.append(([name, h], cells))
+    ro = [r for r in sel if "state_readout" in r.eval]
+    if ro and key == "prediction":  # the read-out's rollout starts from one frame
+        for h in hs:
+            cells = [Cell([r.eval["state_readout"]["model"][h] for r in ro if r.label == lab]) for lab in labels]
+            cells += [Cell([ro[0].eval["state_readout"]["copy"][h]]), Cell([ro[0].eval["state_readout"]["mean"][h]])]
+            rows.append((["state RMSE", h], cells))
+    ctx = sel[0].eval[key].get("context", 1)
+    title = f"{task}: open-loop prediction from {ctx} real frame{'s' if ctx > 1 else ''} (lower is better)"
+    note = ("fg MSE: squared error on the pixels where truth or prediction leave the background, per true "
+            "foreground pixel; position error: world units, a lost body counts as the image width; state "
+            "RMSE: a ridge read-out from the latent to body positions and momenta, fit on half of the "
+            "evaluation episodes, scored on the other half (its references: the first frame's read-out "
+            "held still, and the mean target). Mean ± std over seeds; each score is the mean over the "
+            "first H predicted steps.")
+    return Table(title, ["score", "H"], labels + [n for _, n in REFS], rows, digits=3, note=note).bold_best(lower=True)
+
+
+def energy_table(runs: list[Run]) -> Table | None:
+    sel = [r for r in _fits(runs) if "energy" in r.eval]
+    if not sel:
+        return None
+    rows = []
+    for (task, label), rs in sorted(_by(sel, "task", "label").items(), key=lambda kv: (kv[0][0], _label_order(kv[0][1]))):
+        t8 = [r.eval["energy"]["table8"] for r in rs]
+        rows.append(([task, label], [Cell([r.eval["probe"]["pearson"] for r in rs if "probe" in r.eval]),
+                                     Cell([t["euler"]["sigma_h"] for t in t8]),
+                                     Cell([t["leapfrog"]["sigma_h"] for t in t8])]))
+    return Table("Learned energy: Pearson(H_phi, true energy) along real episodes, and the drift σ_H of a "
+                 "zero-action rollout", ["task", "method"], ["Pearson(H, E)", "σ_H Euler", "σ_H leapfrog"], rows,
+                 digits=4, note="Pearson is pooled over the evaluation episodes (random actions). σ_H: std over "
+                                "100 imagined steps of H_phi, mean over starts.")
+
+
+# ----------------------------------------------------------------------------- adaptation
+def read_curve(run: Run) -> list[dict]:
+    rows = []
+    file = run.path / "curve.jsonl"
+    if file.exists():
+        for line in file.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return rows
+
+
+def adaptation_curves(runs: list[Run]) -> dict:
+    """{(task, variant): {label: {"updates": [...], metric: (seeds, points)}}} over common points."""
+    out: dict = defaultdict(dict)
+    for (task, variant, label), rs in _by([r for r in runs if r.phase == "adapt"], "task", "variant", "label").items():
+        curves = [read_curve(r) for r in rs]
+        curves = [c for c in curves if c]
+        if not curves:
+            continue
+        steps = sorted(set.intersection(*[{row["updates"] for row in c} for c in curves]))
+        entry = {"updates": steps, "seeds": len(curves)}
+        for metric in ("foreground_mse_h16", "state_rmse_h16", "position_error_h16", "copy/foreground_mse_h16"):
+            if all(metric in c[0] for c in curves):
+                entry[metric] = np.array([[{row["updates"]: row for row in c}[s][metric] for s in steps] for c in curves])
+        out[(task, variant)][label] = entry
+    return out
+
+
+def updates_to_reach(updates: list[int], values: np.ndarray, target: float) -> int | None:
+    """First update count at which the seed-mean curve is at or below `target` (None: never)."""
+    for u, v in zip(updates, values.mean(0)):
+        if v <= target:
+            return int(u)
+    return None
+
+
+def adaptation_table(curves: dict) -> tuple[Table | None, dict]:
+    rows, reach = [], {}
+    for (task, variant), by_label in sorted(curves.items()):
+        ref = next((e for lab, e in by_label.items() if lab.startswith("DreamerV3")), None)
+        target = float(ref["foreground_mse_h16"].mean(0)[-1]) if ref is not None and "foreground_mse_h16" in ref else math.nan
+        for label, e in sorted(by_label.items(), key=lambda kv: _label_order(kv[0])):
+            fg = e.get("foreground_mse_h16")
+            st = e.get("state_rmse_h16")
+            n = None if fg is None or math.isnan(target) else updates_to_reach(e["updates"], fg, target)
+            reach[(task, variant, label)] = {"updates_to_reach": n, "target": target, "last": e["updates"][-1]}
+            rows.append(([task, variant, label], [
+                Cell(list(fg[:, 0]) if fg is not None else []), Cell(list(fg[:, -1]) if fg is not None else []),
+                Cell(list(st[:, 0]) if st is not None else []), Cell(list(st[:, -1]) if st is not None else []),
+                Cell([float(n)] if n is not None else [])]))
+    if not rows:
+        return None, reach
+    return Table("Offline adaptation to the changed physics: fg MSE and state RMSE at H = 16 before and after",
+                 ["task", "variant", "method (mode)"],
+                 ["fg MSE at 0", "fg MSE at end", "state RMSE at 0", "state RMSE at end",
+                  "updates to DreamerV3's final fg MSE"], rows, digits=3,
+                 note="Scored every train.eval_every updates on fresh episodes of the variant (5 context frames). "
+                      "'–' in the last column: the mean curve never reached it.").bold_best(lower=True), reach
+
+
+def adaptation_figures(curves: dict, out: Path) -> list[Path]:
+    from dreamsac.evaluation.plots import bands_png
+
+    files = []
+    for (task, variant), by_label in sorted(curves.items()):
+        for metric, name in (("foreground_mse_h16", "foreground MSE"), ("state_rmse_h16", "state RMSE")):
+            series = {f"{lab} (n={e['seeds']})": (np.array(e["updates"]), e[metric].mean(0), e[metric].std(0))
+                      for lab, e in sorted(by_label.items(), key=lambda kv: _label_order(kv[0])) if metric in e}
+            if series:
+                f = out / f"adapt_{safe_name(task)}_{safe_name(variant)}_{metric.split('_h')[0]}.png"
+                bands_png(f, series, f"{task} {variant}: {name} at H = 16 vs fine-tuning updates (mean ± std)",
+                          xlabel="fine-tuning updates", ylabel=name)
+                files.append(f)
+    return files
+
+
+# ----------------------------------------------------------------------------- targets
+def _mean(runs, label, task, get):
+    vals = [get(r) for r in runs if r.label == label and r.task == task]
+    vals = [v for v in vals if v is not None]
+    return float(np.mean(vals)) if vals else math.nan
+
+
+def check_targets(runs: list[Run], reach: dict, key: str = "prediction_context") -> list[dict]:
+    """Issue 15's targets, each {target, met (bool or None: not measured), detail}."""
+    fits = _fits(runs)
+    out = []
+    tasks = sorted({r.task for r in fits})
+    pick = lambda k, score, h: (lambda r: r.eval.get(k, {}).get(score, {}).get(h))  # noqa: E731
+    for task in [t for t in tasks if t in ("probe:pendulum", "probe:spring")]:
+        for label in ("DreamerV3", "DreamSAC"):
+            for k in ("prediction_context", "prediction"):
+                sel = [r for r in fits if r.task == task and r.label == label and k in r.eval]
+                if not sel:
+                    continue
+                refs = sel[0].eval[k]["references"]
+                ctx = sel[0].eval[k].get("context", 1)
+                name = f"{label} beats copy and mean frame at H=16 on {task} ({ctx} frame context)"
+                if "16" not in refs["copy"]["foreground_mse"]:
+                    out.append({"target": name, "met": None, "detail": "not evaluated at H=16"})
+                    continue
+                parts, ok = [], True
+                for score in ("position_error", "foreground_mse"):
+                    m = _mean(fits, label, task, pick(k, score, "16"))
+                    best_ref = min(refs["copy"][score]["16"], refs["mean_frame"][score]["16"])
+                    ok &= m < best_ref
+                    parts.append(f"{score} {m:.3f} vs best reference {best_ref:.3f}")
+                out.append({"target": name, "met": bool(ok), "detail": "; ".join(parts)})
+        for h in ("100", "200"):
+            parts, ok, have = [], True, True
+            for score, get in (("position_error", pick(key, "position_error", h)),
+                               ("foreground_mse", pick(key, "foreground_mse", h)),
+                               ("state_rmse", lambda r: r.eval.get("state_readout", {}).get("model", {}).get(h))):
+                a, b = _mean(fits, "DreamSAC", task, get), _mean(fits, "DreamerV3", task, get)
+                have &= not (math.isnan(a) or math.isnan(b))
+                ok &= a < b
+                parts.append(f"{score} {a:.3f} vs {b:.3f}")
+            out.append({"target": f"DreamSAC below DreamerV3 at H={h} on {task}", "met": bool(ok) if have else None,
+                        "detail": "; ".join(parts)})
+    for task, bound in (("probe:spring", 0.9), ("probe:pendulum", 0.8)):
+        p = _mean(fits, "DreamSAC", task, lambda r: r.eval.get("probe", {}).get("pearson"))
+        out.append({"target": f"|Pearson(H_phi, E)| >= {bound} on {task} (DreamSAC)",
+                    "met": None if math.isnan(p) else abs(p) >= bound, "detail": f"{p:.3f}"})
+    for task in tasks:
+        sel = [r for r in fits if r.task == task and r.label == "DreamSAC" and "energy" in r.eval]
+        if sel:
+            e = np.mean([r.eval["energy"]["table8"]["euler"]["sigma_h"] for r in sel])
+            lf = np.mean([r.eval["energy"]["table8"]["leapfrog"]["sigma_h"] for r in sel])
+            out.append({"target": f"σ_H leapfrog below Euler on {task} (DreamSAC)", "met": bool(lf < e),
+                        "detail": f"{lf:.2e} vs {e:.2e}"})
+    for (task, variant, label), r in sorted(reach.items()):
+        if label.startswith("DreamSAC") and "finetune-h" in label:
+            n, last = r["updates_to_reach"], r["last"]
+            out.append({"target": f"{label} reaches DreamerV3's fine-tuned fg MSE in at most half the updates "
+                                  f"({task} {variant})",
+                        "met": n is not None and n <= last / 2,
+                        "detail": f"reached at {n} of {last} updates (target {r['target']:.3f})" if n is not None
+                        else f"not reached in {last} updates (target {r['target']:.3f})"})
+    return out
+
+
+# ----------------------------------------------------------------------------- page
+def _figures(runs: list[Run], figs: Path) -> list[tuple[str, Path]]:
+    """One seed per task and method: its prediction strips, H-vs-energy scatter and H curves,
+    copied into the report's folder (so the committed report does not point into runs/)."""
+    shown = []
+    for (task, label), rs in sorted(_by(_fits(runs), "task", "label").items(),
+                                    key=lambda kv: (kv[0][0], _label_order(kv[0][1]))):
+        r = min(rs, key=lambda r: r.seed)
+        for name, what in (("context_prediction.png", "prediction from 5 frames (top truth, bottom model)"),
+                           ("prediction.png", "prediction from 1 frame"),
+                           ("probe_energy.png", "learned H vs true energy"), ("energy.png", "H over imagined time")):
+            src = r.path / "eval" / name
+            if src.exists():
+                dst = figs / f"{safe_name(task)}_{safe_name(label)}_{name}"
+                shutil.copyfile(src, dst)
+                shown.append((f"{task}, {label} (seed {r.seed}): {what}", dst))
+    return shown
+
+
+def build_probe_report(roots: list[Path], out: Path, title: str = "Physics probes: offline world models") -> dict:
+    runs = load_runs(roots)
+    out.mkdir(parents=True, exist_ok=True)
+    figs = out / "figures"
+    figs.mkdir(exist_ok=True)
+    tasks = sorted({r.task for r in _fits(runs)})
+    tables = []
+    for task in tasks:
+        tables += [t for t in (prediction_table(runs, task, "prediction_context"),
+                               prediction_table(runs, task, "prediction")) if t is not None]
+    et = energy_table(runs)
+    if et is not None:
+        tables.append(et)
+    curves = adaptation_curves(runs)
+    at, reach = adaptation_table(curves)
+    if at is not None:
+        tables.append(at)
+    curve_figs = adaptation_figures(curves, figs)
+    targets = check_targets(runs, reach)
+    shown = _figures(runs, figs)
+    verdict = lambda t: "not measured" if t["met"] is None else ("met" if t["met"] else "NOT met")  # noqa: E731
+    seeds = sorted({r.seed for r in _fits(runs)})
+    md = [f"# {md_escape(title)}", "", f"{len(_fits(runs))} fitted world models ({len(tasks)} probes, seeds "
+          f"{', '.join(map(str, seeds))}) and {sum(r.phase == 'adapt' for r in runs)} adaptation runs.", "",
+          "## Targets", "", "| target | verdict | numbers |", "|---|---|---|"]
+    md += [f"| {md_escape(t['target'])} | {verdict(t)} | {md_escape(t['detail'])} |" for t in targets]
+    md += [""] + [t.markdown() for t in tables]
+    md += ["## Adaptation curves", ""] + [f"![{md_escape(f.name)}](figures/{f.name})" for f in curve_figs]
+    md += ["", "## Figures (lowest seed of each method)", ""]
+    md += [f"**{md_escape(cap)}**\n\n![{md_escape(p.name)}](figures/{p.name})\n" for cap, p in shown]
+    atomic_write_text(out / "report.md", "\n".join(md) + "\n")
+    rows = "".join(f"<tr><td>{html.escape(t['target'])}</td><td>{verdict(t)}</td><td>{html.escape(t['detail'])}</td></tr>"
+                   for t in targets)
+    body = [f"<h1>{html.escape(title)}</h1>", "<h2>Targets</h2><table><thead><tr><th>target</th><th>verdict</th>"
+            f"<th>numbers</th></tr></thead><tbody>{rows}</tbody></table>"]
+    body += [t.html() for t in tables] + ["<h2>Adaptation curves</h2>"] + [_img(f) for f in curve_figs]
+    body += ["<h2>Figures (lowest seed of each method)</h2>"] + [f"<h4>{html.escape(c)}</h4>{_img(p)}" for c, p in shown]
+    atomic_write_text(out / "report.html", f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+                                           f"</title><style>{CSS}</style></head><body>{''.join(body)}</body></html>")
+    summary = {"targets": targets, "tables": [t.title for t in tables],
+               "runs": [{"path": str(r.path), "label": r.label, "phase": r.phase, "task": r.task, "seed": r.seed,
+                         "variant": r.variant} for r in runs]}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
+    return summary
