@@ -152,3 +152,14 @@ def test_collect_leaves_no_partial_dataset(tmp_path, monkeypatch):
     res = offline.collect("probe:spring", out, episodes=3, steps=30)
     assert res["steps"] == 93 and len(list(out.glob("*.npz"))) == 3
     assert not (tmp_path / "d.partial").exists()
+
+
+def test_a_resumed_fit_keeps_only_the_curve_rows_up_to_its_checkpoint(tmp_path):
+    from dreamsac.offline import _trim_curve
+
+    f = tmp_path / "curve.jsonl"
+    f.write_text("".join(json.dumps({"updates": u, "x": u}) + "\n" for u in (0, 2, 4, 6)) + '{"updates": 8, "x"')
+    _trim_curve(f, 4)
+    assert [json.loads(x)["updates"] for x in f.read_text().splitlines()] == [0, 2, 4]
+    _trim_curve(f, -1)                                   # a fresh fit: no rows survive
+    assert f.read_text() == ""

@@ -12,7 +12,7 @@ set: [train.progress=false]
 tasks: [probe:pendulum, probe:spring, probe:two_body]
 seeds: [0, 1, 2]
 phases: [collect, fit, evaluate, adapt]
-collect: {episodes: 60, seed: 0, size: 64}
+collect: {episodes: 40, seed: 0, size: 64}
 methods:
   DreamSAC: {method: dreamsac}
   DreamSAC w/o H_phi: {method: dreamsac, set: [dreamsac.hamiltonian=mlp]}
