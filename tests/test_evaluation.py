@@ -235,7 +235,7 @@ def test_sweep_grid_errors_and_dependencies(tmp_path):
     bad.write_text("tasks: [dmc:walker_walk]\nseeds: [0]\nmethods: {A: {method: dreamsac}}\nwho: 1\n")
     with pytest.raises(ValueError, match="unknown grid keys"):
         load_grid(bad)
-    with pytest.raises(FileNotFoundError, match="shipped grids: small, table1"):
+    with pytest.raises(FileNotFoundError, match="shipped grids: probe, small, table1"):
         find_grid("nope")
     jobs = {j.id: j for j in expand(load_grid(find_grid("table2")), tmp_path)}
     ft = jobs["dmc_reacher_hard/DreamSAC_0-shot/seed0/finetune_view"]
@@ -243,5 +243,5 @@ def test_sweep_grid_errors_and_dependencies(tmp_path):
     assert "zero-shot" in ft.argv and "--variant" in ft.argv
     assert not any("walker_walk" in j and "friction" in j for j in jobs)       # only the grid's variants
     assert "dmc_walker_walk/DreamerV3_Policy/seed0/train_gravity" in jobs
-    for name in ("small", "table1", "table3", "table4"):
+    for name in ("small", "table1", "table3", "table4", "probe"):
         assert expand(load_grid(find_grid(name)), tmp_path)
