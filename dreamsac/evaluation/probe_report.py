@@ -147,18 +147,16 @@ def adaptation_table(curves: dict) -> tuple[Table | None, dict]:
             st = e.get("state_rmse_h16")
             n = None if fg is None or math.isnan(target) else updates_to_reach(e["updates"], fg, target)
             reach[(task, variant, label)] = {"updates_to_reach": n, "target": target, "last": e["updates"][-1]}
-            rows.append(([task, variant, label], [
+            rows.append(([task, variant, label, "–" if n is None else str(n)], [
                 Cell(list(fg[:, 0]) if fg is not None else []), Cell(list(fg[:, -1]) if fg is not None else []),
-                Cell(list(st[:, 0]) if st is not None else []), Cell(list(st[:, -1]) if st is not None else []),
-                Cell([float(n)] if n is not None else [])]))
+                Cell(list(st[:, 0]) if st is not None else []), Cell(list(st[:, -1]) if st is not None else [])]))
     if not rows:
         return None, reach
     return Table("Offline adaptation to the changed physics: fg MSE and state RMSE at H = 16 before and after",
-                 ["task", "variant", "method (mode)"],
-                 ["fg MSE at 0", "fg MSE at end", "state RMSE at 0", "state RMSE at end",
-                  "updates to DreamerV3's final fg MSE"], rows, digits=3,
-                 note="Scored every train.eval_every updates on fresh episodes of the variant (5 context frames). "
-                      "'–' in the last column: the mean curve never reached it.").bold_best(lower=True), reach
+                 ["task", "variant", "method (mode)", "updates to DreamerV3's final fg MSE"],
+                 ["fg MSE at 0", "fg MSE at end", "state RMSE at 0", "state RMSE at end"], rows, digits=3,
+                 note="Scored every train.eval_every updates on fresh episodes of the variant (5 context frames), "
+                      "mean ± std over seeds. '–' in the updates column: the seed-mean curve never reached it."), reach
 
 
 def adaptation_figures(curves: dict, out: Path) -> list[Path]:
