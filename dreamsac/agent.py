@@ -47,7 +47,7 @@ class Agent(nn.Module):
         self.to(self.device)
         m, b = cfg.model, cfg.behavior
         adam = adamw_factory(self.device)
-        self.wm_opt = adam(self.wm.parameters(), m.lr, eps=m.eps, weight_decay=m.weight_decay)
+        self.wm_opt = adam(wm_param_groups(self.wm, cfg), m.lr, eps=m.eps, weight_decay=m.weight_decay)
         self.actor_opt = adam(self.ac.actor.parameters(), b.actor_lr, eps=b.eps, weight_decay=0.0)
         self.critic_opt = adam(self.ac.critic.parameters(), b.critic_lr, eps=b.eps, weight_decay=0.0)
         if self.explorer is not None:
@@ -162,6 +162,19 @@ class Agent(nn.Module):
             action = dist.sample() if explore else dist.base_dist.mean
         action = action.float().clamp(-1, 1)
         return action.cpu().numpy(), (latent, action)
+
+
+def wm_param_groups(wm: nn.Module, cfg) -> list[dict]:
+    """The world model's optimiser groups: one at model.lr, plus, when
+    dreamsac.prior_std_lr > 0, the prior std Sigma_phi alone at that rate. (Adam moves a
+    parameter by about its lr per update, so Sigma_phi, one softplus parameter per
+    dimension, takes thousands of updates to shrink from its initial 1.0 at lr 3e-4;
+    docs/results/README.md section 7b.)"""
+    lr = cfg.dreamsac.prior_std_lr if cfg.method == "dreamsac" else 0
+    if not lr:
+        return [{"params": list(wm.parameters())}]
+    rest = [p for n, p in wm.named_parameters() if n != "dynamics.prior_std_raw"]
+    return [{"params": rest}, {"params": [wm.dynamics.prior_std_raw], "lr": lr}]
 
 
 def adamw_factory(device: torch.device):

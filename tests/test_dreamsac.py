@@ -75,6 +75,23 @@ def test_decoder_input_decides_whether_the_gru_reaches_the_image(decoder_input):
         assert not torch.allclose(image, other) and grad.abs().sum() > 0
 
 
+def test_prior_std_lr_gives_sigma_its_own_learning_rate():
+    """Adam's first step moves each parameter by about its learning rate: Sigma_phi by
+    dreamsac.prior_std_lr, every other world-model parameter by at most model.lr."""
+    agent = make(["dreamsac.prior_std_lr=0.01", "model.lr=1e-4"])
+    assert [g["lr"] for g in agent.wm_opt.param_groups] == [1e-4, 0.01]
+    before = {n: p.detach().clone() for n, p in agent.wm.named_parameters()}
+    post, _ = agent.world_model_step(agent.to_torch(batch()))
+    assert post is not None
+    for n, p in agent.wm.named_parameters():
+        step = (p.detach() - before[n]).abs().max().item()
+        if n == "dynamics.prior_std_raw":
+            assert 0.009 < step < 0.011, step
+        else:
+            assert step < 1.1e-4, (n, step)
+    assert len(make().wm_opt.param_groups) == 1                       # 0: one group at model.lr
+
+
 def test_gamma_zero_removes_the_view_loss():
     agent = make(["model.loss_scales.vr=0"])
     assert not hasattr(agent.wm, "vr_head")
