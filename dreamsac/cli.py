@@ -43,7 +43,7 @@ def _config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--variant", help="OOD variant of --env (docs/envs.md): view, goal, objects, gravity, "
                                      "friction, heavy, dist (= --set env.variant=...)")
     p.add_argument("--split", choices=("train", "test"),
-                   help="side of --variant (= --set env.split=...); default train, finetune: test")
+                   help="side of --variant (= --set env.split=...); default train, finetune and fit --from: test")
 
 
 def _run_args(p: argparse.ArgumentParser, logdir_help: str, resume_help: str) -> None:
@@ -161,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the env resets and random actions (default 0)")
     p.add_argument("--size", type=int, default=64, help="image side (default 64)")
     p.add_argument("--variant", help="OOD variant (docs/envs.md), e.g. gravity")
-    p.add_argument("--split", choices=("train", "test"), default="test",
+    p.add_argument("--split", choices=("train", "test"),
                    help="side of --variant (default test: the changed physics)")
     p.add_argument("--policy", default="random", help="random (default) or a run directory whose behaviour acts")
 
@@ -309,8 +309,10 @@ def cmd_collect(args) -> int:
     from dreamsac.offline import collect
 
     kwargs = {"size": args.size, "shadows": False}
+    if args.split and not args.variant:
+        raise SystemExit("dreamsac collect: --split needs --variant")
     if args.variant:
-        kwargs.update(variant=args.variant, split=args.split)
+        kwargs.update(variant=args.variant, split=args.split or "test")
     res = collect(args.env, args.out, args.episodes, args.seed, args.steps,
                   "random" if args.policy == "random" else Path(args.policy), kwargs)
     print(f"collected {res['episodes']} episodes, {res['steps']} steps -> {res['out']}")

@@ -145,7 +145,7 @@ def load_config(
 RANGES: dict[str, str] = {
     **{f"replay.{k}": "pos" for k in ("batch", "length", "capacity")},
     **{f"train.{k}": "pos" for k in ("steps", "train_ratio", "log_every")},
-    **{f"train.{k}": "nonneg" for k in ("prefill", "eval_every", "eval_episodes", "save_every", "video_every",
+    **{f"train.{k}": "nonneg" for k in ("prefill", "eval_every", "eval_episodes", "save_every", "video_every", "curve_every",
                                         "max_nonfinite")},
     "threads": "nonneg", "seed": "nonneg",
     "env.size": "pos", "env.repeat": "nonneg", "env.time_limit": "nonneg", "env.num_envs": "pos",

@@ -124,6 +124,7 @@ defaults:
     eval_episodes: 5
     save_every: 10000
     video_every: 0           # write an open-loop prediction strip every N steps (0 = at exit only)
+    curve_every: 0           # `dreamsac fit`: score the model every N updates into curve.jsonl (0 = never)
     max_nonfinite: 10        # stop after this many updates in a row with a non-finite loss or gradient (0 = never)
     progress: true
 

@@ -14,7 +14,7 @@ costs the world model alone. For `fit`, `train.steps` counts world-model updates
 
 `fit --from RUN --mode finetune|finetune-h` adapts a fitted (or trained) world model offline,
 with the freezing of `dreamsac finetune` (docs/adaptation.md), e.g. to a dataset of the
-`gravity` variant. With `train.eval_every` > 0, every that many updates (and at update 0) the
+`gravity` variant. With `train.curve_every` > 0, every that many updates (and at update 0) the
 model is scored on fresh episodes of the config's env (variant and split included) and one row
 is appended to `LOGDIR/curve.jsonl`: foreground MSE, probe position error and state read-out
 error at horizons 16 and 50 (`progress_scores`). The run directory is an ordinary one
@@ -106,17 +106,20 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
                for s in (signal.SIGTERM, signal.SIGINT)}
         row: dict = {}
         streak, start, last = 0, time.time(), updates
-        scorer = ProgressScores(cfg) if t.eval_every else None
+        scorer = ProgressScores(cfg) if t.curve_every else None
         if scorer is not None:
             _trim_curve(logdir / "curve.jsonl", updates if state is not None else -1)
 
         def score() -> None:
+            nonlocal start
+            began = time.time()
             scores = scorer(agent, logdir / "curve")
             with open(logdir / "curve.jsonl", "a") as fh:
                 fh.write(json.dumps({"updates": updates, **scores}) + "\n")
+            start += time.time() - began  # perf/updates_per_s counts updates, not scoring
 
         try:
-            if scorer is not None and updates == 0:
+            if scorer is not None and state is None:
                 score()
             while updates < t.steps and stop["signal"] is None:
                 batch = agent.to_torch(replay.sample(cfg.replay.batch, cfg.replay.length), pin=True)
@@ -131,7 +134,7 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
                     dt = max(time.time() - start, 1e-9)
                     row = logger.write(updates, {"perf/updates_per_s": (updates - last) / dt})
                     start, last = time.time(), updates
-                if scorer is not None and (updates % t.eval_every == 0 or updates == t.steps):
+                if scorer is not None and (updates % t.curve_every == 0 or updates == t.steps):
                     score()
                 if t.save_every and updates % t.save_every == 0:
                     save()
@@ -232,8 +235,9 @@ def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps:
     from dreamsac.envs import make_env
 
     out = Path(out)
-    if out.exists() and any(out.glob("*.npz")):
-        raise RunError(f"{out} already holds episodes; choose another --out (datasets are never mixed)")
+    if out.exists() and any(out.iterdir()):
+        what = "episodes" if any(out.glob("*.npz")) else "files"
+        raise RunError(f"{out} already holds {what}; choose another --out (datasets are never mixed)")
     agent = None
     if policy != "random":
         from dreamsac.train import load_run

@@ -100,6 +100,9 @@ def load_grid(path: Path) -> dict:
     if phases & OFFLINE and phases & {"pretrain", "finetune", "train"}:
         raise ValueError("a grid is either online (pretrain / finetune / train) or offline (collect / fit / "
                          f"adapt), not both; phases: {sorted(phases)}")
+    stray = set((grid.get("adapt") or {}).get("tasks") or []) - set(grid["tasks"])
+    if stray:
+        raise ValueError(f"adapt.tasks names {sorted(stray)}, not among the grid's tasks {grid['tasks']}")
     for label, modes in ((grid.get("adapt") or {}).get("methods") or {}).items():
         if label not in grid["methods"]:
             raise ValueError(f"adapt.methods names {label!r}, which is not one of the grid's methods")
@@ -188,14 +191,14 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
     """The offline study: per task one dataset (`collect`), per task, method and seed one world
     model fitted on it (`fit`) and evaluated (`evaluate`); then (`adapt`) each listed method and
     mode fine-tunes its fitted models on a dataset of the variant's test split, scored every
-    `train.eval_every` updates into curve.jsonl. The grid's sections:
+    `train.curve_every` updates into curve.jsonl. The grid's sections:
 
         collect: {episodes: 60, seed: 0, size: 64}          # random actions, one dataset per task
                                                             # (steps: N caps the episode length)
         fit:     {set: [train.steps=1000]}                  # world-model updates
         adapt:   {tasks: [probe:pendulum], variant: gravity,
                   methods: {DreamSAC: [finetune, finetune-h], DreamerV3: [finetune]},
-                  set: [train.steps=400, train.eval_every=50]}
+                  set: [train.steps=400, train.curve_every=50]}
     """
     phases = set(grid.get("phases", ONLINE))
     common = [*(["--preset", *grid["preset"]] if grid.get("preset") else [])]
@@ -281,6 +284,15 @@ def run_job(job: Job, root: str, cpus: int) -> dict:
     """Run one job as a `dreamsac` subprocess (here or on a Ray worker); returns its record."""
     root = Path(root)
     argv = list(job.argv)
+    if argv[0] == "collect" and job.run.is_dir() and any(job.run.glob("*.npz")):
+        # a dataset is renamed into place only when complete: one that exists is done (e.g. the
+        # sweep stopped between the rename and the status file, or it was collected by hand)
+        record = {"job": job.id, "status": "done", "rc": 0, "log": "", "seconds": 0.0, "argv": argv,
+                  "note": "the dataset exists"}
+        f = _status_file(root, job)
+        f.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(f, json.dumps(record, indent=2) + "\n")
+        return record
     if job.resumable and any((job.run / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt")):
         argv = [argv[0], "--logdir", str(job.run), "--resume"]  # interrupted earlier: continue it
     elif job.resumable and job.run.exists() and holds_run(job.run):

@@ -75,7 +75,7 @@ adapt:
   tasks: [probe:pendulum]
   variant: gravity
   methods: {DreamSAC: [finetune-h], DreamerV3: [finetune]}
-  set: [train.steps=4, train.eval_every=2]
+  set: [train.steps=4, train.curve_every=2]
 """
 
 
@@ -127,7 +127,13 @@ def test_offline_sweep_collects_fits_evaluates_adapts_and_reports(tmp_path):
     assert "updates to DreamerV3" in text and "fg MSE at end" in text and "<img" in (tmp_path / "report" / "report.html").read_text()
     names = {t["target"] for t in summary["targets"]}
     assert any("beats copy and mean frame" in n for n in names) and any("σ_H leapfrog" in n for n in names)
-    assert all(t["met"] in (True, False, None) for t in summary["targets"])
+    by_name = {t["target"]: t for t in summary["targets"]}
+    # evaluated at H = 4 and 8 only: the H = 16 targets are "not measured", never a verdict
+    assert by_name["DreamerV3 beats copy and mean frame at H=16 on probe:pendulum (5 frame context)"]["met"] is None
+    sigma = by_name["σ_H leapfrog below Euler on probe:pendulum (DreamSAC)"]
+    e = json.loads((root / "probe_pendulum" / "DreamSAC" / "seed0" / "fit" / "eval" / "metrics.json").read_text())
+    t8 = e["energy"]["table8"]
+    assert sigma["met"] == (t8["leapfrog"]["sigma_h"] < t8["euler"]["sigma_h"])
 
 
 def test_collect_leaves_no_partial_dataset(tmp_path, monkeypatch):
@@ -163,3 +169,14 @@ def test_a_resumed_fit_keeps_only_the_curve_rows_up_to_its_checkpoint(tmp_path):
     assert [json.loads(x)["updates"] for x in f.read_text().splitlines()] == [0, 2, 4]
     _trim_curve(f, -1)                                   # a fresh fit: no rows survive
     assert f.read_text() == ""
+
+
+def test_a_fit_with_a_curve_resumes_without_repeating_rows(data, tmp_path):
+    run = tmp_path / "curve"
+    common = ["--set", "train.log_every=2", "threads=1"]
+    assert main(["fit", "--data", str(data), "--env", "probe:pendulum", "--method", "dreamerv3", "--logdir", str(run),
+                 "--preset", "tiny", *common, "train.steps=4", "train.curve_every=2"]) == 0
+    assert main(["fit", "--logdir", str(run), "--resume", "--set", "train.steps=8"]) == 0
+    rows = [json.loads(x) for x in (run / "curve.jsonl").read_text().splitlines()]
+    assert [r["updates"] for r in rows] == [0, 2, 4, 6, 8]
+    assert all(np.isfinite(r["position_error_h16"]) for r in rows)

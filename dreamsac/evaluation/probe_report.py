@@ -5,8 +5,9 @@ From the runs of an offline probe study (docs/results/probe/): the fitted world 
 with RUN/curve.jsonl). Writes OUT/report.md, OUT/report.html (images inlined), the figures
 under OUT/figures/, and OUT/summary.json with every number and the targets' verdicts.
 
-Tables, mean ± std over seeds (best model in bold; the references are the same data for every
-run of a task, so they have no spread):
+Tables, mean ± std over seeds (per row, the lowest value in bold, the references included, so a
+reference that beats every model shows; the references are the same data for every run of a
+task, so they have no spread):
     per probe   foreground MSE, position error, share of bodies lost, state read-out RMSE at
                 each horizon, conditioned on C = 5 real frames and on 1, beside "copy" and
                 "mean frame"
@@ -155,8 +156,9 @@ def adaptation_table(curves: dict) -> tuple[Table | None, dict]:
     return Table("Offline adaptation to the changed physics: fg MSE and state RMSE at H = 16 before and after",
                  ["task", "variant", "method (mode)", "updates to DreamerV3's final fg MSE"],
                  ["fg MSE at 0", "fg MSE at end", "state RMSE at 0", "state RMSE at end"], rows, digits=3,
-                 note="Scored every train.eval_every updates on fresh episodes of the variant (5 context frames), "
-                      "mean ± std over seeds. '–' in the updates column: the seed-mean curve never reached it."), reach
+                 note="Scored every train.curve_every updates on fresh episodes of the variant (fg MSE from 5 "
+                      "context frames, the state read-out from one), mean ± std over seeds. '–' in the updates "
+                      "column: the seed-mean curve never reached it; 0: it was already there before adapting."), reach
 
 
 def adaptation_figures(curves: dict, out: Path) -> list[Path]:
@@ -259,8 +261,25 @@ def _figures(runs: list[Run], figs: Path) -> list[tuple[str, Path]]:
     return shown
 
 
+def normalise(runs: list[Run]) -> list[Run]:
+    """Runs made by hand (no job.json from the sweep) described as the sweep would: an offline
+    fit is labelled by its method alone ("DreamSAC", not "DreamSAC+Policy"), and a `fit --from`
+    run is phase "adapt", labelled "<method> (<mode>)"."""
+    import yaml
+
+    for r in runs:
+        if (r.path / "job.json").exists() or not (r.path / "offline.json").exists():
+            continue
+        cfg = yaml.safe_load((r.path / "config.yaml").read_text()) or {}
+        r.label = r.label.replace("+Policy", "")
+        mode = (cfg.get("adapt") or {}).get("mode", "none")
+        if mode != "none":
+            r.phase, r.label = "adapt", f"{r.label.split(' ')[0]} ({mode})"
+    return runs
+
+
 def build_probe_report(roots: list[Path], out: Path, title: str = "Physics probes: offline world models") -> dict:
-    runs = load_runs(roots)
+    runs = normalise(load_runs(roots))
     out.mkdir(parents=True, exist_ok=True)
     figs = out / "figures"
     figs.mkdir(exist_ok=True)

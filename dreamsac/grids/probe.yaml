@@ -26,5 +26,5 @@ adapt:
   methods: {DreamSAC: [finetune, finetune-h], DreamerV3: [finetune]}
   # the same learning rate for H, g and the RSSM prior as for the rest (the paper's 1e-5 moves
   # nothing in a few hundred updates); equal updates for every method and mode
-  set: [train.steps=400, train.eval_every=50, train.save_every=100, adapt.hamiltonian_lr=3.0e-4]
+  set: [train.steps=400, train.curve_every=50, train.save_every=100, adapt.hamiltonian_lr=3.0e-4]
 cpus_per_job: 1
