@@ -143,9 +143,7 @@ def expand(grid: dict, root: Path) -> list[Job]:
 
     def evaluate(run_job: Job) -> None:
         if "evaluate" in phases:
-            add(Job(run_job.id + "/eval", ["evaluate", str(run_job.run), *stage("evaluate", "args")], run_job.run,
-                    deps=[run_job.id] if run_job.id in jobs else [], meta={**run_job.meta, "phase": "evaluate"},
-                    resumable=False))
+            add(eval_job(grid, run_job, jobs))
 
     for task in grid["tasks"]:
         for label, m in grid["methods"].items():
@@ -185,6 +183,15 @@ def expand(grid: dict, root: Path) -> list[Job]:
                                       root / tid, meta={**meta, "phase": "train", "variant": variant}))
                         evaluate(job)
     return list(jobs.values())
+
+
+def eval_job(grid: dict, run_job: Job, jobs: dict[str, Job]) -> Job:
+    """`dreamsac evaluate` of a run job, with the grid's `evaluate.args`; it waits for the run
+    when the run is itself a job of the grid."""
+    args = [str(a) for a in (grid.get("evaluate") or {}).get("args", [])]
+    return Job(run_job.id + "/eval", ["evaluate", str(run_job.run), *args], run_job.run,
+               deps=[run_job.id] if run_job.id in jobs else [], meta={**run_job.meta, "phase": "evaluate"},
+               resumable=False)
 
 
 def expand_offline(grid: dict, root: Path) -> list[Job]:
@@ -234,9 +241,7 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
                 if "fit" in phases:
                     fit = add(fit)
                     if "evaluate" in phases:
-                        add(Job(fid + "/eval", ["evaluate", str(fit.run), *[str(a) for a in
-                                                                             (grid.get("evaluate") or {}).get("args", [])]],
-                                fit.run, deps=[fid], meta={**meta, "phase": "evaluate"}, resumable=False))
+                        add(eval_job(grid, fit, jobs))
                 modes = (ad.get("methods") or {}).get(label, [])
                 if "adapt" not in phases or task not in ad.get("tasks", []) or not modes:
                     continue
