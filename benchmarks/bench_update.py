@@ -7,6 +7,14 @@
 A method may carry overrides after `@` (comma-separated), e.g. `dreamsac@model.loss_scales.vr=0`
 to measure the cost of L_vr; ratios are then also given against that variant.
 
+    python benchmarks/bench_update.py --match dreamerv3-torch --methods dreamerv3 --threads 2
+
+`--match dreamerv3-torch` is NM512/dreamerv3-torch's default model (configs.yaml `defaults`:
+deter, hidden and units 512, CNN depth 32, 2-layer heads, 32 x 32 latents, 255 bins, backprop
+actor; 15.69M world-model parameters on both sides) at its batch of 16 x 64: size `dv3torch`.
+To compare, time that repository's own update on the same machine in the same sitting
+(docs/performance.md says how it was done).
+
 Each (method, size, precision) runs in its own subprocess on synthetic replay batches, so peak
 memory is that variant's alone: peak resident set size on CPU, `torch.cuda.max_memory_allocated`
 on GPU. Reported per variant: median, min and max seconds per update over `--repeats` timed
@@ -17,9 +25,10 @@ and bf16 / fp32 are computed from medians of the same run; with --rounds R every
 times interleaved and each ratio is reported as median, min and max over the rounds. FLOPs of
 one update are counted with torch.utils.flop_counter (matmuls and convolutions, forward and
 backward) and divided by the median time: the achieved TFLOP/s, also as a share of a 2048^3
-dense matmul measured in the same process and precision. The targets of issue 9 (time ratio
-<= 1.2, memory ratio <= 1.1, FLOP share >= 30%) are printed with each measurement under
-"checks". Nothing is asserted.
+dense matmul measured in the same process and precision. The targets of issue 16 (`TARGETS`:
+time ratio <= 1.6, memory ratio <= 1.3, FLOP share >= 30%, DreamerV3 at the dreamerv3-torch
+size <= 4 s and 3 GB, DreamSAC at batch 50 x 64 <= 15 s and 5 GB) are printed with each
+measurement under "checks". Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -86,8 +95,16 @@ def dense_matmul_tflops(device: str, precision: str, n: int = 2048, repeats: int
     return 2 * n ** 3 / statistics.median(times[1:]) / 1e12
 
 
+# --match NAME: a peer codebase's default model and batch, as sizes/batch/length/overrides
+MATCHES = {
+    "dreamerv3-torch": {"sizes": ["dv3torch"], "batch": 16, "length": 64,
+                        "overrides": ["model.stoch=32", "model.classes=32", "model.bins=255",
+                                      "behavior.actor_grad=dynamics"]},
+}
+
+
 def run_variant(variant: str, size: str, precision: str, B: int, T: int, warmup: int, repeats: int,
-                device: str, preset: str) -> dict:
+                device: str, preset: str, overrides: list[str] = ()) -> dict:
     from dreamsac.agent import Agent
     from dreamsac.config import load_config
 
@@ -95,7 +112,7 @@ def run_variant(variant: str, size: str, precision: str, B: int, T: int, warmup:
     presets = [preset] if preset else []
     cfg = load_config(presets, [f"method={method}", f"model.size={size}", f"precision={precision}",
                                 f"device={device}", f"replay.batch={B}", f"replay.length={T}",
-                                *[o for o in extra.split(",") if o]])
+                                *overrides, *[o for o in extra.split(",") if o]])
     agent = Agent({"image": (64, 64, 3)}, 6, cfg, device)
     batch = synthetic_batch(B, T, 6, np.random.default_rng(0))
     times = []
@@ -144,11 +161,22 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=1,
                    help="run every variant this many times, interleaved; ratios are then given as "
                         "median, min and max over rounds (side by side on a noisy machine)")
+    p.add_argument("--match", choices=sorted(MATCHES),
+                   help="a peer's default model and batch (sets --sizes, --batch, --length and overrides)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads in each child (0 = torch's default)")
+    p.add_argument("--set", nargs="*", default=[], dest="overrides", help="config overrides for every variant")
     p.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.match:
+        m = MATCHES[args.match]
+        args.sizes, args.batch, args.length = m["sizes"], m["batch"], m["length"]
+        args.overrides = m["overrides"] + args.overrides
+    if args.threads:
+        torch.set_num_threads(args.threads)
     if args.single:  # child process: one variant, one JSON line
         print(json.dumps(run_variant(args.methods[0], args.sizes[0], args.precisions[0], args.batch,
-                                     args.length, args.warmup, args.repeats, args.device, args.preset)))
+                                     args.length, args.warmup, args.repeats, args.device, args.preset,
+                                     args.overrides)))
         return
     rounds = []
     for _ in range(args.rounds):
@@ -159,7 +187,8 @@ def main() -> None:
                     cmd = [sys.executable, __file__, "--single", "--methods", method, "--sizes", size,
                            "--precisions", prec, "--batch", str(args.batch), "--length", str(args.length),
                            "--warmup", str(args.warmup), "--repeats", str(args.repeats),
-                           "--device", args.device, "--preset", args.preset]
+                           "--device", args.device, "--preset", args.preset,
+                           "--threads", str(args.threads), "--set", *args.overrides]
                     proc = subprocess.run(cmd, capture_output=True, text=True)
                     if proc.returncode:
                         results.append({"method": method, "size": size, "precision": prec,
@@ -180,7 +209,9 @@ def main() -> None:
             checks[f"{r['method']}_{r['size']}_{r['precision']}_flops_share"] = {
                 "value": r["share_of_dense_matmul"], "target_min": TARGETS["flops_share"],
                 "met": r["share_of_dense_matmul"] >= TARGETS["flops_share"]}
-    print(json.dumps({"benchmark": "update", "device": args.device, "torch": torch.__version__,
+    checks.update(absolute_checks(rounds[-1][0]))
+    print(json.dumps({"benchmark": "update", "match": args.match, "overrides": args.overrides,
+                      "device": args.device, "torch": torch.__version__,
                       "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine(),
                       "paper": {"time_ratio": 1.35, "memory_ratio": 1.12}, "targets": TARGETS,
                       "results": [r for res, _ in rounds for r in res], "ratios": summary,
@@ -204,7 +235,29 @@ def _ratios(results: list[dict]) -> dict:
     return ratios
 
 
-TARGETS = {"time_ratio": 1.2, "memory_ratio": 1.1, "flops_share": 0.30}
+# issue 16's targets (docs/performance.md): ratios DreamSAC / DreamerV3; absolute times and peak
+# memory of DreamerV3 at the dreamerv3-torch size and of DreamSAC at the paper preset (50 x 64)
+TARGETS = {"time_ratio": 1.6, "memory_ratio": 1.3, "flops_share": 0.30,
+           "dv3torch_sec": 4.0, "dv3torch_MB": 3072, "paper_dreamsac_sec": 15.0, "paper_dreamsac_MB": 5120}
+
+
+def absolute_checks(results: list[dict]) -> dict:
+    """Seconds per update and peak memory against the absolute targets, per variant measured."""
+    checks = {}
+    for r in results:
+        if "error" in r:
+            continue
+        key = f"{r['method']}_{r['size']}_{r['precision']}_{r['batch'][0]}x{r['batch'][1]}"
+        if r["method"] == "dreamerv3" and r["size"] == "dv3torch":
+            sec, mb = TARGETS["dv3torch_sec"], TARGETS["dv3torch_MB"]
+        elif r["method"] == "dreamsac" and r["batch"] == [50, 64]:
+            sec, mb = TARGETS["paper_dreamsac_sec"], TARGETS["paper_dreamsac_MB"]
+        else:
+            continue
+        checks[key + "_sec"] = {"value": r["sec_per_update_median"], "target_max": sec,
+                                "met": r["sec_per_update_median"] <= sec}
+        checks[key + "_MB"] = {"value": r["peak_memory_MB"], "target_max": mb, "met": r["peak_memory_MB"] <= mb}
+    return checks
 
 
 if __name__ == "__main__":

@@ -4,7 +4,9 @@
         --threads 1 --out docs/results/perf/profile_dreamsac_tiny.json
 
 Runs `--warmup` updates, then profiles one with torch.profiler and times `--repeats` more.
-Prints (and writes with --out) seconds per update (median, min, max), the profiled total, and
+Prints (and writes with --out) seconds per update (median, min, max), the profiled total, the
+wall time of each phase of the update (`agent.PHASES`: world-model forward, its backward and
+step, imagination with the actor-critic losses, their backward and steps, energy metrics), and
 the top operators by self CPU time (name, calls, self seconds, share). Nothing is asserted.
 """
 
@@ -40,7 +42,7 @@ def main() -> None:
 
     from torch.profiler import profile
 
-    from dreamsac.agent import Agent
+    from dreamsac.agent import PHASES, Agent
     from dreamsac.config import load_config
 
     torch.set_num_threads(args.threads)
@@ -61,10 +63,12 @@ def main() -> None:
     total = sum(e.self_cpu_time_total for e in events) / 1e6
     top = [{"op": e.key, "calls": e.count, "self_s": round(e.self_cpu_time_total / 1e6, 4),
             "share": round(e.self_cpu_time_total / 1e6 / total, 4)} for e in events[:args.top]]
+    # a phase's wall time: its range's CPU total (ranges are not nested in each other)
+    phases = {e.key: round(e.cpu_time_total / 1e6, 3) for e in prof.key_averages() if e.key in PHASES}
     out = {"method": args.method, "preset": args.preset, "overrides": args.overrides,
            "batch": [args.batch, args.length], "threads": args.threads,
            "sec_per_update_median": statistics.median(times), "sec_per_update_min": min(times),
-           "sec_per_update_max": max(times), "profiled_self_cpu_s": round(total, 3), "top_ops": top,
+           "sec_per_update_max": max(times), "profiled_self_cpu_s": round(total, 3), "phases_s": phases, "top_ops": top,
            "torch": torch.__version__}
     text = json.dumps(out, indent=2)
     print(text)

@@ -29,6 +29,18 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def resolve_precision(name: str, device: torch.device) -> str:
+    """`precision` -> float32 | bfloat16. "auto" is bfloat16 where its matmuls are fast: a CUDA
+    GPU with bf16 support, or a CPU with AMX tiles (docs/performance.md: 2.1x faster than fp32
+    at the dreamerv3-torch size, but slower at the tiny preset, whose ops are too small)."""
+    if name != "auto":
+        return name
+    if device.type == "cuda":
+        return "bfloat16" if torch.cuda.is_bf16_supported() else "float32"
+    amx = getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)  # private, hence the fallback
+    return "bfloat16" if device.type == "cpu" and amx() else "float32"
+
+
 class Agent(nn.Module):
     def __init__(self, obs_space: dict[str, tuple], action_dim: int, cfg, device="cpu"):
         super().__init__()
@@ -36,6 +48,7 @@ class Agent(nn.Module):
             raise ValueError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
         self.cfg, self.action_dim = cfg, action_dim
         self.device = torch.device(device)
+        self.precision = resolve_precision(cfg.precision, self.device)  # float32 | bfloat16
         self.wm = WorldModel(obs_space, action_dim, cfg)
         self.ac = ActorCritic(self.wm.dynamics.feat_dim, action_dim, cfg)
         self.explorer = None
@@ -66,7 +79,7 @@ class Agent(nn.Module):
         return self.cfg.explore.kind == "random"
 
     def autocast(self):
-        if self.cfg.precision == "bfloat16":
+        if self.precision == "bfloat16":
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
@@ -103,16 +116,18 @@ class Agent(nn.Module):
             with self.autocast():
                 metrics.update(self.explorer.train_step(self.wm, data, post, start, start_cont, env_step))
         if self.explorer is None or self.cfg.explore.train_task_actor:
-            with self.autocast():
+            with self.autocast(), _phase("ac/imagine_loss"):
                 actor_loss, critic_loss, ac_metrics = self.ac.loss(self.wm, start, start_cont)
-            metrics["ac/actor_grad_norm"] = _step(self.actor_opt, actor_loss, self.ac.actor.parameters(), self.cfg.behavior.clip)
-            metrics["ac/critic_grad_norm"] = _step(self.critic_opt, critic_loss, self.ac.critic.parameters(), self.cfg.behavior.clip)
+            with _phase("ac/backward_step"):
+                metrics["ac/actor_grad_norm"] = _step(self.actor_opt, actor_loss, self.ac.actor.parameters(), self.cfg.behavior.clip)
+                metrics["ac/critic_grad_norm"] = _step(self.critic_opt, critic_loss, self.ac.critic.parameters(), self.cfg.behavior.clip)
             self.ac.update_slow_critic()
             metrics.update(ac_metrics)
         self.updates += 1
         every = getattr(self.cfg.dreamsac, "energy_metrics_every", 1) or 1
         if hasattr(self.wm.dynamics, "energy_metrics") and (self.updates - 1) % every == 0:
-            metrics.update(self.wm.dynamics.energy_metrics(start, self.behavior_actor))  # |dH|, drift
+            with _phase("dyn/energy_metrics"):
+                metrics.update(self.wm.dynamics.energy_metrics(start, self.behavior_actor))  # |dH|, drift
         skipped = sum(int(not torch.isfinite(v)) for k, v in metrics.items() if k.endswith("grad_norm"))
         metrics["train/skipped_steps"] = float(skipped)
         metrics["train/nonfinite"] = float(skipped > 0)
@@ -125,12 +140,13 @@ class Agent(nn.Module):
         the posterior comes back as None; the trainer counts such updates and stops the run
         after train.max_nonfinite in a row. (Used alone by `dreamsac fit`.)
         """
-        with self.autocast():
+        with self.autocast(), _phase("wm/forward"):
             wm_loss, post, metrics = self.wm.loss(data)
         if not torch.isfinite(wm_loss):
             return None, {"wm/loss": wm_loss.detach(), "train/nonfinite": torch.tensor(1.0),
                           "train/skipped_steps": torch.tensor(1.0)}
-        metrics["wm/grad_norm"] = _step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
+        with _phase("wm/backward_step"):
+            metrics["wm/grad_norm"] = _step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
         return post, metrics
 
     # ------------------------------------------------------------------ acting
@@ -193,6 +209,15 @@ def load_optimizer_state(opt: torch.optim.Optimizer, saved: dict) -> None:
     otherwise take the flag of the run that wrote the checkpoint (e.g. an older, unfused one)."""
     groups = [{**g, "fused": own.get("fused")} for g, own in zip(saved["param_groups"], opt.param_groups)]
     opt.load_state_dict({**saved, "param_groups": groups})
+
+
+# The phases of one update, as torch.profiler ranges (benchmarks/profile_update.py sums them);
+# a range costs about a microsecond when no profiler is running.
+PHASES = ("wm/forward", "wm/backward_step", "ac/imagine_loss", "ac/backward_step", "dyn/energy_metrics")
+
+
+def _phase(name: str):
+    return torch.profiler.record_function(name)
 
 
 def _step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, clip: float) -> torch.Tensor:

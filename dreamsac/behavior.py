@@ -33,6 +33,16 @@ def resolve_actor_grad(actor_grad: str, discrete: bool = False) -> str:
     return actor_grad
 
 
+def _head_input(feat: torch.Tensor) -> torch.Tensor:
+    """Under autocast, the features cast to its dtype once. Every head that reads them (reward,
+    continue, critic, slow critic, actor) starts with a Linear, which autocast would cast this
+    (H+1, N, F) tensor for again: the same numbers, six copies fewer (docs/performance.md)."""
+    device = feat.device.type
+    if torch.is_autocast_enabled(device):
+        return feat.to(torch.get_autocast_dtype(device))
+    return feat
+
+
 class Actor(nn.Module):
     """Bounded Gaussian policy: mean tanh(mu), std in [min_std, max_std] (DreamerV3 `normal`)."""
 
@@ -140,11 +150,11 @@ class ActorCritic(nn.Module):
         """
         b = self.cfg
         traj = self.imagine(wm, start, b.horizon)
-        feat = traj["feat"]                                             # (H+1, N, F)
+        if reward_fn is not None:  # intrinsic rewards read the full-precision features
+            reward = reward_fn(traj["feat"], traj["action"])            # (H, N)
+        feat = _head_input(traj["feat"])                                # (H+1, N, F)
         if reward_fn is None:
             reward = wm.reward(feat[1:]).mean()                         # (H, N)
-        else:
-            reward = reward_fn(feat, traj["action"])                    # (H, N)
         cont = (wm.cont_logits(feat[1:]) > 0).float()                  # (H, N), mode of Bernoulli
         value = self.critic(feat).mean()                                # (H+1, N)
         ret = lambda_return(reward, value, cont, b.discount, b.lam)     # (H, N)

@@ -167,6 +167,7 @@ RANGES: dict[str, str] = {
                                            "slow_critic_fraction")},
     "behavior.entropy": "nonneg", "behavior.slow_reg": "nonneg",
 }
+PRECISIONS = ("float32", "bfloat16", "auto")  # auto: agent.resolve_precision
 _RANGE_TEXT = {"pos": "> 0", "nonneg": ">= 0", "prob": "in [0, 1]"}
 
 
@@ -191,6 +192,10 @@ def validate(cfg: dict, source: str = "the configuration") -> dict:
         if not ok:
             raise ConfigError(f"'{key}' must be {'finite and ' if isinstance(value, float) else ''}"
                               f"{_RANGE_TEXT[kind]}, got {value!r} (in {source}); set it with --set {key}=...")
+    precision = cfg.get("precision")
+    if precision is not None and precision not in PRECISIONS:
+        raise ConfigError(f"'precision' must be one of {', '.join(PRECISIONS)}, got {precision!r} (in {source}); "
+                          f"set it with --set precision=...")
     size = _get(cfg, "env.size")
     if isinstance(size, int) and (size < 16 or size & (size - 1)):
         raise ConfigError(f"'env.size' must be a power of two >= 16 (the encoders halve it down to 4x4), "

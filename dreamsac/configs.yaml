@@ -7,7 +7,7 @@ defaults:
   method: dreamerv3          # dreamerv3 (the baseline) | dreamsac (Hamiltonian slot world model)
   seed: 0
   device: auto               # auto | cpu | cuda | cuda:N
-  precision: float32         # float32 | bfloat16 (autocast; use bfloat16 on GPUs and AMX CPUs)
+  precision: float32         # float32 | bfloat16 (autocast) | auto (bfloat16 on bf16 GPUs and AMX CPUs); docs/performance.md
   threads: 0                 # torch intra-op threads on CPU; 0 = leave torch's default
 
   env:
@@ -62,6 +62,8 @@ defaults:
     dt: 0.1
     train_integrator: euler  # euler | leapfrog, inside the posterior filter (world-model training)
     imag_integrator: leapfrog  # euler | leapfrog, in imagination and evaluation
+    imag_second_order: true  # the backprop actor's gradient through dH/dq, dH/dp in imagination (exact);
+                             # false: dH terms are constants to it, ~3x cheaper imagination (docs/performance.md)
     energy_metrics_every: 10   # log dyn/* energy metrics every N updates (they cost ~4% of an update)
     prior_init_std: 1.0      # initial value of the learned prior std Sigma_phi
     prior_std_lr: 0.0        # learning rate of Sigma_phi alone; 0 = model.lr (docs/dreamsac.md)
@@ -136,6 +138,8 @@ sizes:
   small: {deter: 512, hidden: 256, depth: 16, units: 256, layers: 2}  # 8.2M
   12m: {deter: 1024, hidden: 256, depth: 16, units: 256, layers: 2}   # 12.8M
   18m: {deter: 1024, hidden: 384, depth: 24, units: 384, layers: 2}   # 18.5M
+  # NM512/dreamerv3-torch's default model (benchmarks/bench_update.py --match dreamerv3-torch)
+  dv3torch: {deter: 512, hidden: 512, depth: 32, units: 512, layers: 2}  # 15.7M
 
 presets:
   # Tiny everything: CPU tests and the README demo. Not expected to learn much.

@@ -50,3 +50,19 @@ def test_type_errors_and_bad_syntax():
     with pytest.raises(ConfigError, match="key.path=value"):
         parse_overrides(["train.steps"])
     assert parse_overrides(["a.b=1", "a.c=x", "d=[1, 2]"]) == {"a": {"b": 1, "c": "x"}, "d": [1, 2]}
+
+
+def test_precision_is_checked_and_auto_follows_the_hardware(monkeypatch):
+    import torch
+
+    from dreamsac.agent import resolve_precision
+
+    with pytest.raises(ConfigError, match="'precision' must be one of float32, bfloat16, auto, got 'bf16'"):
+        load_config([], ["precision=bf16"])
+    assert load_config([], ["precision=auto"]).precision == "auto"
+    cpu = torch.device("cpu")
+    assert resolve_precision("float32", cpu) == "float32" and resolve_precision("bfloat16", cpu) == "bfloat16"
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
+    assert resolve_precision("auto", cpu) == "bfloat16"
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+    assert resolve_precision("auto", cpu) == "float32"

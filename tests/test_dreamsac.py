@@ -136,6 +136,45 @@ def test_integrators_are_selected_by_config():
         make(["dreamsac.hamiltonian=gnn"])
 
 
+def test_first_order_imagination_keeps_the_forward_pass_and_the_world_model_loss():
+    """dreamsac.imag_second_order=false drops only the backprop actor's gradient through dH:
+    the imagined trajectory, and every world-model gradient (the filter trains H through dH),
+    are unchanged; the actor still gets a gradient, a different one, and the graph is smaller."""
+    data = batch()
+    out = {}
+    for second in ("true", "false"):
+        agent = make([f"dreamsac.imag_second_order={second}"])
+        d = agent.to_torch(data)
+        loss, post, _ = agent.wm.loss(d)
+        wm_grads = torch.autograd.grad(loss, [p for p in agent.wm.parameters() if p.requires_grad],
+                                       allow_unused=True)
+        start = {k: v.detach().reshape(-1, *v.shape[2:]) for k, v in post.items()}
+        torch.manual_seed(1)
+        traj = agent.ac.imagine(agent.wm, start, 5)
+        (actor_grad,) = torch.autograd.grad(traj["feat"][-1].square().sum(), [agent.ac.actor.net[0].weight])
+        saved = _saved_tensor_bytes(lambda: agent.ac.imagine(agent.wm, start, 5)["feat"].sum())
+        out[second] = traj["feat"].detach(), wm_grads, actor_grad, saved
+    (f1, g1, a1, s1), (f2, g2, a2, s2) = out["true"], out["false"]
+    assert torch.allclose(f1, f2, atol=1e-6)
+    assert all((x is None and y is None) or torch.equal(x, y) for x, y in zip(g1, g2))
+    assert a2.abs().sum() > 0 and not torch.allclose(a1, a2)
+    assert s2 < 0.8 * s1, (s1, s2)
+
+
+def _saved_tensor_bytes(fn) -> int:
+    """Bytes of the tensors autograd saves for backward while fn() runs."""
+    total = 0
+
+    def pack(t):
+        nonlocal total
+        total += t.numel() * t.element_size()
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        fn()
+    return total
+
+
 def test_kl_of_diagonal_gaussians_hand_computed():
     from dreamsac.world_model.hssm import HamiltonianSSM
 

@@ -46,6 +46,7 @@ class HamiltonianSSM(nn.Module):
         self.zdim = 2 * d.coord_dim
         self.deter, self.dt = m.deter, d.dt
         self.train_integrator, self.imag_integrator = d.train_integrator, d.imag_integrator
+        self.imag_second_order = d.imag_second_order
         for name in (d.train_integrator, d.imag_integrator):
             if name not in INTEGRATORS:
                 raise ValueError(f"unknown integrator '{name}'; valid: {sorted(INTEGRATORS)}")
@@ -89,12 +90,18 @@ class HamiltonianSSM(nn.Module):
         with torch.autocast(z.device.type, enabled=False):
             return self.hamiltonian(q, p)
 
-    def step_mean(self, z: torch.Tensor, action: torch.Tensor, integrator: str) -> torch.Tensor:
-        """mu_{t+1} from Z_t and a_t with the named integrator (Eq. 1 discretised)."""
+    def step_mean(self, z: torch.Tensor, action: torch.Tensor, integrator: str,
+                  second_order: bool = True) -> torch.Tensor:
+        """mu_{t+1} from Z_t and a_t with the named integrator (Eq. 1 discretised).
+
+        second_order=False (imagination with `dreamsac.imag_second_order: false`): the dH terms
+        are constants to the backward pass, so a gradient reaches Z_t only through the explicit
+        q, p and g(q) a terms; no graph of the H gradients is built (docs/performance.md)."""
         if self.mlp_dynamics is not None:
             return self.mlp_dynamics(z, action)
         q, p = z.float().split(self.half, -1)                              # (B, N, 64) each
-        create_graph = torch.is_grad_enabled()  # the world-model loss differentiates through it
+        # the world-model loss, and the backprop actor, differentiate through the dH terms
+        create_graph = torch.is_grad_enabled() and second_order
         with torch.autocast(z.device.type, enabled=False):  # Hamiltonian gradients in fp32
             qn, pn = INTEGRATORS[integrator](self.hamiltonian, self.input_matrix, q, p,
                                              action.float(), self.dt, create_graph=create_graph)
@@ -114,11 +121,17 @@ class HamiltonianSSM(nn.Module):
 
     def img_step(self, state: State, action: torch.Tensor, mode: bool = False,
                  integrator: str | None = None) -> State:
-        """Prior step: h_{t+1} = f(h_t, Z_t, a_t), Z_{t+1} ~ N(integrator(Z_t, a_t), Sigma)."""
+        """Prior step: h_{t+1} = f(h_t, Z_t, a_t), Z_{t+1} ~ N(integrator(Z_t, a_t), Sigma).
+
+        integrator=None is imagination (the imagination integrator, and the H gradients' graph
+        only with dreamsac.imag_second_order); the posterior filter names its integrator."""
         action = bound_action(action)
         z = state["stoch"]
         deter = self.gru(self.gru_in(torch.cat([z.flatten(1).to(action.dtype), action], -1)), state["deter"])
-        mean = self.step_mean(z, action, integrator or self.imag_integrator)
+        if integrator is None:
+            mean = self.step_mean(z, action, self.imag_integrator, self.imag_second_order)
+        else:
+            mean = self.step_mean(z, action, integrator)
         std = self.prior_std().expand_as(mean)
         stoch = mean if mode else mean + std * torch.randn_like(mean)
         return {"deter": deter, "mean": mean, "std": std, "stoch": stoch}

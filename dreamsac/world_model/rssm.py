@@ -107,9 +107,24 @@ class RSSM(nn.Module):
     def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
                  is_first: torch.Tensor) -> tuple[State, State]:
         """Posterior step. `action` is a_{t-1}; rows with is_first start from the initial state."""
+        w_deter, w_embed = self._post_weights()
+        return self._obs_step_projected(state, action, F.linear(embed, w_embed), is_first, w_deter)
+
+    def _post_weights(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """post_net's first layer on concat(h, e) is W_h h + W_e e: its weight split into
+        W_h (hidden, D) and W_e (hidden, E)."""
+        w = self.post_net[0].weight
+        return w[:, :self.deter], w[:, self.deter:]
+
+    def _obs_step_projected(self, state: State, action: torch.Tensor, embed_proj: torch.Tensor,
+                            is_first: torch.Tensor, w_deter: torch.Tensor) -> tuple[State, State]:
+        """obs_step with the embedding already projected, embed_proj = W_e e (B, hidden)."""
         state, action = self.reset(state, action, is_first)
         prior = self.img_step(state, action)
-        logits = self._logits(self.post_net(torch.cat([prior["deter"], embed], -1)))
+        x = F.linear(prior["deter"], w_deter) + embed_proj
+        for layer in self.post_net[1:]:                          # LayerNorm, SiLU, Linear
+            x = layer(x)
+        logits = self._logits(x)
         post = {"deter": prior["deter"], "logits": logits, "stoch": self.sample(logits)}
         return post, prior
 
@@ -124,24 +139,32 @@ class RSSM(nn.Module):
         """Filter a sequence. embed (B, T, E), action (B, T, A) = a_{t-1}, is_first (B, T).
 
         Returns posterior and prior states stacked over time: each value (B, T, ...).
+
+        W_e e needs no h, so it is computed for all T steps in one matmul, and W_h is sliced
+        once: inside the loop, every step's backward wrote a full (hidden, E) weight gradient
+        from B rows and added it up (E = 4096 at CNN depth 32; docs/performance.md).
         """
-        return filter_sequence(self, embed, action, is_first, state)
+        w_deter, w_embed = self._post_weights()
+        step = lambda s, a, e, first: self._obs_step_projected(s, a, e, first, w_deter)
+        return filter_sequence(self, F.linear(embed, w_embed), action, is_first, state, step)  # (B, T, hidden)
 
 
 def filter_sequence(model, embed, action: torch.Tensor, is_first: torch.Tensor,
-                    state: State | None = None) -> tuple[State, State]:
-    """Run `model.obs_step` over T steps (any state-space model with `initial` and `obs_step`).
+                    state: State | None = None, step=None) -> tuple[State, State]:
+    """Run `model.obs_step` (or `step`, with its signature) over T steps (any state-space
+    model with `initial` and `obs_step`).
 
     embed (B, T, ...), action (B, T, A) = a_{t-1}, is_first (B, T) -> posterior and prior
     states stacked over time, each value (B, T, ...).
     """
+    step = step or model.obs_step
     B, T = action.shape[:2]
     state = model.initial(B) if state is None else state
     posts, priors = [], []
     # unbind once: indexing embed[:, t] in the loop would make every step's backward write a
     # zero-filled gradient of the whole (B, T, ...) embedding (O(T^2) memory traffic)
     for a, e, first in zip(action.unbind(1), embed.unbind(1), is_first.unbind(1)):
-        state, prior = model.obs_step(state, a, e, first)
+        state, prior = step(state, a, e, first)
         posts.append(state)
         priors.append(prior)
     stack = lambda xs: {k: torch.stack([x[k] for x in xs], 1) for k in xs[0]}
