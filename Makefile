@@ -14,8 +14,11 @@ test: setup  ## the whole test suite (CI runs exactly this)
 	$(PY) -m pytest -q
 
 bench: setup  ## benchmark scripts (print JSON)
-	$(PY) benchmarks/bench_update.py --preset tiny --sizes tiny --rounds 3
-	$(PY) benchmarks/bench_update.py --preset paper --sizes 12m --precisions bfloat16 --repeats 2
+	$(PY) benchmarks/bench_update.py --preset tiny --sizes tiny --rounds 3 \
+	    --methods dreamerv3 dreamsac dreamsac@dreamsac.imag_second_order=false
+	$(PY) benchmarks/bench_update.py --match dreamerv3-torch --methods dreamerv3 --rounds 2 --repeats 2
+	$(PY) benchmarks/bench_update.py --sizes 12m --batch 16 --precisions bfloat16 --repeats 1
+	$(PY) benchmarks/bench_update.py --preset paper --sizes 12m --batch 50 --methods dreamsac --precisions bfloat16 --repeats 1
 	$(PY) benchmarks/bench_imagine.py --preset tiny --rounds 3
 	$(PY) benchmarks/bench_parts.py --preset tiny --rounds 3
 	$(PY) benchmarks/bench_collect.py
