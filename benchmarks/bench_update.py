@@ -250,7 +250,7 @@ def absolute_checks(results: list[dict]) -> dict:
         key = f"{r['method']}_{r['size']}_{r['precision']}_{r['batch'][0]}x{r['batch'][1]}"
         if r["method"] == "dreamerv3" and r["size"] == "dv3torch":
             sec, mb = TARGETS["dv3torch_sec"], TARGETS["dv3torch_MB"]
-        elif r["method"] == "dreamsac" and r["batch"] == [50, 64]:
+        elif r["method"] == "dreamsac" and r["size"] == "12m" and r["batch"] == [50, 64]:
             sec, mb = TARGETS["paper_dreamsac_sec"], TARGETS["paper_dreamsac_MB"]
         else:
             continue

@@ -48,8 +48,14 @@ def main() -> None:
         start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
         cont = 1.0 - data["is_terminal"].reshape(-1).float()
         grads, secs = {}, {}
-        for second in (True, False):
+        retnorm = {k: v.clone() for k, v in agent.ac.retnorm.state_dict().items()}
+        order = (True, False) if i % 2 else (False, True)  # alternate which runs first
+        if i == 0:  # warm-up, so that the first timed pass is not the first one run
+            with agent.autocast():
+                agent.ac.loss(agent.wm, start, cont)
+        for second in order:
             dyn.imag_second_order = second
+            agent.ac.retnorm.load_state_dict(retnorm)  # loss() updates the return EMAs: same for both
             torch.manual_seed(args.seed + i)  # the same imagined noise and actions for both
             began = time.perf_counter()
             with agent.autocast():

@@ -35,8 +35,8 @@ def resolve_precision(name: str, device: torch.device) -> str:
     at the dreamerv3-torch size, but slower at the tiny preset, whose ops are too small)."""
     if name != "auto":
         return name
-    if device.type == "cuda":
-        return "bfloat16" if torch.cuda.is_bf16_supported() else "float32"
+    if device.type == "cuda":  # native bf16 from Ampere (compute capability 8) on; older cards emulate it
+        return "bfloat16" if torch.cuda.get_device_properties(device).major >= 8 else "float32"
     amx = getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)  # private, hence the fallback
     return "bfloat16" if device.type == "cpu" and amx() else "float32"
 

@@ -36,7 +36,9 @@ def resolve_actor_grad(actor_grad: str, discrete: bool = False) -> str:
 def _head_input(feat: torch.Tensor) -> torch.Tensor:
     """Under autocast, the features cast to its dtype once. Every head that reads them (reward,
     continue, critic, slow critic, actor) starts with a Linear, which autocast would cast this
-    (H+1, N, F) tensor for again: the same numbers, six copies fewer (docs/performance.md)."""
+    (H+1, N, F) tensor for again: the same forward numbers, six copies fewer
+    (docs/performance.md). In backward, the heads' gradients into the features now add up in
+    bf16 at this one cast, where they added up in fp32 after six: a difference at bf16 noise."""
     device = feat.device.type
     if torch.is_autocast_enabled(device):
         return feat.to(torch.get_autocast_dtype(device))

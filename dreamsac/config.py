@@ -192,8 +192,8 @@ def validate(cfg: dict, source: str = "the configuration") -> dict:
         if not ok:
             raise ConfigError(f"'{key}' must be {'finite and ' if isinstance(value, float) else ''}"
                               f"{_RANGE_TEXT[kind]}, got {value!r} (in {source}); set it with --set {key}=...")
-    precision = cfg.get("precision")
-    if precision is not None and precision not in PRECISIONS:
+    precision = cfg.get("precision", "float32")
+    if precision not in PRECISIONS:
         raise ConfigError(f"'precision' must be one of {', '.join(PRECISIONS)}, got {precision!r} (in {source}); "
                           f"set it with --set precision=...")
     size = _get(cfg, "env.size")

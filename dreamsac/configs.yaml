@@ -63,7 +63,7 @@ defaults:
     train_integrator: euler  # euler | leapfrog, inside the posterior filter (world-model training)
     imag_integrator: leapfrog  # euler | leapfrog, in imagination and evaluation
     imag_second_order: true  # the backprop actor's gradient through dH/dq, dH/dp in imagination (exact);
-                             # false: dH terms are constants to it, ~3x cheaper imagination (docs/performance.md)
+                             # false: dH terms are constants to it, ~2x cheaper imagination (docs/performance.md)
     energy_metrics_every: 10   # log dyn/* energy metrics every N updates (they cost ~4% of an update)
     prior_init_std: 1.0      # initial value of the learned prior std Sigma_phi
     prior_std_lr: 0.0        # learning rate of Sigma_phi alone; 0 = model.lr (docs/dreamsac.md)

@@ -113,6 +113,55 @@ def test_rssm_resets_at_is_first_within_a_sequence():
     assert not torch.allclose(post["deter"][:, 4], post["deter"][:, 5])
 
 
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_rssm_filter_with_the_embedding_projected_once_matches_the_concat_layer(precision):
+    """RSSM.observe projects the embedding for all T steps at once and slices W_h once; the
+    posteriors, and the gradients of embed, post_net and the GRU, must equal the textbook
+    post_net(concat(h, e)) filter step by step (and obs_step must agree with observe)."""
+    agent, data = make([f"precision={precision}"]), batch(B=2, T=6)
+    rssm, d = agent.wm.dynamics, agent.to_torch(data)
+    embed = agent.wm.embed(d).detach().requires_grad_(True)
+
+    def textbook():
+        state, posts = rssm.initial(2), []
+        for t in range(6):
+            state, action = rssm.reset(state, d["action"][:, t], d["is_first"][:, t])
+            prior = rssm.img_step(state, action)
+            logits = rssm._logits(rssm.post_net(torch.cat([prior["deter"], embed[:, t]], -1)))
+            state = {"deter": prior["deter"], "logits": logits, "stoch": rssm.sample(logits)}
+            posts.append(state)
+        return torch.stack([s["logits"] for s in posts], 1), torch.stack([rssm.feat(s) for s in posts], 1)
+
+    def projected():
+        post, _ = rssm.observe(embed, d["action"], d["is_first"])
+        return post["logits"], rssm.feat(post)
+
+    def stepwise():
+        state, logits = rssm.initial(2), []
+        for t in range(6):
+            state, _ = rssm.obs_step(state, d["action"][:, t], embed[:, t], d["is_first"][:, t])
+            logits.append(state["logits"])
+        return torch.stack(logits, 1), None
+
+    wrt = [embed, rssm.post_net[0].weight, rssm.gru.linear.weight]
+    results = []
+    for run in (textbook, projected):
+        torch.manual_seed(1)
+        with agent.autocast():
+            logits, feat = run()
+        grads = torch.autograd.grad(feat.float().square().sum() + logits.sum(), wrt)
+        results.append((logits.float().detach(), [g.float() for g in grads]))
+    torch.manual_seed(1)
+    with torch.no_grad(), agent.autocast():
+        step_logits = stepwise()[0].float()
+    (l1, g1), (l2, g2) = results
+    tol = 1e-5 if precision == "float32" else 3e-2
+    assert torch.allclose(l1, l2, atol=tol) and torch.allclose(l2, step_logits, atol=tol)
+    for a, b in zip(g1, g2):
+        assert a.abs().sum() > 0
+        assert (a - b).norm() <= tol * a.norm() * (1 if precision == "float32" else 3), ((a - b).norm(), a.norm())
+
+
 def test_policy_actions_bounded_and_reproducible_under_a_seed():
     agent = make()
     obs = {"image": batch()["image"][:, 0], "is_first": np.ones(4, bool)}
@@ -149,3 +198,21 @@ def test_resume_keeps_fused_adamw_and_its_state():
                 o.step()
         torch.testing.assert_close(w_resumed.detach(), w.detach(), rtol=1e-5, atol=1e-6)
     assert adamw_factory(torch.device("cpu"))([torch.nn.Parameter(w0)], 1e-3).param_groups[0]["fused"]
+
+
+def test_dreamerv3_torch_size_has_that_repositorys_world_model_size():
+    """`bench_update.py --match dreamerv3-torch` compares with NM512/dreamerv3-torch's default
+    model, whose world model has 15.69M parameters (counted there); the size row must match."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "bench_update", Path(__file__).parent.parent / "benchmarks" / "bench_update.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    match = bench.MATCHES["dreamerv3-torch"]
+    cfg = load_config([], [f"model.size={match['sizes'][0]}", *match["overrides"]])
+    agent = Agent({"image": (64, 64, 3)}, 6, cfg)
+    params = sum(p.numel() for p in agent.wm.parameters())
+    assert abs(params / 1e6 - 15.69) < 0.01, params
+    assert (match["batch"], match["length"], agent.ac.actor_grad) == (16, 64, "dynamics")
