@@ -8,8 +8,9 @@ RUN is a DreamSAC run directory (`dreamsac train` or `dreamsac fit`), DATA a fol
 behavior.horizon steps, and the actor loss of `ActorCritic.loss` is differentiated twice: with
 the H gradients' second-order graph (exact) and without it (dH terms held constant). Prints
 JSON: per batch the cosine between the two actor gradients and the norm ratio
-first-order / exact, and the seconds of imagination + actor backward for each. Nothing is
-asserted.
+first-order / exact, and the seconds of imagination + actor backward for each. Both passes
+start from the same return statistics and the same random numbers; which runs first
+alternates between batches, after one warm-up pass. Nothing is asserted.
 """
 
 from __future__ import annotations
