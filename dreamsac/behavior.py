@@ -17,7 +17,7 @@ import copy
 import torch
 from torch import nn
 
-from dreamsac.nets import TwoHot, mlp, zero_init_last
+from dreamsac.nets import TwoHot, mlp, to_autocast_dtype, zero_init_last
 
 
 ACTOR_GRADS = ("auto", "dynamics", "reinforce")
@@ -31,18 +31,6 @@ def resolve_actor_grad(actor_grad: str, discrete: bool = False) -> str:
     if actor_grad == "auto":
         return "reinforce" if discrete else "dynamics"
     return actor_grad
-
-
-def _head_input(feat: torch.Tensor) -> torch.Tensor:
-    """Under autocast, the features cast to its dtype once. Every head that reads them (reward,
-    continue, critic, slow critic, actor) starts with a Linear, which autocast would cast this
-    (H+1, N, F) tensor for again: the same forward numbers, six copies fewer
-    (docs/performance.md). In backward, the heads' gradients into the features now add up in
-    bf16 at this one cast, where they added up in fp32 after six: a difference at bf16 noise."""
-    device = feat.device.type
-    if torch.is_autocast_enabled(device):
-        return feat.to(torch.get_autocast_dtype(device))
-    return feat
 
 
 class Actor(nn.Module):
@@ -154,7 +142,10 @@ class ActorCritic(nn.Module):
         traj = self.imagine(wm, start, b.horizon)
         if reward_fn is not None:  # intrinsic rewards read the full-precision features
             reward = reward_fn(traj["feat"], traj["action"])            # (H, N)
-        feat = _head_input(traj["feat"])                                # (H+1, N, F)
+        # cast once for the six heads that read them (reward, continue, critic twice, slow
+        # critic, actor), each of which starts with a Linear that would cast it again: the same
+        # forward numbers; in backward their gradients now add up in bf16 at this one cast
+        feat = to_autocast_dtype(traj["feat"])                          # (H+1, N, F)
         if reward_fn is None:
             reward = wm.reward(feat[1:]).mean()                         # (H, N)
         cont = (wm.cont_logits(feat[1:]) > 0).float()                  # (H, N), mode of Bernoulli

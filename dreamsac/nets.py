@@ -55,6 +55,13 @@ class TwoHot:
         return (target * torch.log_softmax(self.logits.float(), -1)).sum(-1)
 
 
+def to_autocast_dtype(x: torch.Tensor) -> torch.Tensor:
+    """x in autocast's dtype while autocast is on for its device, else x unchanged. For a
+    tensor several ops would each cast again (autocast caches casts of parameters only)."""
+    device = x.device.type
+    return x.to(torch.get_autocast_dtype(device)) if torch.is_autocast_enabled(device) else x
+
+
 # ----------------------------------------------------------------------------- layers
 class ChannelNorm(nn.LayerNorm):
     """LayerNorm over the channel axis of a (B, C, H, W) tensor."""

@@ -15,6 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dreamsac.nets import to_autocast_dtype
+
 State = dict[str, torch.Tensor]
 
 
@@ -145,9 +147,7 @@ class RSSM(nn.Module):
         from B rows and added it up (E = 4096 at CNN depth 32; docs/performance.md).
         """
         w_deter, w_embed = self._post_weights()
-        device = embed.device.type
-        if torch.is_autocast_enabled(device):  # autocast caches casts of parameters, not of a slice
-            w_deter = w_deter.to(torch.get_autocast_dtype(device))
+        w_deter = to_autocast_dtype(w_deter)  # once: autocast caches casts of parameters, not of a slice
         step = lambda s, a, e, first: self._obs_step_projected(s, a, e, first, w_deter)
         return filter_sequence(self, F.linear(embed, w_embed), action, is_first, state, step)  # (B, T, hidden)
 
