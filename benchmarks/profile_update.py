@@ -5,7 +5,7 @@
 
 Runs `--warmup` updates, then profiles one with torch.profiler and times `--repeats` more.
 Prints (and writes with --out) seconds per update (median, min, max), the profiled total, the
-wall time of each phase of the update (`agent.PHASES`: world-model forward, its backward and
+wall time of each phase of the update (`optim.PHASES`: world-model forward, its backward and
 step, imagination with the actor-critic losses, their backward and steps, energy metrics), and
 the top operators by self CPU time (name, calls, self seconds, share). Nothing is asserted.
 """
@@ -42,7 +42,8 @@ def main() -> None:
 
     from torch.profiler import profile
 
-    from dreamsac.agent import PHASES, Agent
+    from dreamsac.agent import Agent
+    from dreamsac.optim import PHASES
     from dreamsac.config import load_config
 
     torch.set_num_threads(args.threads)

@@ -20,11 +20,11 @@ import json
 from pathlib import Path
 
 from dreamsac import checkpoint as ckpt
-from dreamsac.agent import adamw_factory
 from dreamsac.checkpoint import atomic_write_text
+from dreamsac.optim import adamw_factory
+from dreamsac.world_model.ssm import GROUPS
 
 MODES = ("zero-shot", "finetune", "finetune-h")
-GROUPS = ("encoder", "dynamics", "deter", "prior", "decoder", "cont", "reward")
 
 
 def source_checkpoint(path: str | Path) -> Path:
@@ -36,23 +36,13 @@ def source_checkpoint(path: str | Path) -> Path:
     return file
 
 
-def group_of(name: str) -> str:
-    """World-model parameter name (without 'wm.') -> its adaptation group."""
-    if name.startswith(("encoder.", "vector_encoder.", "vr_head.", "dynamics.post_net.")):
-        return "encoder"
-    if name.startswith(("dynamics.hamiltonian.", "dynamics.input_matrix.", "dynamics.mlp_dynamics.",
-                        "dynamics.img_in.", "dynamics.prior_net.")):
-        return "dynamics"   # the prior's dynamics: H_phi and g (dreamsac), the RSSM prior (dreamerv3)
-    if name.startswith(("dynamics.gru", "dynamics.initial_deter")):
-        return "deter"
-    if name.startswith(("dynamics.prior_std_raw", "dynamics.initial_z")):
-        return "prior"
-    if name.startswith(("decoder.", "vector_decoder.")):
-        return "decoder"
-    if name.startswith("cont_head."):
-        return "cont"
-    if name.startswith("reward_head."):
-        return "reward"
+def group_of(name: str, groups: dict[str, tuple[str, ...]]) -> str:
+    """World-model parameter name (without 'wm.') -> its adaptation group, from the world
+    model's `param_groups()` (the encoder, the prior's dynamics: H_phi and g for dreamsac,
+    the RSSM prior for dreamerv3, the GRU, the prior's std and initial slots, ...)."""
+    for group, prefixes in groups.items():
+        if prefixes and name.startswith(prefixes):
+            return group
     raise ValueError(f"world-model parameter '{name}' has no adaptation group")
 
 
@@ -94,8 +84,9 @@ def freeze(agent, cfg) -> list[dict]:
     """Apply requires_grad and rebuild the world-model optimiser with one group per LR."""
     lrs = plan(cfg.adapt.mode, cfg.model.lr, cfg.adapt.hamiltonian_lr)
     groups: dict[str, list] = {g: [] for g in GROUPS}
+    prefixes = agent.wm.param_groups()
     for name, param in agent.wm.named_parameters():
-        group = group_of(name)
+        group = group_of(name, prefixes)
         param.requires_grad_(lrs[group] is not None)
         groups[group].append(param)
     m = cfg.model

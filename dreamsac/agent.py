@@ -14,6 +14,9 @@ import torch
 from torch import nn
 
 from dreamsac.behavior import ActorCritic
+from dreamsac.explore import intrinsic_behavior
+from dreamsac.optim import adamw_factory, clipped_step, phase
+from dreamsac.optim import load_optimizer_state  # noqa: F401  (TEMPORARY: train.py/offline.py import it from here until their split lands)
 from dreamsac.rundir import NonFiniteError
 from dreamsac.world_model.model import METHODS, WorldModel
 
@@ -50,25 +53,18 @@ class Agent(nn.Module):
         self.device = torch.device(device)
         self.precision = resolve_precision(cfg.precision, self.device)  # float32 | bfloat16
         self.wm = WorldModel(obs_space, action_dim, cfg)
-        self.ac = ActorCritic(self.wm.dynamics.feat_dim, action_dim, cfg)
-        self.explorer = None
-        self.updates = 0  # updates of this process (not checkpointed): paces occasional metrics
-        if cfg.explore.kind != "none":  # unsupervised pretraining (dreamsac pretrain)
-            from dreamsac.intrinsic import IntrinsicBehavior
-
-            self.explorer = IntrinsicBehavior(self.wm, action_dim, cfg)
-        self.to(self.device)
         m, b = cfg.model, cfg.behavior
-        adam = adamw_factory(self.device)
-        self.wm_opt = adam(wm_param_groups(self.wm, cfg), m.lr, eps=m.eps, weight_decay=m.weight_decay)
-        self.actor_opt = adam(self.ac.actor.parameters(), b.actor_lr, eps=b.eps, weight_decay=0.0)
-        self.critic_opt = adam(self.ac.critic.parameters(), b.critic_lr, eps=b.eps, weight_decay=0.0)
-        if self.explorer is not None:
-            self.explorer.make_optimizers(cfg)
+        self.ac = ActorCritic(self.wm.dynamics.feat_dim, action_dim, b, m.units, m.layers, m.bins, self.device)
+        self.updates = 0  # updates of this process (not checkpointed): paces occasional metrics
+        # unsupervised pretraining (dreamsac pretrain): a reward stream and its own actor-critic
+        self.explorer = intrinsic_behavior(self.wm, action_dim, cfg, self.device) if cfg.explore.kind != "none" else None
+        self.to(self.device)
+        self.wm_opt = adamw_factory(self.device)(wm_param_groups(self.wm, cfg), m.lr, eps=m.eps,
+                                                 weight_decay=m.weight_decay)
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         """Every optimiser by name (checkpointed together)."""
-        out = {"wm_opt": self.wm_opt, "actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
+        out = {"wm_opt": self.wm_opt, **self.ac.optimizers()}
         if self.explorer is not None:
             out.update(self.explorer.optimizers())
         return out
@@ -116,17 +112,11 @@ class Agent(nn.Module):
             with self.autocast():
                 metrics.update(self.explorer.train_step(self.wm, data, post, start, start_cont, env_step))
         if self.explorer is None or self.cfg.explore.train_task_actor:
-            with self.autocast(), _phase("ac/imagine_loss"):
-                actor_loss, critic_loss, ac_metrics = self.ac.loss(self.wm, start, start_cont)
-            with _phase("ac/backward_step"):
-                metrics["ac/actor_grad_norm"] = _step(self.actor_opt, actor_loss, self.ac.actor.parameters(), self.cfg.behavior.clip)
-                metrics["ac/critic_grad_norm"] = _step(self.critic_opt, critic_loss, self.ac.critic.parameters(), self.cfg.behavior.clip)
-            self.ac.update_slow_critic()
-            metrics.update(ac_metrics)
+            metrics.update(self.ac.update(self.wm, start, start_cont, autocast=self.autocast))
         self.updates += 1
-        every = getattr(self.cfg.dreamsac, "energy_metrics_every", 1) or 1
-        if hasattr(self.wm.dynamics, "energy_metrics") and (self.updates - 1) % every == 0:
-            with _phase("dyn/energy_metrics"):
+        every = self.cfg.dreamsac.energy_metrics_every or 1
+        if self.wm.dynamics.has_energy and (self.updates - 1) % every == 0:
+            with phase("dyn/energy_metrics"):
                 metrics.update(self.wm.dynamics.energy_metrics(start, self.behavior_actor))  # |dH|, drift
         skipped = sum(int(not torch.isfinite(v)) for k, v in metrics.items() if k.endswith("grad_norm"))
         metrics["train/skipped_steps"] = float(skipped)
@@ -140,13 +130,13 @@ class Agent(nn.Module):
         the posterior comes back as None; the trainer counts such updates and stops the run
         after train.max_nonfinite in a row. (Used alone by `dreamsac fit`.)
         """
-        with self.autocast(), _phase("wm/forward"):
+        with self.autocast(), phase("wm/forward"):
             wm_loss, post, metrics = self.wm.loss(data)
         if not torch.isfinite(wm_loss):
             return None, {"wm/loss": wm_loss.detach(), "train/nonfinite": torch.tensor(1.0),
                           "train/skipped_steps": torch.tensor(1.0)}
-        with _phase("wm/backward_step"):
-            metrics["wm/grad_norm"] = _step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
+        with phase("wm/backward_step"):
+            metrics["wm/grad_norm"] = clipped_step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
         return post, metrics
 
     # ------------------------------------------------------------------ acting
@@ -191,50 +181,3 @@ def wm_param_groups(wm: nn.Module, cfg) -> list[dict]:
         return [{"params": list(wm.parameters())}]
     rest = [p for n, p in wm.named_parameters() if n != "dynamics.prior_std_raw"]
     return [{"params": rest}, {"params": [wm.dynamics.prior_std_raw], "lr": lr}]
-
-
-def adamw_factory(device: torch.device):
-    """AdamW with the fused (single-kernel) update on CPU and CUDA (torch >= 2.4): ~3x faster
-    optimiser steps on this CPU for the tiny models (docs/performance.md); the math is AdamW's."""
-    fused = device.type in ("cpu", "cuda")
-
-    def make(params, lr, **kwargs):
-        return torch.optim.AdamW(params, lr, fused=fused, **kwargs)
-
-    return make
-
-
-def load_optimizer_state(opt: torch.optim.Optimizer, saved: dict) -> None:
-    """opt.load_state_dict(saved), keeping this optimiser's own `fused` choice: torch would
-    otherwise take the flag of the run that wrote the checkpoint (e.g. an older, unfused one)."""
-    groups = [{**g, "fused": own.get("fused")} for g, own in zip(saved["param_groups"], opt.param_groups)]
-    opt.load_state_dict({**saved, "param_groups": groups})
-
-
-# The phases of one update, as torch.profiler ranges (benchmarks/profile_update.py sums them);
-# a range costs about a microsecond when no profiler is running.
-PHASES = ("wm/forward", "wm/backward_step", "ac/imagine_loss", "ac/backward_step", "dyn/energy_metrics")
-
-
-def _phase(name: str):
-    return torch.profiler.record_function(name)
-
-
-def _step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, clip: float) -> torch.Tensor:
-    """Backward into `params` only, clip the global grad norm, step; returns the norm.
-
-    Non-finite guard: a non-finite loss or gradient norm skips the step (the parameters and
-    the optimiser state stay as they were) and the returned norm is non-finite, which
-    `Agent.train_step` counts as `train/skipped_steps`.
-    """
-    params = [p for p in params if p.requires_grad]
-    opt.zero_grad(set_to_none=True)
-    if not torch.isfinite(loss):
-        return torch.tensor(float("nan"))
-    torch.autograd.backward(loss, inputs=params)
-    norm = nn.utils.clip_grad_norm_(params, clip)
-    if not torch.isfinite(norm):
-        opt.zero_grad(set_to_none=True)
-        return norm.detach()
-    opt.step()
-    return norm.detach()

@@ -8,16 +8,22 @@
                  the gradient through the reparameterised actions and the learned dynamics
     actor_grad   "auto" (default) follows DreamerV3's 2023 recipe: dynamics for continuous
                  actions, reinforce for discrete ones (`resolve_actor_grad`)
+
+`ActorCritic` owns its actor and critic optimisers; `update(...)` is the whole behaviour step
+(imagine, both losses, both clipped steps, the slow critic), called alike by the task
+behaviour (agent.py) and the intrinsic one (explore/behavior.py).
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 
 import torch
 from torch import nn
 
 from dreamsac.nets import TwoHot, mlp, to_autocast_dtype, zero_init_last
+from dreamsac.optim import adamw_factory, clipped_step, phase
 
 
 ACTOR_GRADS = ("auto", "dynamics", "reinforce")
@@ -101,17 +107,42 @@ class ReturnNormalizer(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    def __init__(self, feat: int, action: int, cfg, discrete: bool = False):
+    """Actor, critic, slow critic, return normaliser and the two optimisers (AdamW at
+    behavior.actor_lr / critic_lr), built on `device`. `behavior` is the config's `behavior`
+    subtree; units, layers and bins are the model's MLP sizes."""
+
+    def __init__(self, feat: int, action: int, behavior, units: int, layers: int, bins: int,
+                 device="cpu", discrete: bool = False):
         super().__init__()
-        m, b = cfg.model, cfg.behavior
-        self.cfg = b
+        b = self.cfg = behavior
         # every action space of this project is a continuous box, so auto -> dynamics here
         self.actor_grad = resolve_actor_grad(b.actor_grad, discrete)
-        self.actor = Actor(feat, action, m.units, m.layers, b.min_std, b.max_std)
-        self.critic = Critic(feat, m.units, m.layers, m.bins)
+        self.actor = Actor(feat, action, units, layers, b.min_std, b.max_std)
+        self.critic = Critic(feat, units, layers, bins)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.retnorm = ReturnNormalizer(b.retnorm_decay, b.retnorm_limit, b.retnorm_lo, b.retnorm_hi)
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+        self.to(device)
+        adam = adamw_factory(torch.device(device))
+        self.actor_opt = adam(self.actor.parameters(), b.actor_lr, eps=b.eps, weight_decay=0.0)
+        self.critic_opt = adam(self.critic.parameters(), b.critic_lr, eps=b.eps, weight_decay=0.0)
+
+    def update(self, wm, start: dict, start_cont: torch.Tensor, reward_fn=None,
+               autocast=contextlib.nullcontext) -> dict:
+        """One behaviour step from `start` states (N, ...): imagine, the two losses (`loss`),
+        a clipped step of each optimiser, the slow critic. Returns the metrics, with the two
+        gradient norms as ac/actor_grad_norm and ac/critic_grad_norm (non-finite = skipped)."""
+        with autocast(), phase("ac/imagine_loss"):
+            actor_loss, critic_loss, metrics = self.loss(wm, start, start_cont, reward_fn)
+        with phase("ac/backward_step"):
+            metrics["ac/actor_grad_norm"] = clipped_step(self.actor_opt, actor_loss, self.actor.parameters(), self.cfg.clip)
+            metrics["ac/critic_grad_norm"] = clipped_step(self.critic_opt, critic_loss, self.critic.parameters(), self.cfg.clip)
+        self.update_slow_critic()
+        return metrics
+
+    def optimizers(self, prefix: str = "") -> dict[str, torch.optim.Optimizer]:
+        """The two optimisers by checkpoint name: {prefix}actor_opt, {prefix}critic_opt."""
+        return {f"{prefix}actor_opt": self.actor_opt, f"{prefix}critic_opt": self.critic_opt}
 
     def imagine(self, wm, start: dict, horizon: int) -> dict:
         """Roll the prior forward from `start` states (N, ...) with the actor.

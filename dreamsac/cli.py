@@ -114,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "task reward (it is only logged). The checkpoint in LOGDIR is what "
                                    "adaptation loads. Same run directory and resume as `train`.")
     _run_args(p, "run directory (created if missing)", "continue the run in LOGDIR (see train --resume)")
-    from dreamsac.exploration import EXPLORATIONS
+    from dreamsac.explore import EXPLORATIONS
 
     p.add_argument("--explore", choices=EXPLORATIONS, default=None,
                    help="intrinsic reward: symmetry (RND annealed into |dH|, needs --method dreamsac), "

@@ -8,6 +8,8 @@ import torch
 from dreamsac import checkpoint as ckpt
 from dreamsac.adaptation import group_of, plan
 from dreamsac.cli import main
+from dreamsac.config import Config
+from dreamsac.world_model import WorldModel
 
 pytestmark = pytest.mark.slow
 COMMON = ["--preset", "tiny", "--set", "train.progress=false", "train.log_every=50"]
@@ -35,10 +37,11 @@ def test_freezing_is_exact(pretrained, tmp_path, mode):
     new = out["agent"]
     assert out["counters"]["updates"] == 9 and out["config"]["adapt"]["mode"] == mode
     lrs = plan(mode, 1e-4, 1e-5)
+    groups = WorldModel({"image": (64, 64, 3)}, 1, Config(out["config"])).param_groups()
     for k, v in new.items():
         if not k.startswith("wm.") or "augment" in k:
             continue
-        group = group_of(k[3:])
+        group = group_of(k[3:], groups)
         if lrs[group] is None:                                   # frozen: bit-identical
             assert torch.equal(v, src[k]), k
     moved = lambda prefix: any(not torch.equal(new[k], src[k]) for k in new if k.startswith(prefix))

@@ -177,7 +177,7 @@ def test_policy_actions_bounded_and_reproducible_under_a_seed():
 def test_resume_keeps_fused_adamw_and_its_state():
     """A checkpoint written by an unfused AdamW resumes into the fused one (and back) with the
     same moments: the next steps match those of the optimiser that wrote it."""
-    from dreamsac.agent import adamw_factory, load_optimizer_state
+    from dreamsac.optim import adamw_factory, load_optimizer_state
 
     torch.manual_seed(0)
     w0 = torch.randn(5, 3)

@@ -84,7 +84,8 @@ def test_reinforce_actor_learns_a_known_imagined_reward(one_thread):
 
     torch.manual_seed(0)
     cfg = load_config(["tiny"])
-    ac, wm = ActorCritic(3, 1, cfg), _ToyWorldModel()
+    m = cfg.model
+    ac, wm = ActorCritic(3, 1, cfg.behavior, m.units, m.layers, m.bins), _ToyWorldModel()
     actor_opt = torch.optim.Adam(ac.actor.parameters(), 1e-3, eps=1e-5)
     critic_opt = torch.optim.Adam(ac.critic.parameters(), 1e-3, eps=1e-5)
     start = {"x": torch.randn(256, 3)}

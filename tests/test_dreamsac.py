@@ -8,6 +8,7 @@ import torch
 
 from dreamsac.agent import Agent
 from dreamsac.config import load_config
+from dreamsac.explore import slots_from_feat
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -94,7 +95,7 @@ def test_prior_std_lr_gives_sigma_its_own_learning_rate():
 
 def test_gamma_zero_removes_the_view_loss():
     agent = make(["model.loss_scales.vr=0"])
-    assert not hasattr(agent.wm, "vr_head")
+    assert agent.wm.vr_head is None
     assert "wm/vr_loss" not in agent.train_step(batch())
 
 
@@ -323,7 +324,7 @@ def test_symmetry_curiosity_pays_for_the_action_not_the_prior_noise():
     """In imagination, a zero action earns r_sym = 0 and a random one more (with the prior's
     sampling noise in the imagined states, which the old |Delta H| of sampled states paid for)."""
     agent = make(["explore.kind=symmetry"])
-    ex = agent.explorer
+    ex = agent.explorer.stream
     d = agent.to_torch(batch())
     with torch.no_grad():
         post, _ = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
@@ -336,8 +337,9 @@ def test_symmetry_curiosity_pays_for_the_action_not_the_prior_noise():
         feat = torch.stack(feats)                     # (H+1, N, F)
         zero = torch.zeros(H, N, 2)
         rand = torch.rand(H, N, 2) * 2 - 1
-        r_zero = ex.sym.reward(ex.slots(feat), zero, zero[0], ex.flow)
-        r_rand = ex.sym.reward(ex.slots(feat), rand, rand[0], ex.flow) + ex.sym.smooth * \
+        slots = slots_from_feat(feat, ex.deter, ex.num_slots)
+        r_zero = ex.sym.reward(slots, zero, zero[0], ex.flow)
+        r_rand = ex.sym.reward(slots, rand, rand[0], ex.flow) + ex.sym.smooth * \
             (rand - torch.cat((rand[:1], rand[:-1]))).square().sum(-1)   # work term only
     assert r_zero.abs().max() < 1e-6              # the two halves of one batched step: rounding only
     assert r_rand.mean() > 0

@@ -4,7 +4,7 @@ import pytest
 import torch
 from torch import nn
 
-from dreamsac.exploration import (
+from dreamsac.explore import (
     EXPLORATIONS,
     ICM,
     RND,
@@ -282,3 +282,24 @@ def test_plan2explore_members_differ_and_agree_after_training():
     assert p2e.reward(feat, action).mean() < 0.05 * d0.mean()
     err = (p2e(feat, action) - target).square().mean((1, 2))  # (M,): every member learned
     assert (err < 0.05).all()
+
+
+@pytest.mark.parametrize("kind", ["symmetry", "rnd", "icm", "plan2explore", "random"])
+def test_checkpoints_from_before_the_streams_still_load(kind):
+    """An agent state saved before the streams (stream modules and `step` directly on the
+    explorer) loads into today's layout with every value in place."""
+    from dreamsac.agent import Agent
+    from dreamsac.config import load_config
+
+    method = "dreamsac" if kind in ("symmetry", "plan2explore") else "dreamerv3"
+    make = lambda seed: (torch.manual_seed(seed), Agent({"image": (64, 64, 3)}, 2, load_config(
+        ["tiny"], [f"method={method}", f"explore.kind={kind}"])))[1]
+    saved = make(0).state_dict()
+    old = {k.replace("explorer.stream.", "explorer.", 1): v for k, v in saved.items()}
+    if kind == "random":
+        old["explorer.step"] = torch.tensor(7)          # the old behaviour had `step` even here
+    assert any(k.startswith("explorer.stream.") for k in saved) == (kind != "random")
+    agent = make(1)
+    agent.load_state_dict(old)
+    for k, v in agent.state_dict().items():
+        assert torch.equal(v, saved[k]), k

@@ -154,7 +154,7 @@ def test_nan_batch_skips_the_step_and_a_streak_stops_without_touching_the_checkp
 
 
 def test_nonfinite_gradient_skips_only_that_optimiser_step():
-    from dreamsac.agent import _step
+    from dreamsac.optim import clipped_step as _step
 
     w = torch.nn.Parameter(torch.ones(3))
     opt = torch.optim.AdamW([w], 0.1)

@@ -6,8 +6,8 @@
                  leapfrog in imagination (Supp. B.2); Sigma_phi learned, state-independent
     deter        h_{t+1} = GRU(h_t, Z_t, a_t)
     posterior    q(Z_t | x_t, h_t): SAVi slots started from mu_t and corrected by x_t
-The interface matches `RSSM` (initial, img_step, obs_step, observe, feat, kl), so the world
-model, imagination and actor-critic are shared between methods.
+It implements the state-space-model interface (ssm.py), as `RSSM` does, so the world model,
+imagination and actor-critic are shared between methods.
 State: {"deter": (B, D), "mean": (B, N, Z), "std": (B, N, Z), "stoch": (B, N, Z)}.
 """
 
@@ -19,9 +19,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dreamsac.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian, euler_step, leapfrog_step
 from dreamsac.nets import mlp
-from dreamsac.world_model.rssm import NormGRUCell, State, _bcast, filter_sequence
+from dreamsac.world_model.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian
+from dreamsac.world_model.integrators import euler_step, leapfrog_step
+from dreamsac.world_model.rssm import NormGRUCell
+from dreamsac.world_model.ssm import State, StateSpaceModel
 
 INTEGRATORS = {"euler": euler_step, "leapfrog": leapfrog_step}
 
@@ -37,7 +39,7 @@ class MLPDynamics(nn.Module):
         return z + self.net(torch.cat([z.flatten(1), action], -1)).reshape(z.shape).float()
 
 
-class HamiltonianSSM(nn.Module):
+class HamiltonianSSM(StateSpaceModel):
     def __init__(self, encoder: nn.Module, action: int, cfg):
         super().__init__()
         m, d = cfg.model, cfg.dreamsac
@@ -66,6 +68,7 @@ class HamiltonianSSM(nn.Module):
             self.mlp_dynamics = MLPDynamics(d.slots, self.zdim, action, m.units)
         else:
             raise ValueError(f"unknown dreamsac.dynamics '{d.dynamics}'; valid: ['hamiltonian', 'mlp']")
+        self.has_energy = self.hamiltonian is not None
         # Sigma_phi: one learned diagonal shared by all slots and states (Eq. 3)
         self.prior_std_raw = nn.Parameter(torch.full((self.zdim,), _softplus_inv(d.prior_init_std)))
         self.prior_min_std = d.prior_min_std
@@ -79,10 +82,20 @@ class HamiltonianSSM(nn.Module):
     def prior_std(self) -> torch.Tensor:
         return F.softplus(self.prior_std_raw) + self.prior_min_std         # (Z,)
 
-    def feat(self, state: State) -> torch.Tensor:
-        """(..., F) = concat(h, flat(Z))."""
-        z = state["stoch"]
-        return torch.cat([state["deter"], z.reshape(*z.shape[:-2], -1).to(state["deter"].dtype)], -1)
+    def mode(self, state: State) -> State:
+        """The state with its sample replaced by the slot means."""
+        return {**state, "stoch": state["mean"]}
+
+    def latent(self, state: State) -> torch.Tensor:
+        """(B, N*Z): the slot means."""
+        return state["mean"].flatten(1).float()
+
+    def param_groups(self) -> dict[str, tuple[str, ...]]:
+        """The prior's dynamics is H_phi and g(q) (or the black-box MLP); the GRU carries h;
+        the prior's own parameters are Sigma_phi and the initial slots. (The posterior is the
+        slot encoder, a sibling of this module in the world model.)"""
+        return {"encoder": (), "dynamics": ("hamiltonian.", "input_matrix.", "mlp_dynamics."),
+                "deter": ("gru", "initial_deter"), "prior": ("prior_std_raw", "initial_z")}
 
     def energy(self, z: torch.Tensor) -> torch.Tensor:
         """H_phi(Z): (B, N, Z) -> (B,)."""
@@ -139,19 +152,11 @@ class HamiltonianSSM(nn.Module):
     def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
                  is_first: torch.Tensor) -> tuple[State, State]:
         """Posterior step: the prior (training integrator) seeds the slots, the frame corrects them."""
-        keep = (~is_first).to(action.dtype)
-        init = self.initial(action.shape[0])
-        state = {k: v * _bcast(keep, v) + init[k] * (1 - _bcast(keep, v)) for k, v in state.items()}
-        action = action * keep[:, None]
+        state, action = self.reset(state, action, is_first)
         prior = self.img_step(state, action, integrator=self.train_integrator)
         mean, std = self.posterior(embed, prior["mean"], prior["deter"])
         post = {"deter": prior["deter"], "mean": mean, "std": std, "stoch": mean + std * torch.randn_like(std)}
         return post, prior
-
-    def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
-                state: State | None = None) -> tuple[State, State]:
-        """embed (B, T, ...), action (B, T, A) = a_{t-1}, is_first (B, T) -> states (B, T, ...)."""
-        return filter_sequence(self, embed, action, is_first, state)
 
     @torch.no_grad()
     def energy_metrics(self, start: State, actor, steps: int = 10, n: int = 64) -> dict:

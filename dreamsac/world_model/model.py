@@ -11,7 +11,10 @@ from torch import nn
 
 from dreamsac.contrastive import SlotProjection, ViewAugment, info_nce
 from dreamsac.nets import ConvDecoder, ConvEncoder, TwoHot, mlp, symlog, zero_init_last
-from dreamsac.world_model.rssm import RSSM, State
+from dreamsac.world_model.hssm import HamiltonianSSM
+from dreamsac.world_model.rssm import RSSM
+from dreamsac.world_model.slots import CNNSlotEncoder, SAViEncoder
+from dreamsac.world_model.ssm import GROUPS, State
 
 METHODS = ("dreamerv3", "dreamsac")
 
@@ -30,6 +33,7 @@ class WorldModel(nn.Module):
         m = cfg.model
         self.cfg, self.method, self.action_dim = m, cfg.method, action_dim
         self.decoder_input = "full"  # what the image decoder sees; dreamsac may set "slots"
+        self.vr_head = None          # L_vr's projection head (dreamsac with loss_scales.vr > 0)
         # reward-free pretraining (paper §3.3): no task reward reaches any parameter, so the
         # reward head is not trained (its loss is still logged); `explore.train_task_actor`
         # asks for the task reward and so keeps it
@@ -46,9 +50,6 @@ class WorldModel(nn.Module):
             self.dynamics = RSSM(embed, action_dim, m.deter, m.hidden, m.stoch, m.classes, m.unimix)
             act = "silu"
         else:
-            from dreamsac.world_model.hssm import HamiltonianSSM
-            from dreamsac.world_model.slots import CNNSlotEncoder, SAViEncoder
-
             d = cfg.dreamsac
             zdim = 2 * d.coord_dim
             if d.encoder == "savi":
@@ -76,6 +77,15 @@ class WorldModel(nn.Module):
             self.vector_decoder = mlp(feat, m.units, m.layers, vec_dim)
         self.reward_head = zero_init_last(mlp(feat, m.units, m.layers, m.bins))
         self.cont_head = mlp(feat, m.units, m.layers, 1)
+
+    def param_groups(self) -> dict[str, tuple[str, ...]]:
+        """Adaptation group (ssm.GROUPS) -> prefixes of this module's parameter names: the
+        dynamics' own groups (`StateSpaceModel.param_groups`) under "dynamics.", plus the
+        encoder, decoder and heads."""
+        own = {"encoder": ("encoder.", "vector_encoder.", "vr_head."), "decoder": ("decoder.", "vector_decoder."),
+               "cont": ("cont_head.",), "reward": ("reward_head.",)}
+        dyn = self.dynamics.param_groups()
+        return {g: own.get(g, ()) + tuple(f"dynamics.{p}" for p in dyn.get(g, ())) for g in GROUPS}
 
     # ------------------------------------------------------------------ pieces
     def embed(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -133,7 +143,7 @@ class WorldModel(nn.Module):
             vec = self.vector_decoder(feat).float()
             losses["vector"] = ((vec - symlog(self._vector(batch))) ** 2).sum(-1)
 
-        if hasattr(self, "vr_head"):
+        if self.vr_head is not None:
             losses["vr"] = self.view_loss(batch)
 
         # L_dyn = max(1, KL[sg(q) || p]),  L_rep = max(1, KL[q || sg(p)])   (free bits)

@@ -16,8 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from dreamsac.nets import to_autocast_dtype
-
-State = dict[str, torch.Tensor]
+from dreamsac.world_model.ssm import State, StateSpaceModel, filter_sequence
 
 
 class NormGRUCell(nn.Module):
@@ -36,7 +35,7 @@ class NormGRUCell(nn.Module):
         return update * cand + (1 - update) * h
 
 
-class RSSM(nn.Module):
+class RSSM(StateSpaceModel):
     def __init__(self, embed: int, action: int, deter: int, hidden: int, stoch: int,
                  classes: int, unimix: float = 0.01):
         super().__init__()
@@ -86,10 +85,20 @@ class RSSM(nn.Module):
         logits = state["logits"]
         return -(logits.exp() * logits).sum((-2, -1)).mean()
 
-    def feat(self, state: State) -> torch.Tensor:
-        """(..., F) features: concat(deter, flat(stoch))."""
-        stoch = state["stoch"]
-        return torch.cat([state["deter"], stoch.reshape(*stoch.shape[:-2], -1)], -1)
+    def mode(self, state: State) -> State:
+        """The state with its sample replaced by the argmax latents."""
+        return {**state, "stoch": self.sample(state["logits"], mode=True)}
+
+    def latent(self, state: State) -> torch.Tensor:
+        """(B, D + K*C): the deterministic state with the categorical probabilities."""
+        probs = torch.softmax(state["logits"].float(), -1).flatten(1)
+        return torch.cat([state["deter"].float(), probs], -1)
+
+    def param_groups(self) -> dict[str, tuple[str, ...]]:
+        """The posterior net sees the frame (encoder); the prior's dynamics is img_in and
+        prior_net; the GRU carries h."""
+        return {"encoder": ("post_net.",), "dynamics": ("img_in.", "prior_net."),
+                "deter": ("gru.", "initial_deter")}
 
     # ------------------------------------------------------------------ steps
     def initial(self, batch: int) -> State:
@@ -130,12 +139,6 @@ class RSSM(nn.Module):
         post = {"deter": prior["deter"], "logits": logits, "stoch": self.sample(logits)}
         return post, prior
 
-    def reset(self, state: State, action: torch.Tensor, is_first: torch.Tensor):
-        keep = (~is_first).to(action.dtype)  # (B,)
-        init = self.initial(action.shape[0])
-        state = {k: v * _bcast(keep, v) + init[k] * (1 - _bcast(keep, v)) for k, v in state.items()}
-        return state, action * keep[:, None]
-
     def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
                 state: State | None = None) -> tuple[State, State]:
         """Filter a sequence. embed (B, T, E), action (B, T, A) = a_{t-1}, is_first (B, T).
@@ -151,28 +154,3 @@ class RSSM(nn.Module):
         step = lambda s, a, e, first: self._obs_step_projected(s, a, e, first, w_deter)
         return filter_sequence(self, F.linear(embed, w_embed), action, is_first, state, step)  # (B, T, hidden)
 
-
-def filter_sequence(model, embed, action: torch.Tensor, is_first: torch.Tensor,
-                    state: State | None = None, step=None) -> tuple[State, State]:
-    """Run `model.obs_step` (or `step`, with its signature) over T steps (any state-space
-    model with `initial` and `obs_step`).
-
-    embed (B, T, ...), action (B, T, A) = a_{t-1}, is_first (B, T) -> posterior and prior
-    states stacked over time, each value (B, T, ...).
-    """
-    step = step or model.obs_step
-    B, T = action.shape[:2]
-    state = model.initial(B) if state is None else state
-    posts, priors = [], []
-    # unbind once: indexing embed[:, t] in the loop would make every step's backward write a
-    # zero-filled gradient of the whole (B, T, ...) embedding (O(T^2) memory traffic)
-    for a, e, first in zip(action.unbind(1), embed.unbind(1), is_first.unbind(1)):
-        state, prior = step(state, a, e, first)
-        posts.append(state)
-        priors.append(prior)
-    stack = lambda xs: {k: torch.stack([x[k] for x in xs], 1) for k in xs[0]}
-    return stack(posts), stack(priors)
-
-
-def _bcast(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    return mask.reshape(-1, *([1] * (like.dim() - 1))).to(like.dtype)

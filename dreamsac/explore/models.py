@@ -1,4 +1,6 @@
-"""Intrinsic rewards for unsupervised pre-training (paper §3.3, Supp. B.4; SPEC §4).
+"""The reward models of unsupervised pre-training (paper §3.3, Supp. B.4; SPEC §4): the
+networks and statistics each intrinsic reward is computed with. Which of them an update
+trains and how imagination reads them is `streams.py`; the behaviour is `behavior.py`.
 
 DreamSAC's exploration reward anneals from a pixel novelty bonus to symmetry probing:
 
@@ -27,54 +29,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from dreamsac.nets import mlp
-
-EXPLORATIONS = ("symmetry", "rnd", "icm", "plan2explore", "random")
-
-# T_anneal in environment steps (Supp. B.4, Table "Annealing duration"): Fetch tasks by their exact
-# env name, DMC tasks by domain (every task of a listed domain shares the value).
-T_ANNEAL: dict[str, float] = {
-    "fetch:reach": 2e5,
-    "fetch:push": 5e5,
-    "fetch:slide": 1e6,
-    "acrobot": 2e5,
-    "reacher": 5e5,
-    "hopper": 5e5,
-    "walker": 5e5,
-    "cheetah": 5e5,
-    "quadruped": 1e6,
-    "humanoid": 1e6,
-}
-
-
-def t_anneal_for(env_name: str, default: float = 5e5) -> float:
-    """T_anneal for an env name: exact match first ('fetch:slide'), then the domain of a
-    'dmc:<domain>_<task>' name ('dmc:walker_walk' -> 'walker'); anything else -> `default`.
-
-    The domain is read from the env registry (dreamsac.envs.dmc.dmc_tasks), since domains and
-    tasks both contain underscores ('humanoid_CMU_run', 'acrobot_swingup_sparse').
-    """
-    if env_name in T_ANNEAL:
-        return float(T_ANNEAL[env_name])
-    if env_name.startswith("dmc:"):
-        from dreamsac.envs.dmc import dmc_tasks  # lazy: keeps this module free of env imports
-
-        domain, _ = dmc_tasks().get(env_name[len("dmc:"):], (None, None))
-        if domain in T_ANNEAL:
-            return float(T_ANNEAL[domain])
-    return float(default)
-
-
-def anneal_weight(step: float, t_anneal: float) -> float:
-    """w_t = clip(t / T_anneal, 0, 1) (Supp. B.4); T_anneal <= 0 means no annealing (w = 1)."""
-    if t_anneal <= 0:
-        return 1.0
-    return float(min(max(step / t_anneal, 0.0), 1.0))
-
-
-def combine(r_rnd: torch.Tensor, r_sym: torch.Tensor, w: float) -> torch.Tensor:
-    """r_int = (1 - w) r~_RND + w r~_sym (Eq. 7 / Supp. B.4); both inputs already normalised."""
-    return (1.0 - w) * r_rnd + w * r_sym
-
 
 # ----------------------------------------------------------------------------- statistics
 class RunningStd(nn.Module):

@@ -1,0 +1,229 @@
+"""Intrinsic reward streams: one class per reward, each trained on replay and read in imagination.
+
+    update(batch, feat) -> (loss | None, metrics)   trains the stream's own models on a replay
+                                                    batch; feat (B, T, F) posterior features, detached
+    reward(feat, action) -> (r, metrics)            r_1..r_H (H, N) for an imagined trajectory,
+                                                    feat (H+1, N, F), action (H, N, A); no gradient
+
+    rnd            r~_RND: RND's error on replayed pixels, regressed by a head on the features
+                   (imagination has no pixels), in units of its running std
+    symmetry       (1 - w_t) r~_RND + w_t r~_sym, w_t = clip(t / T_anneal, 0, 1)    (Eq. 7, Supp. B.4)
+    icm            ICM's forward-model error of the next latent Z_{t+1}, over its running std
+    plan2explore   ensemble disagreement about Z_{t+1}, over its running std
+`STREAMS` is the registry behind `explore.kind` and `dreamsac pretrain --explore` (plus
+`random`, uniform actions, which has no stream). The reward models are in `models.py`.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from dreamsac.envs.dmc import dmc_tasks
+from dreamsac.explore.models import ICM, RND, Plan2Explore, RunningStd, SymmetryCuriosity, slots_from_feat
+from dreamsac.nets import mlp
+
+# T_anneal in environment steps (Supp. B.4, Table "Annealing duration"): Fetch tasks by their exact
+# env name, DMC tasks by domain (every task of a listed domain shares the value).
+T_ANNEAL: dict[str, float] = {
+    "fetch:reach": 2e5,
+    "fetch:push": 5e5,
+    "fetch:slide": 1e6,
+    "acrobot": 2e5,
+    "reacher": 5e5,
+    "hopper": 5e5,
+    "walker": 5e5,
+    "cheetah": 5e5,
+    "quadruped": 1e6,
+    "humanoid": 1e6,
+}
+
+
+def t_anneal_for(env_name: str, default: float = 5e5) -> float:
+    """T_anneal for an env name: exact match first ('fetch:slide'), then the domain of a
+    'dmc:<domain>_<task>' name ('dmc:walker_walk' -> 'walker'); anything else -> `default`.
+
+    The domain is read from the env registry (dreamsac.envs.dmc.dmc_tasks), since domains and
+    tasks both contain underscores ('humanoid_CMU_run', 'acrobot_swingup_sparse').
+    """
+    if env_name in T_ANNEAL:
+        return float(T_ANNEAL[env_name])
+    if env_name.startswith("dmc:"):
+        domain, _ = dmc_tasks().get(env_name[len("dmc:"):], (None, None))
+        if domain in T_ANNEAL:
+            return float(T_ANNEAL[domain])
+    return float(default)
+
+
+def anneal_weight(step: float, t_anneal: float) -> float:
+    """w_t = clip(t / T_anneal, 0, 1) (Supp. B.4); T_anneal <= 0 means no annealing (w = 1)."""
+    if t_anneal <= 0:
+        return 1.0
+    return float(min(max(step / t_anneal, 0.0), 1.0))
+
+
+def combine(r_rnd: torch.Tensor, r_sym: torch.Tensor, w: float) -> torch.Tensor:
+    """r_int = (1 - w) r~_RND + w r~_sym (Eq. 7 / Supp. B.4); both inputs already normalised."""
+    return (1.0 - w) * r_rnd + w * r_sym
+
+
+class Stream(nn.Module):
+    """The interface of a reward stream (module docstring). `step` holds the env steps seen,
+    set by `progress` once per update (the symmetry stream's w_t reads it)."""
+
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("step", torch.zeros((), dtype=torch.long))
+
+    def progress(self, env_step: int) -> None:
+        self.step.fill_(env_step)
+
+    def update(self, batch: dict, feat: torch.Tensor) -> tuple[torch.Tensor | None, dict]:
+        raise NotImplementedError
+
+    def reward(self, feat: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        raise NotImplementedError
+
+
+class RNDStream(Stream):
+    """RND on `frames` replayed images per update; imagination reads `rnd_head`, a regression
+    of the normalised RND error on the features (feat -> r~_RND)."""
+
+    def __init__(self, feat_dim: int, image_size: int, units: int, layers: int,
+                 rnd_feat: int = 64, rnd_width: int = 32, frames: int = 64):
+        super().__init__()
+        self.frames = frames
+        self.rnd = RND(image_size, feat=rnd_feat, width=rnd_width)
+        self.rnd_head = mlp(feat_dim, units, max(layers, 1), 1)
+        self.rnd_std = RunningStd()
+
+    def update(self, batch: dict, feat: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        B, T = feat.shape[:2]
+        idx = torch.randperm(B * T, device=feat.device)[: self.frames]
+        frames = batch["image"].reshape(B * T, *batch["image"].shape[2:])[idx]     # (K, H, W, C)
+        self.rnd.update_obs_stats(frames)
+        raw = self.rnd.reward(frames)                                               # (K,)
+        self.rnd_std.update(raw)
+        target = self.rnd_std.normalize(raw)
+        pred = self.rnd_head(feat.reshape(B * T, -1)[idx]).squeeze(-1).float()      # (K,)
+        loss = self.rnd.loss(frames) + ((pred - target) ** 2).mean()
+        return loss, {"explore/r_rnd_raw": raw.mean(), "explore/r_rnd_norm": target.mean()}
+
+    @torch.no_grad()
+    def reward(self, feat: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        return self.rnd_head(feat[1:]).squeeze(-1).float(), {}                   # (H, N), normalised units
+
+
+class SymmetryStream(RNDStream):
+    """DreamSAC's curiosity: RND annealed into r_sym (Eq. 6-7), r_sym taken with the EMA target
+    H on the world model's deterministic flow `flow` (models.SymmetryCuriosity). `hamiltonian`
+    is the world model's H_phi, the source of the target; it is held outside the module tree,
+    so that its parameters are neither saved nor optimised here a second time."""
+
+    def __init__(self, feat_dim: int, image_size: int, units: int, layers: int, hamiltonian: nn.Module,
+                 flow, deter: int, slots: int, t_anneal: float, smooth: float = 0.01,
+                 target_ema: float = 0.01, **rnd):
+        super().__init__(feat_dim, image_size, units, layers, **rnd)
+        self.sym = SymmetryCuriosity(hamiltonian, smooth, target_ema)
+        self.sym_std = RunningStd()
+        self._source = (hamiltonian,)     # a tuple: nn.Module does not register what it holds
+        self.flow = flow                  # Phi(Z, a) -> mean next Z
+        self.deter, self.num_slots, self.t_anneal = deter, slots, t_anneal
+
+    def update(self, batch: dict, feat: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        loss, metrics = super().update(batch, feat)
+        self.sym.update_target(self._source[0])
+        slots = slots_from_feat(feat, self.deter, self.num_slots)                  # (B, T, N, 2D)
+        metrics["explore/real_abs_delta_h"] = self.sym.work(slots.transpose(0, 1).float()).mean()
+        return loss, metrics
+
+    @torch.no_grad()
+    def reward(self, feat: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        r_rnd, _ = super().reward(feat, action)                                     # (H, N)
+        slots = slots_from_feat(feat, self.deter, self.num_slots).float()          # (H+1, N, S, 2D)
+        raw = self.sym.reward(slots, action.float(), action[0].float(), self.flow)  # (H, N)
+        self.sym_std.update(raw)
+        w = anneal_weight(int(self.step), self.t_anneal)
+        r_sym = self.sym_std.normalize(raw)
+        metrics = {"explore/w": w, "explore/r_sym_raw": raw.mean(), "explore/r_sym_norm": r_sym.mean(),
+                   "explore/r_rnd_norm_imagined": r_rnd.mean()}
+        return combine(r_rnd, r_sym, w), metrics
+
+
+def real_transitions(batch: dict, feat: torch.Tensor, deter: int):
+    """Replayed transitions (feat_t, a_t) -> Z_{t+1}, within episodes: (M, F), (M, A), (M, Z).
+    batch["action"][:, t+1] is a_t (DreamerV3 layout)."""
+    valid = ~batch["is_first"][:, 1:].reshape(-1)
+    f = feat[:, :-1].reshape(-1, feat.shape[-1])[valid]
+    a = batch["action"][:, 1:].reshape(-1, batch["action"].shape[-1])[valid]
+    z = feat[:, 1:, deter:].reshape(-1, feat.shape[-1] - deter)[valid]
+    return f, a, z
+
+
+class ICMStream(Stream):
+    """ICM's forward-model error of the next latent (models.ICM), over its running std."""
+
+    def __init__(self, feat_dim: int, action_dim: int, deter: int, units: int):
+        super().__init__()
+        self.deter = deter
+        self.icm = ICM(feat_dim, action_dim, feat_dim - deter, units)
+        self.int_std = RunningStd()
+
+    def update(self, batch: dict, feat: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        return self.icm.loss(*real_transitions(batch, feat, self.deter)), {}
+
+    @torch.no_grad()
+    def reward(self, feat: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        raw = self.icm.reward(feat[:-1], action, feat[1:, ..., self.deter:])       # (H, N)
+        return _normalised(self.int_std, raw, "icm")
+
+
+class Plan2ExploreStream(Stream):
+    """Plan2Explore's ensemble disagreement about the next latent (models.Plan2Explore)."""
+
+    def __init__(self, feat_dim: int, action_dim: int, deter: int, units: int, members: int = 5):
+        super().__init__()
+        self.deter = deter
+        self.p2e = Plan2Explore(feat_dim, action_dim, feat_dim - deter, members, units)
+        self.int_std = RunningStd()
+
+    def update(self, batch: dict, feat: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        return self.p2e.loss(*real_transitions(batch, feat, self.deter)), {}
+
+    @torch.no_grad()
+    def reward(self, feat: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        return _normalised(self.int_std, self.p2e.reward(feat[:-1], action), "plan2explore")
+
+
+def _normalised(std: RunningStd, raw: torch.Tensor, name: str) -> tuple[torch.Tensor, dict]:
+    """Merge `raw` (H, N) into its running std; return raw / std and both means as metrics."""
+    std.update(raw)
+    r = std.normalize(raw)
+    return r, {f"explore/r_{name}_raw": raw.mean(), f"explore/r_{name}_norm": r.mean()}
+
+
+STREAMS: dict[str, type[Stream]] = {"symmetry": SymmetryStream, "rnd": RNDStream, "icm": ICMStream,
+                                     "plan2explore": Plan2ExploreStream}
+EXPLORATIONS = (*STREAMS, "random")   # the `explore.kind` choices besides none
+
+
+def build_stream(kind: str, dynamics, action_dim: int, cfg) -> Stream | None:
+    """The stream of `explore.kind` for a world model's `dynamics` (None for random)."""
+    if kind not in EXPLORATIONS:
+        raise ValueError(f"unknown explore.kind '{kind}'; valid: {list(EXPLORATIONS)} (or none)")
+    if kind == "random":
+        return None
+    e, m, feat = cfg.explore, cfg.model, dynamics.feat_dim
+    if kind in ("symmetry", "rnd"):
+        rnd = dict(rnd_feat=e.rnd_feat, rnd_width=e.rnd_width, frames=e.rnd_frames)
+        if kind == "rnd":
+            return RNDStream(feat, cfg.env.size, m.units, m.layers, **rnd)
+        if dynamics.hamiltonian is None:
+            raise ValueError("explore.kind=symmetry needs a Hamiltonian: use --method dreamsac "
+                             "with dreamsac.dynamics=hamiltonian")
+        return SymmetryStream(feat, cfg.env.size, m.units, m.layers, dynamics.hamiltonian, dynamics.flow,
+                              m.deter, cfg.dreamsac.slots, e.t_anneal or t_anneal_for(cfg.env.name),
+                              e.smooth, e.target_ema, **rnd)
+    if kind == "icm":
+        return ICMStream(feat, action_dim, m.deter, m.units)
+    return Plan2ExploreStream(feat, action_dim, m.deter, m.units, e.members)

@@ -1,0 +1,122 @@
+"""What a world model's dynamics is: the state-space-model interface that RSSM (DreamerV3) and
+HamiltonianSSM (DreamSAC) implement, so that the world model, imagination, the actor-critic,
+exploration, adaptation and evaluation never ask which one they hold.
+
+A state is a dict of tensors with leading shape (B,) (one step) or (B, T) (stacked):
+    deter   (B, D)  the GRU state h_t (both models)
+    stoch   (B, ...) the sampled latent: (B, K, C) one-hot categoricals | (B, N, Z) slots
+plus what the latent's distribution needs: logits (RSSM) or mean and std (HSSM).
+
+Required                                  what it is
+    initial(B)                            the learned initial state
+    img_step(state, a, mode=False)        prior step s_{t+1} ~ p(s_{t+1} | s_t, a_t)
+    obs_step(state, a_prev, embed, first) posterior step -> (post, prior)
+    observe(embed, action, is_first)      obs_step over (B, T) -> (post, prior), each (B, T, ...)
+    kl(lhs, rhs), entropy(state)          of the latent distributions, summed over latent dims
+    mode(state)                           the state with its sample replaced by the mode
+    latent(state)                         a deterministic summary (B, L) for probes and invariance
+    param_groups()                        parameter-name prefixes by adaptation group
+Shared here: feat(state) = concat(h, flat(stoch)) and reset(...) at is_first.
+Optional, declared rather than probed:
+    hamiltonian = None                    H_phi when the prior integrates a Hamiltonian
+    has_energy = False                    energy_metrics(start, actor) returns dyn/* metrics
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+State = dict[str, torch.Tensor]
+
+# The adaptation groups (adaptation.py); `param_groups` maps each to name prefixes.
+GROUPS = ("encoder", "dynamics", "deter", "prior", "decoder", "cont", "reward")
+
+
+class StateSpaceModel(nn.Module):
+    deter: int
+    feat_dim: int
+
+    def __init__(self):
+        super().__init__()
+        # the optional parts, set in __init__ (a class attribute would hide a registered module)
+        self.hamiltonian: nn.Module | None = None
+        self.has_energy = False
+
+    # ------------------------------------------------------------------ required
+    def initial(self, batch: int) -> State:
+        raise NotImplementedError
+
+    def img_step(self, state: State, action: torch.Tensor, mode: bool = False) -> State:
+        raise NotImplementedError
+
+    def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
+                 is_first: torch.Tensor) -> tuple[State, State]:
+        raise NotImplementedError
+
+    def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
+                state: State | None = None) -> tuple[State, State]:
+        """Filter a sequence: embed (B, T, ...), action (B, T, A) = a_{t-1}, is_first (B, T)
+        -> posterior and prior states, each value (B, T, ...)."""
+        return filter_sequence(self, embed, action, is_first, state)
+
+    @staticmethod
+    def kl(lhs: State, rhs: State) -> torch.Tensor:
+        raise NotImplementedError
+
+    @staticmethod
+    def entropy(state: State) -> torch.Tensor:
+        raise NotImplementedError
+
+    def mode(self, state: State) -> State:
+        raise NotImplementedError
+
+    def latent(self, state: State) -> torch.Tensor:
+        raise NotImplementedError
+
+    def param_groups(self) -> dict[str, tuple[str, ...]]:
+        """Adaptation group -> prefixes of this module's parameter names (only the groups
+        'encoder', 'dynamics', 'deter', 'prior' live in the dynamics)."""
+        raise NotImplementedError
+
+    def energy_metrics(self, start: State, actor) -> dict:
+        return {}
+
+    # ------------------------------------------------------------------ shared
+    def feat(self, state: State) -> torch.Tensor:
+        """(..., F) features: concat(h, flat(stoch)), F = D + the latent's size."""
+        stoch, deter = state["stoch"], state["deter"]
+        flat = stoch.reshape(*deter.shape[:-1], -1)
+        return torch.cat([deter, flat.to(deter.dtype)], -1)
+
+    def reset(self, state: State, action: torch.Tensor, is_first: torch.Tensor) -> tuple[State, torch.Tensor]:
+        """Rows with is_first (B,) start again from the initial state, with no previous action."""
+        keep = (~is_first).to(action.dtype)  # (B,)
+        init = self.initial(action.shape[0])
+        state = {k: v * _bcast(keep, v) + init[k] * (1 - _bcast(keep, v)) for k, v in state.items()}
+        return state, action * keep[:, None]
+
+
+def filter_sequence(model, embed, action: torch.Tensor, is_first: torch.Tensor,
+                    state: State | None = None, step=None) -> tuple[State, State]:
+    """Run `model.obs_step` (or `step`, with its signature) over T steps.
+
+    embed (B, T, ...), action (B, T, A) = a_{t-1}, is_first (B, T) -> posterior and prior
+    states stacked over time, each value (B, T, ...).
+    """
+    step = step or model.obs_step
+    B, T = action.shape[:2]
+    state = model.initial(B) if state is None else state
+    posts, priors = [], []
+    # unbind once: indexing embed[:, t] in the loop would make every step's backward write a
+    # zero-filled gradient of the whole (B, T, ...) embedding (O(T^2) memory traffic)
+    for a, e, first in zip(action.unbind(1), embed.unbind(1), is_first.unbind(1)):
+        state, prior = step(state, a, e, first)
+        posts.append(state)
+        priors.append(prior)
+    stack = lambda xs: {k: torch.stack([x[k] for x in xs], 1) for k in xs[0]}
+    return stack(posts), stack(priors)
+
+
+def _bcast(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    return mask.reshape(-1, *([1] * (like.dim() - 1))).to(like.dtype)
