@@ -72,7 +72,7 @@ def parts(method: str, presets: list[str], B: int, T: int) -> dict:
 
 
 def separable_leapfrog(d, starts: int):
-    from dreamsac.hamiltonian import InputMatrix, InvariantHamiltonian, leapfrog_step
+    from dreamsac.world_model import InputMatrix, InvariantHamiltonian, leapfrog_step
 
     H = InvariantHamiltonian(d.slots, d.coord_dim, d.h_layers, d.h_heads, d.h_width, separable=True)
     g = InputMatrix(d.coord_dim, 6, d.g_hidden)
@@ -93,7 +93,7 @@ def separable_leapfrog(d, starts: int):
 def compiled_hamiltonian(presets: list[str], starts: int) -> tuple[dict, float]:
     """Eager vs compiled dH/dq of the configured H (no graph kept, as in imagination)."""
     from dreamsac.config import load_config
-    from dreamsac.hamiltonian import InvariantHamiltonian
+    from dreamsac.world_model import InvariantHamiltonian
     from dreamsac.world_model.integrators import _grads
 
     d = load_config(presets, []).dreamsac

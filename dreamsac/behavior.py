@@ -170,7 +170,13 @@ class ActorCritic(nn.Module):
         world model's reward head on feat[1:]; exploration swaps in intrinsic rewards.
         """
         b = self.cfg
+        N = start_cont.shape[0]
+        assert start_cont.shape == (N,) and all(v.shape[0] == N for v in start.values()), \
+            {k: tuple(v.shape) for k, v in start.items()}
         traj = self.imagine(wm, start, b.horizon)
+        H = b.horizon
+        assert traj["feat"].shape[:2] == (H + 1, N) and traj["action"].shape[:2] == (H, N), \
+            (traj["feat"].shape, traj["action"].shape)
         if reward_fn is not None:  # intrinsic rewards read the full-precision features
             reward = reward_fn(traj["feat"], traj["action"])            # (H, N)
         # cast once for the six heads that read them (reward, continue, critic twice, slow
@@ -181,6 +187,7 @@ class ActorCritic(nn.Module):
             reward = wm.reward(feat[1:]).mean()                         # (H, N)
         cont = (wm.cont_logits(feat[1:]) > 0).float()                  # (H, N), mode of Bernoulli
         value = self.critic(feat).mean()                                # (H+1, N)
+        assert reward.shape == cont.shape == (H, N) and value.shape == (H + 1, N), (reward.shape, value.shape)
         ret = lambda_return(reward, value, cont, b.discount, b.lam)     # (H, N)
         # weight_t = prod_{i<=t} gamma c_i / gamma: trajectories past a predicted end count 0
         conts = torch.cat([start_cont[None].float(), cont], 0)          # (H+1, N)

@@ -70,11 +70,16 @@ class ChannelNorm(nn.LayerNorm):
         return super().forward(x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
 
 
-def mlp(inp: int, units: int, layers: int, out: int | None = None) -> nn.Sequential:
-    """`layers` x (Linear -> LayerNorm -> SiLU), then an optional Linear to `out`."""
+def mlp(inp: int, units: int, layers: int, out: int | None = None, norm: bool = True,
+        act: type[nn.Module] = nn.SiLU) -> nn.Sequential:
+    """`layers` x (Linear -> LayerNorm -> act), then an optional Linear to `out`.
+
+    norm=False: `layers` x (Linear with bias -> act), as in the Hamiltonian and the input
+    matrix, whose second derivatives a LayerNorm would only complicate."""
     mods: list[nn.Module] = []
     for i in range(layers):
-        mods += [nn.Linear(inp if i == 0 else units, units, bias=False), nn.LayerNorm(units), nn.SiLU()]
+        linear = nn.Linear(inp if i == 0 else units, units, bias=not norm)
+        mods += [linear, nn.LayerNorm(units), act()] if norm else [linear, act()]
     if out is not None:
         mods.append(nn.Linear(units if layers else inp, out))
     return nn.Sequential(*mods)

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dreamsac.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian, leapfrog_step
+from dreamsac.world_model import InputMatrix, InvariantHamiltonian, MLPHamiltonian, leapfrog_step
 
 D = 16  # coord_dim of the probe preset
 VARIANTS = ("lie/scalar", "lie/cartesian", "lie/pivot", "mlp/cartesian", "mlp/pivot")

@@ -148,7 +148,7 @@ class Oscillator(nn.Module):
 
 def oscillator_flow(force: float, dt: float = 0.1):
     """The imagination integrator (leapfrog) on the oscillator, g(q) a = force * a on every p."""
-    from dreamsac.hamiltonian import leapfrog_step
+    from dreamsac.world_model import leapfrog_step
 
     def g(q):
         return torch.full((*q.shape, 1), force, dtype=q.dtype)

@@ -10,7 +10,7 @@ import math
 import pytest
 import torch
 
-from dreamsac.hamiltonian import (
+from dreamsac.world_model import (
     DEFAULT_LAYOUT,
     InputMatrix,
     InvariantHamiltonian,

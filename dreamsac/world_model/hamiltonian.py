@@ -17,6 +17,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from dreamsac.nets import mlp
 from dreamsac.world_model.se3 import FRAME_EPS, SlotLayout, lift, relative
 
 PAIR_DIM = 12  # u_i^{-1} u_j = (R_i^T R_j, R_i^T (x^j - x^i)): 9 rotation entries + 3 translation
@@ -24,15 +25,6 @@ PAIR_DIM = 12  # u_i^{-1} u_j = (R_i^T R_j, R_i^T (x^j - x^i)): 9 rotation entri
 
 def exists(x) -> bool:
     return x is not None
-
-
-def mlp(inp: int, hidden: int, out: int, layers: int = 2, act: type[nn.Module] = nn.SiLU) -> nn.Sequential:
-    """`layers` hidden Linear + act, then a Linear to `out`."""
-    dims = [inp] + [hidden] * layers
-    mods: list[nn.Module] = []
-    for a, b in zip(dims[:-1], dims[1:]):
-        mods += [nn.Linear(a, b), act()]
-    return nn.Sequential(*mods, nn.Linear(dims[-1], out))
 
 
 # ----------------------------------------------------------------------------- features
@@ -97,7 +89,7 @@ class LieSelfAttention(nn.Module):
         self.scale = (width // heads) ** -0.5
         self.to_qkv = nn.Linear(width, 3 * width, bias=False)
         self.to_out = nn.Linear(width, width)
-        self.pair_bias = mlp(PAIR_DIM, pair_hidden, heads, layers=1)
+        self.pair_bias = mlp(PAIR_DIM, pair_hidden, 1, heads, norm=False)
 
     def forward(self, x: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
         """(B, N, W), (B, N, N, 12) -> (B, N, W)."""
@@ -135,7 +127,7 @@ class LieTransformer(nn.Module):
             for _ in range(layers)
         )
         self.norm = nn.LayerNorm(width)
-        self.head = mlp(width, width, 1, layers=1)
+        self.head = mlp(width, width, 1, 1, norm=False)
 
     def forward(self, content: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
         x = self.embed(content)  # (B, N, W)
@@ -159,7 +151,7 @@ class MomentumEnergy(nn.Module):
         self.layout = layout
         m = layout.num_vectors + 1
         self.register_buffer("triu", torch.triu_indices(m, m), persistent=False)
-        self.net = mlp(self.triu.shape[1] + layout.num_scalars, width, 1, layers=2)
+        self.net = mlp(self.triu.shape[1] + layout.num_scalars, width, 2, 1, norm=False)
 
     def forward(self, p: torch.Tensor) -> torch.Tensor:
         pi, pv, ps = self.layout.split(p)
@@ -230,7 +222,7 @@ class MLPHamiltonian(nn.Module):
 
     def __init__(self, num_slots: int = 6, dim: int = 64, width: int = 512, layers: int = 3):
         super().__init__()
-        self.net = mlp(2 * num_slots * dim, width, 1, layers=layers)
+        self.net = mlp(2 * num_slots * dim, width, layers, 1, norm=False)
 
     def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         z = torch.cat((q, p), dim=-1).flatten(-2)  # (B, N * 2D)
@@ -252,7 +244,7 @@ class InputMatrix(nn.Module):
         if not exists(action_dim):
             raise TypeError("InputMatrix needs action_dim")
         self.dim, self.action_dim = dim, action_dim
-        self.net = mlp(dim, hidden, dim * action_dim, layers=2, act=nn.ELU)
+        self.net = mlp(dim, hidden, 2, dim * action_dim, norm=False, act=nn.ELU)
         nn.init.uniform_(self.net[-1].weight, -init_scale, init_scale)
         nn.init.uniform_(self.net[-1].bias, -init_scale, init_scale)
 

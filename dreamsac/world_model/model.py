@@ -126,9 +126,14 @@ class WorldModel(nn.Module):
         Returns the scalar loss, the posterior states (B, T, ...) and metrics.
         """
         m, scales = self.cfg, self.cfg.loss_scales
+        B, T = batch["action"].shape[:2]
+        assert batch["action"].shape == (B, T, self.action_dim), batch["action"].shape
+        for key in ("image", "reward", "is_first", "is_terminal", *self.vector_keys):
+            assert batch[key].shape[:2] == (B, T), f"batch[{key!r}] is {tuple(batch[key].shape)}, not (B, T) = {(B, T)}"
         embed = self.embed(batch)                                      # (B, T, E)
         post, prior = self.dynamics.observe(embed, batch["action"], batch["is_first"])
         feat = self.dynamics.feat(post)                                    # (B, T, F)
+        assert feat.shape == (B, T, self.dynamics.feat_dim), feat.shape
 
         # L_pred: -log p(x_t | s_t) - log p(r_t | s_t) - log p(c_t | s_t), summed over pixels
         target = batch["image"].float() / 255.0
@@ -152,6 +157,7 @@ class WorldModel(nn.Module):
         losses["dyn"] = dyn.clamp(min=m.kl_free)
         losses["rep"] = rep.clamp(min=m.kl_free)
 
+        assert all(v.shape == (B, T) for k, v in losses.items() if k != "vr"), {k: tuple(v.shape) for k, v in losses.items()}
         total = sum(scales[k] * v.mean() for k, v in losses.items() if not (k == "reward" and self.reward_free))
         metrics = {f"wm/{k}_loss": v.mean().detach() for k, v in losses.items()}
         metrics.update({"wm/kl": dyn.mean().detach(), "wm/loss": total.detach(),
