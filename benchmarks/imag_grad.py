@@ -33,7 +33,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
     from dreamsac.replay import Replay
-    from dreamsac.train import load_run
+    from dreamsac.runs import load_run
 
     torch.set_num_threads(args.threads)
     cfg, agent, _ = load_run(args.run)

@@ -37,9 +37,13 @@ import torch
 from dreamsac import checkpoint as ckpt
 from dreamsac.agent import Agent, load_optimizer_state, resolve_device
 from dreamsac.config import Config, save_config
+from dreamsac.driver import AgentPolicy, Driver, single, uniform
+from dreamsac.envs import env_kwargs, make_env
+from dreamsac.evaluation import evaluate as E
 from dreamsac.logger import Logger
 from dreamsac.replay import KEYS, Replay, ReplayError, read_episode
 from dreamsac.rundir import NonFiniteError, RunError, RunLock, open_run
+from dreamsac.runs import load_run
 
 
 def data_shapes(data_dir: Path) -> tuple[dict[str, tuple], int]:
@@ -179,10 +183,6 @@ class ProgressScores:
 
     def __init__(self, cfg: Config, episodes: int = 4, windows: int = 8, seed: int = 12345,
                  horizons: tuple[int, ...] = (16, 50)):
-        from dreamsac.envs import make_env
-        from dreamsac.evaluation import evaluate as E
-        from dreamsac.train import env_kwargs
-
         self.horizons, self.windows, self.seed = horizons, windows, seed
         self.env = make_env(cfg.env.name, seed=seed, **env_kwargs(cfg))
         self.probe = cfg.env.name.startswith("probe:")
@@ -192,8 +192,6 @@ class ProgressScores:
 
     @torch.no_grad()
     def __call__(self, agent, out: Path) -> dict:
-        from dreamsac.evaluation import evaluate as E
-
         if self.episodes is None:  # random actions: the agent does not act
             self.episodes = E.collect(self.env, agent, self.opts)
         out.mkdir(parents=True, exist_ok=True)
@@ -232,16 +230,12 @@ def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps:
     whose behaviour policy acts (sampling, as during collection). Probes also store the true
     (q, p) as `state`. Returns counts.
     """
-    from dreamsac.envs import make_env
-
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         what = "episodes" if any(out.glob("*.npz")) else "files"
         raise RunError(f"{out} already holds {what}; choose another --out (datasets are never mixed)")
     agent = None
     if policy != "random":
-        from dreamsac.train import load_run
-
         _, agent, _ = load_run(policy)
     env = make_env(env_name, seed=seed, **(env_kwargs or {}))
     rng = np.random.default_rng(seed)
@@ -251,34 +245,17 @@ def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps:
     if partial.exists():
         shutil.rmtree(partial)
     replay = Replay(partial, capacity=10**9, seed=seed)
+    driver = Driver(single(env), info_keys=("state",))
     total = 0
     try:
         for e in range(episodes):
-            obs, info = env.reset(seed=seed + e)
-            state = agent.initial_policy_state(1) if agent is not None else None
-            action, reward = np.zeros(env.action_space.shape, np.float32), 0.0
-            first, done, terminated, t = True, False, False, 0
-            while True:
-                step = {**{k: np.asarray(v) for k, v in obs.items()}, "action": action,
-                        "reward": np.float32(reward), "is_first": np.bool_(first),
-                        "is_terminal": np.bool_(terminated), "is_last": np.bool_(done)}
-                if "state" in info:
-                    step["state"] = np.asarray(info["state"], np.float32)
+            act = uniform(rng, (1, *env.action_space.shape)) if agent is None else AgentPolicy(agent, 1)
+            episode, _ = driver.episode(act, seed=seed + e, max_steps=steps)
+            for step in episode:
+                if "state" in step:
+                    step["state"] = step["state"].astype(np.float32)
                 replay.add(step)
-                total += 1
-                if done:
-                    break
-                if agent is None:
-                    action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
-                else:
-                    batch = {k: np.asarray(v)[None] for k, v in obs.items()}
-                    batch["is_first"] = np.array([first])
-                    a, state = agent.policy(batch, state, explore=True)
-                    action = a[0].astype(np.float32)
-                obs, reward, terminated, truncated, info = env.step(action)
-                t += 1
-                first = False
-                done = bool(terminated or truncated or (steps is not None and t >= steps))
+            total += len(episode)
     finally:
         env.close()
     if out.exists():  # an empty folder (checked above): replaced by the complete dataset

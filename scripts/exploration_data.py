@@ -25,8 +25,7 @@ import torch
 def collect(cfg, agent, episodes: int, seed: int) -> dict:
     import mujoco
 
-    from dreamsac.envs import make_env
-    from dreamsac.train import env_kwargs
+    from dreamsac.envs import env_kwargs, make_env
 
     env = make_env(cfg.env.name, seed=seed, **env_kwargs(cfg))
     physics = env.physics
@@ -79,7 +78,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--out", type=Path)
     args = p.parse_args()
-    from dreamsac.train import load_run
+    from dreamsac.runs import load_run
 
     results = []
     for run in args.runs:

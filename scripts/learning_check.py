@@ -78,13 +78,14 @@ def main() -> None:
     args = p.parse_args()
 
     from dreamsac.config import load_saved
-    from dreamsac.train import Trainer, env_kwargs
+    from dreamsac.envs import env_kwargs
+    from dreamsac.train import Trainer
 
     cfg = load_saved(args.run / "config.yaml")
     rows = [json.loads(line) for line in (args.run / "metrics.jsonl").read_text().splitlines()]
     trainer = Trainer(cfg, args.run, resume=True)
     final = trainer.evaluate(args.episodes)
-    step, updates, repeat = trainer.step, trainer.updates, trainer._repeat()
+    step, updates, repeat = trainer.step, trainer.updates, trainer.repeat
     actor_grad = trainer.agent.ac.actor_grad
     trainer.close()
     kwargs = env_kwargs(cfg)

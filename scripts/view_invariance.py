@@ -74,7 +74,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=123)
     p.add_argument("--out", type=Path)
     args = p.parse_args()
-    from dreamsac.train import load_run
+    from dreamsac.runs import load_run
 
     results = []
     for run in args.runs:

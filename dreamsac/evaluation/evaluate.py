@@ -27,8 +27,11 @@ import numpy as np
 import torch
 
 from dreamsac.checkpoint import atomic_write_text
+from dreamsac.driver import AgentPolicy, Driver, single, uniform
+from dreamsac.envs import env_kwargs, make_env, variants_for
 from dreamsac.evaluation import metrics as M
 from dreamsac.evaluation import plots
+from dreamsac.runs import load_run
 
 HORIZONS = {"dmc:humanoid": (5, 10, 16), "dmc": (16, 100), "fetch": (8, 16), "probe": (16, 100)}
 
@@ -59,37 +62,22 @@ class EvalOptions:
 
 
 def collect(env, agent, opts: EvalOptions) -> list[dict]:
-    """Episodes as {image (T+1, ...), <vector keys> (T+1, n), action (T, A), energy (T+1,)?},
-    action[t] leading from frame t to t+1."""
+    """Episodes as {image (T+1, ...), <vector keys> (T+1, n), action (T, A), energy (T+1,)?,
+    state (T+1, d)?}, action[t] leading from frame t to t+1; episode e starts from
+    `env.reset(seed=opts.seed + e)` and runs at most `opts.max_steps` agent steps."""
     rng = np.random.default_rng(opts.seed)
+    driver = Driver(single(env), info_keys=("energy", "state"))
+    keys = ["image", *(k for k in agent.wm.vector_keys if k in env.observation_space.spaces)]
     episodes = []
     for e in range(opts.episodes):
-        obs, info = env.reset(seed=opts.seed + e)
-        keys = [k for k in obs if k == "image" or k in agent.wm.vector_keys]
-        ep = {k: [obs[k]] for k in keys}
-        ep["action"], energy, states = [], [info.get("energy")], [info.get("state")]
-        state = agent.initial_policy_state(1)
-        for _ in range(opts.max_steps):
-            if opts.policy == "agent":
-                batch = {k: np.asarray(obs[k])[None] for k in keys}
-                batch["is_first"] = np.array([len(ep["action"]) == 0])
-                action, state = agent.policy(batch, state, explore=True)
-                action = action[0]
-            else:
-                action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
-            obs, _, terminated, truncated, info = env.step(action)
-            for k in keys:
-                ep[k].append(obs[k])
-            ep["action"].append(np.asarray(action, np.float32))
-            energy.append(info.get("energy"))
-            states.append(info.get("state"))
-            if terminated or truncated:
-                break
-        out = {k: np.stack(v) for k, v in ep.items()}
-        if energy[0] is not None:
-            out["energy"] = np.asarray(energy, float)
-        if states[0] is not None:
-            out["state"] = np.stack(states)
+        policy = AgentPolicy(agent, 1) if opts.policy == "agent" else uniform(rng, (1, *env.action_space.shape))
+        steps, _ = driver.episode(policy, seed=opts.seed + e, max_steps=opts.max_steps)
+        out = {k: np.stack([s[k] for s in steps]) for k in keys}
+        out["action"] = np.stack([s["action"] for s in steps[1:]])
+        if "energy" in steps[0]:
+            out["energy"] = np.asarray([s["energy"] for s in steps], float)
+        if "state" in steps[0]:
+            out["state"] = np.stack([s["state"] for s in steps])
         episodes.append(out)
     return episodes
 
@@ -304,9 +292,6 @@ def evaluate_probe(wm, episodes: list[dict], out: Path) -> dict:
 @torch.no_grad()
 def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
     """Evaluate RUN (a run directory) and write RUN/eval/metrics.json and the PNGs."""
-    from dreamsac.envs import make_env, variants_for
-    from dreamsac.train import env_kwargs, load_run
-
     opts = opts or EvalOptions()
     if opts.policy not in ("random", "agent"):
         raise ValueError(f"unknown policy {opts.policy!r}; valid: random, agent")
