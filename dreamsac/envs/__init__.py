@@ -5,7 +5,7 @@ Names: ``dmc:<domain>_<task>`` for every dm_control suite task (plus the alias
 known-energy physics probes ``probe:pendulum`` / ``probe:spring`` / ``probe:two_body``
 (numpy-rendered, no OpenGL; :mod:`dreamsac.envs.probe`).
 
-Every env returned by :func:`make_env` has
+Every env returned by :func:`make_env` (:mod:`dreamsac.envs.registry`) has
 
 * observation space ``Dict(image=Box(0, 255, (size, size, 3), uint8))``, plus
   ``goal=Box(-inf, inf, (3,), float32)`` (the desired goal) for Fetch;
@@ -35,77 +35,12 @@ from __future__ import annotations
 import gymnasium as gym
 
 from .gl import RendererUnavailable, ensure_gl
-from .variants import SPLITS, VARIANTS, get_variant, variants_for
-from .wrappers import EpisodeStats, TimeLimit
+from .registry import known_envs, make_env
+from .variants import SPLITS, VARIANTS, variants_for
+from .vector import make_vector_env
 
 __all__ = ["make_env", "make_vector_env", "known_envs", "ensure_gl", "RendererUnavailable",
            "VARIANTS", "SPLITS", "variants_for", "env_kwargs", "from_config", "action_repeat"]
-
-
-def _registry() -> dict[str, tuple[str, dict]]:
-    """Map env name -> (family, constructor args)."""
-    from .dmc import dmc_tasks
-    from .fetch import FETCH_TASKS
-    from .probe import PROBES
-
-    names = {f"dmc:{n}": ("dmc", {"domain": d, "task": t}) for n, (d, t) in dmc_tasks().items()}
-    names.update({f"fetch:{t}": ("fetch", {"task": t}) for t in FETCH_TASKS})
-    names.update({f"probe:{t}": ("probe", {"system": t}) for t in PROBES})
-    return names
-
-
-def known_envs() -> list[str]:
-    """Sorted list of every name accepted by :func:`make_env`."""
-    return sorted(_registry())
-
-
-def make_env(name: str, seed: int | None = 0, *, size: int = 64, repeat: int | None = None,
-             time_limit: int | None = None, shadows: bool = True, variant: str | None = None,
-             split: str = "train", **kwargs) -> gym.Env:
-    """Build the pixel environment ``name`` (see the module docstring for the contract).
-
-    Args:
-        name: e.g. ``"dmc:walker_walk"`` or ``"fetch:push"``; see :func:`known_envs`.
-        seed: seeds the task's randomness for the first ``reset()``; ``reset(seed=s)``
-            reseeds later.
-        size: image height and width in pixels.
-        repeat: action repeat (default 2 for DMC, 1 for Fetch).
-        time_limit: episode length in agent steps (default: ceil(1000 / repeat) for
-            DMC, i.e. 1000 dm_control steps; ceil(50 / repeat) for Fetch).
-        shadows: False turns off shadow casting: faster rendering, different images.
-        variant: an OOD variant defined for ``name`` (``variants_for(name)``), or None.
-        split: ``"train"`` or ``"test"`` side of the variant.
-        **kwargs: DMC: ``camera`` (int); Fetch: ``reward_type`` ("sparse" | "dense");
-            probe: ``dt``, ``substeps``, ``force_scale``.
-    """
-    registry = _registry()
-    if name not in registry:
-        raise ValueError(f"unknown environment {name!r}; known: {', '.join(sorted(registry))}")
-    family, args = registry[name]
-    if variant is not None:
-        v = get_variant(name, variant, split)
-        kwargs.update(variant=v, split=split, **v.build_kwargs(split))
-    elif split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
-    if repeat is not None:
-        kwargs["repeat"] = repeat
-    if family == "probe":
-        from .probe import PROBE_CLASSES
-
-        env = PROBE_CLASSES[args["system"]](seed=seed, size=size, shadows=shadows, **kwargs)
-        env = TimeLimit(env, env.default_time_limit if time_limit is None else time_limit)
-        return EpisodeStats(env)
-    ensure_gl()  # before dm_control / gymnasium_robotics import mujoco
-    if family == "dmc":
-        from .dmc import DMCEnv as cls
-    else:
-        from .fetch import FetchEnv as cls
-    env = cls(**args, seed=seed, size=size, shadows=shadows, **kwargs)
-    env = TimeLimit(env, env.default_time_limit if time_limit is None else time_limit)
-    return EpisodeStats(env)
-
-
-from .vector import make_vector_env  # noqa: E402  (vector.py imports make_env lazily)
 
 
 def env_kwargs(cfg) -> dict:

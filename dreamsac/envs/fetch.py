@@ -13,6 +13,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
+from .fetch_objects import multi_object_push
 from .gl import close_at_exit
 from .variants import VariantHost
 from .wrappers import rescale_action, unit_action_space
@@ -65,8 +66,6 @@ class FetchEnv(VariantHost, gym.Env):
             self._env = gym.make(env_id, render_mode="rgb_array", width=size, height=size,
                                  disable_env_checker=True).unwrapped  # no TimeLimit: ours is outside
         else:
-            from .fetch_objects import multi_object_push
-
             self._env = multi_object_push(n_objects, reward_type, size)
         self.n_objects = n_objects
         if not shadows:  # the Fetch scenes already disable shadows, so this changes nothing today

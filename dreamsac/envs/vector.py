@@ -32,6 +32,7 @@ import gymnasium as gym
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from .gl import ensure_gl
+from .registry import known_envs, make_env
 
 
 def make_vector_env(name: str, num_envs: int, seed: int = 0, parallel: bool | None = None,
@@ -41,8 +42,6 @@ def make_vector_env(name: str, num_envs: int, seed: int = 0, parallel: bool | No
     ``parallel=None`` means parallel (AsyncVectorEnv, one spawned process per env)
     when ``num_envs > 1``, else in-process (SyncVectorEnv).
     """
-    from . import known_envs, make_env
-
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     if name not in known_envs():  # fail here, not inside a worker
@@ -62,8 +61,6 @@ def _worker_env(name: str, seed: int, **env_kwargs):
     Ctrl-C reaches the whole process group, and the trainer checkpoints and closes the
     workers itself (a worker killed by the signal would break its pipe first). A worker
     whose parent dies exits when its pipe closes."""
-    from . import make_env
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return make_env(name, seed, **env_kwargs)
