@@ -29,14 +29,14 @@ Policy = Callable[[dict], np.ndarray]
 Emitted = tuple[int, dict, "dict | None"]  # (env index, replay step, finished episode's stats or None)
 
 
-class Steps:
+class StepStream:
     """Turns a vector env's batched steps into per-environment replay steps (DreamerV3 layout:
     image, <vector keys>, action a_{t-1}, reward r_t, is_first, is_terminal, is_last).
 
     With NEXT_STEP autoreset, the step after an episode's last one returns the reset
     observation of that env: it becomes an `is_first` step with zero action and reward.
     `info_keys` are copied from the env's info into its steps where present (e.g. the
-    probes' `energy` and `state`). An episode's stats: `return` (the sum of the env's
+    probes' `energy` and `state`). An episode's stats: `return` (the float64 sum of the env's
     rewards), `length` (agent steps), and `success` (Fetch: its last step's).
     """
 
@@ -46,7 +46,7 @@ class Steps:
         self.returns = np.zeros(num_envs)
         self.lengths = np.zeros(num_envs, int)
 
-    def steps(self, obs: dict, action: np.ndarray | None, reward, terminated, truncated, info) -> Iterator[Emitted]:
+    def emit(self, obs: dict, action: np.ndarray | None, reward, terminated, truncated, info) -> Iterator[Emitted]:
         for i in range(self.n):
             first = bool(self.last[i])
             step = {k: np.asarray(v[i]) for k, v in obs.items()}
@@ -79,26 +79,26 @@ def _valid(info: dict, key: str, i: int, n: int) -> bool:
 
 
 class Driver:
-    """Steps a vector env with a policy; `reset` and `step` return what `Steps` emits."""
+    """Steps a vector env with a policy; `reset` and `step` return what `StepStream.emit` yields."""
 
     def __init__(self, envs: gym.vector.VectorEnv, info_keys: tuple[str, ...] = ()):
         self.envs, self.info_keys = envs, info_keys
         self.num_envs = envs.num_envs
         self.action_dim = int(envs.single_action_space.shape[0])
-        self.stream = Steps(self.num_envs, self.action_dim, info_keys)
+        self.stream = StepStream(self.num_envs, self.action_dim, info_keys)
         self.obs: dict | None = None
 
     def reset(self, seed: int | None = None) -> list[Emitted]:
         """Reset every env (env i with seed + i; None: unseeded) and start a new stream."""
-        self.stream = Steps(self.num_envs, self.action_dim, self.info_keys)
+        self.stream = StepStream(self.num_envs, self.action_dim, self.info_keys)
         self.obs, info = self.envs.reset(seed=seed)
-        return list(self.stream.steps(self.obs, None, None, None, None, info))
+        return list(self.stream.emit(self.obs, None, None, None, None, info))
 
     def step(self, policy: Policy, truncate: bool = False) -> list[Emitted]:
         """One agent step of every env; `truncate` ends the episodes here (is_last, not terminal)."""
         action = policy(self.stream.policy_obs(self.obs))  # (N, A)
         self.obs, reward, terminated, truncated, info = self.envs.step(action)
-        return list(self.stream.steps(self.obs, action, reward, terminated, np.logical_or(truncated, truncate), info))
+        return list(self.stream.emit(self.obs, action, reward, terminated, np.logical_or(truncated, truncate), info))
 
     def episode(self, policy: Policy, seed: int | None = None,
                 max_steps: int | None = None) -> tuple[list[dict], dict]:

@@ -47,6 +47,14 @@ AgentFactory = Callable[..., Agent]                                # (obs shapes
 
 
 class Trainer:
+    """One training run in `logdir` (fresh, `resume`d, or `overwrite` of an old one).
+
+    `make_envs(cfg, num_envs, seed)` builds the training envs (and, with one env, each
+    evaluation's), `make_agent(obs_shapes, action_dim, cfg, device)` the agent; tests pass
+    dummies. The loop reads `step`, `updates`, `episodes`, `train_ratio.credit` (checkpointed)
+    and `repeat`, the envs' action repeat.
+    """
+
     def __init__(self, cfg: Config, logdir: str | Path, resume: bool = False, overwrite: bool = False, *,
                  make_envs: EnvFactory = from_config, make_agent: AgentFactory = Agent):
         self.cfg, self.dir = cfg, Path(logdir)

@@ -18,7 +18,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from dreamsac import checkpoint as ckpt
 from dreamsac.config import load_config
-from dreamsac.driver import Driver, Steps, single, uniform
+from dreamsac.driver import Driver, single, uniform
 from dreamsac.envs import action_repeat
 from dreamsac.evaluation.evaluate import EvalOptions, collect
 from dreamsac.rundir import NonFiniteError
