@@ -35,12 +35,13 @@ import numpy as np
 import torch
 
 from dreamsac import checkpoint as ckpt
-from dreamsac.agent import Agent, load_optimizer_state, resolve_device
+from dreamsac.agent import Agent, resolve_device
 from dreamsac.config import Config, save_config
 from dreamsac.driver import AgentPolicy, Driver, single, uniform
 from dreamsac.envs import env_kwargs, make_env
 from dreamsac.evaluation import evaluate as E
 from dreamsac.logger import Logger
+from dreamsac.optim import load_optimizer_state
 from dreamsac.replay import KEYS, Replay, ReplayError, read_episode
 from dreamsac.rundir import NonFiniteError, RunError, RunLock, open_run
 from dreamsac.runs import load_run
