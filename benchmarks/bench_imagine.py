@@ -17,11 +17,11 @@ import time
 
 import torch
 
+from dreamsac.agent import Agent
+from dreamsac.config import load_config
+
 
 def build(method: str, integrator: str, presets: list[str], device: str):
-    from dreamsac.agent import Agent
-    from dreamsac.config import load_config
-
     over = [f"method={method}", f"device={device}"]
     if method == "dreamsac":
         over.append(f"dreamsac.imag_integrator={integrator}")

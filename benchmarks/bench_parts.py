@@ -26,12 +26,14 @@ import time
 
 import torch
 
+from dreamsac.agent import Agent
+from dreamsac.config import load_config
+from dreamsac.world_model import InputMatrix, InvariantHamiltonian, leapfrog_step
+from dreamsac.world_model.integrators import _grads
+from dreamsac.world_model.slots import ResNetBackbone
+
 
 def parts(method: str, presets: list[str], B: int, T: int) -> dict:
-    from dreamsac.agent import Agent
-    from dreamsac.config import load_config
-    from dreamsac.world_model.slots import ResNetBackbone
-
     torch.manual_seed(0)
     cfg = load_config(presets, [f"method={method}", f"replay.batch={B}", f"replay.length={T}", "device=cpu"])
     agent = Agent({"image": (64, 64, 3)}, 6, cfg, "cpu")
@@ -72,8 +74,6 @@ def parts(method: str, presets: list[str], B: int, T: int) -> dict:
 
 
 def separable_leapfrog(d, starts: int):
-    from dreamsac.world_model import InputMatrix, InvariantHamiltonian, leapfrog_step
-
     H = InvariantHamiltonian(d.slots, d.coord_dim, d.h_layers, d.h_heads, d.h_width, separable=True)
     g = InputMatrix(d.coord_dim, 6, d.g_hidden)
     q, p, a = torch.randn(starts, d.slots, d.coord_dim), torch.randn(starts, d.slots, d.coord_dim), torch.randn(starts, 6)
@@ -92,10 +92,6 @@ def separable_leapfrog(d, starts: int):
 
 def compiled_hamiltonian(presets: list[str], starts: int) -> tuple[dict, float]:
     """Eager vs compiled dH/dq of the configured H (no graph kept, as in imagination)."""
-    from dreamsac.config import load_config
-    from dreamsac.world_model import InvariantHamiltonian
-    from dreamsac.world_model.integrators import _grads
-
     d = load_config(presets, []).dreamsac
     torch.manual_seed(0)
     H = InvariantHamiltonian(d.slots, d.coord_dim, d.h_layers, d.h_heads, d.h_width)

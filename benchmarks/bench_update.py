@@ -45,8 +45,12 @@ import time
 
 import numpy as np
 import torch
+from torch.profiler import ProfilerActivity, profile
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import flop_registry
+
+from dreamsac.agent import Agent
+from dreamsac.config import load_config
 
 
 def synthetic_batch(B: int, T: int, A: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -105,9 +109,6 @@ MATCHES = {
 
 def run_variant(variant: str, size: str, precision: str, B: int, T: int, warmup: int, repeats: int,
                 device: str, preset: str, overrides: list[str] = ()) -> dict:
-    from dreamsac.agent import Agent
-    from dreamsac.config import load_config
-
     method, _, extra = variant.partition("@")
     presets = [preset] if preset else []
     cfg = load_config(presets, [f"method={method}", f"model.size={size}", f"precision={precision}",
@@ -136,8 +137,6 @@ def run_variant(variant: str, size: str, precision: str, B: int, T: int, warmup:
     out["dense_matmul_tflops"] = dense_matmul_tflops(device, precision)
     out["share_of_dense_matmul"] = out["achieved_tflops"] / out["dense_matmul_tflops"]
     if method == "dreamsac" and cfg.dreamsac.dynamics == "hamiltonian":
-        from torch.profiler import ProfilerActivity, profile
-
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             start = time.perf_counter()
             agent.train_step(batch)

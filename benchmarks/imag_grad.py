@@ -23,6 +23,9 @@ from pathlib import Path
 
 import torch
 
+from dreamsac.replay import Replay
+from dreamsac.runs import load_run
+
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -32,8 +35,6 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
-    from dreamsac.replay import Replay
-    from dreamsac.runs import load_run
 
     torch.set_num_threads(args.threads)
     cfg, agent, _ = load_run(args.run)

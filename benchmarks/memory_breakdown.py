@@ -18,8 +18,10 @@ import json
 
 import numpy as np
 import torch
-
 from bench_update import synthetic_batch
+
+from dreamsac.agent import Agent
+from dreamsac.config import load_config
 
 
 class SavedBytes:
@@ -47,9 +49,6 @@ class SavedBytes:
 
 
 def breakdown(method: str, presets: list[str], overrides: list[str], B: int, T: int) -> dict:
-    from dreamsac.agent import Agent
-    from dreamsac.config import load_config
-
     cfg = load_config(presets, [f"method={method}", f"replay.batch={B}", f"replay.length={T}", "device=cpu",
                                 *overrides])
     torch.manual_seed(0)

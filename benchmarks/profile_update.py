@@ -13,7 +13,6 @@ the top operators by self CPU time (name, calls, self seconds, share). Nothing i
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -24,6 +23,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_update import synthetic_batch  # noqa: E402
+from torch.profiler import profile
+
+from dreamsac.agent import Agent
+from dreamsac.config import load_config
+from dreamsac.logger import print_json
+from dreamsac.optim import PHASES
 
 
 def main() -> None:
@@ -39,12 +44,6 @@ def main() -> None:
     p.add_argument("--top", type=int, default=15)
     p.add_argument("--out", type=Path)
     args = p.parse_args()
-
-    from torch.profiler import profile
-
-    from dreamsac.agent import Agent
-    from dreamsac.optim import PHASES
-    from dreamsac.config import load_config
 
     torch.set_num_threads(args.threads)
     cfg = load_config(args.preset, [f"method={args.method}", f"replay.batch={args.batch}",
@@ -71,11 +70,7 @@ def main() -> None:
            "sec_per_update_median": statistics.median(times), "sec_per_update_min": min(times),
            "sec_per_update_max": max(times), "profiled_self_cpu_s": round(total, 3), "phases_s": phases, "top_ops": top,
            "torch": torch.__version__}
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    print_json(out, args.out)
 
 
 if __name__ == "__main__":

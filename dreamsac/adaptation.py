@@ -21,19 +21,12 @@ from pathlib import Path
 
 from dreamsac import checkpoint as ckpt
 from dreamsac.checkpoint import atomic_write_text
+from dreamsac.config import source_checkpoint
+from dreamsac.errors import ConfigError, DreamsacError
 from dreamsac.optim import adamw_factory
 from dreamsac.world_model.ssm import GROUPS
 
 MODES = ("zero-shot", "finetune", "finetune-h")
-
-
-def source_checkpoint(path: str | Path) -> Path:
-    """A run directory or a checkpoint file -> the checkpoint file."""
-    path = Path(path)
-    file = path / "checkpoint.pt" if path.is_dir() else path
-    if not file.exists():
-        raise FileNotFoundError(f"no pretrained checkpoint at {file} (give a run directory or a .pt file)")
-    return file
 
 
 def group_of(name: str, groups: dict[str, tuple[str, ...]]) -> str:
@@ -49,7 +42,7 @@ def group_of(name: str, groups: dict[str, tuple[str, ...]]) -> str:
 def plan(mode: str, model_lr: float, hamiltonian_lr: float) -> dict[str, float | None]:
     """Learning rate of each group (None = frozen)."""
     if mode not in MODES:
-        raise ValueError(f"unknown adapt.mode '{mode}'; valid: {list(MODES)}")
+        raise ConfigError(f"unknown adapt.mode '{mode}'; valid: {list(MODES)}")
     if mode == "zero-shot":
         return {g: (model_lr if g == "reward" else None) for g in GROUPS}
     if mode == "finetune-h":
@@ -62,7 +55,7 @@ def plan(mode: str, model_lr: float, hamiltonian_lr: float) -> dict[str, float |
 def transfer(agent, state: dict, cfg) -> None:
     """Copy the pretrained world model into `agent`, except the reward head (re-initialised)."""
     if state.get("method") != cfg.method:
-        raise ValueError(f"the checkpoint is of method '{state.get('method')}', not '{cfg.method}'; "
+        raise DreamsacError(f"the checkpoint is of method '{state.get('method')}', not '{cfg.method}'; "
                          f"adapt a checkpoint with the method it was trained with")
     own = agent.state_dict()
     source = {k: v for k, v in state["agent"].items() if k.startswith("wm.") and not k.startswith("wm.reward_head.")}
@@ -71,7 +64,7 @@ def transfer(agent, state: dict, cfg) -> None:
              if k in own and v.shape != own[k].shape]
     extra = [k for k in source if k not in own]
     if missing or wrong or extra:
-        raise ValueError("the checkpoint's world model does not fit this model (different size, "
+        raise DreamsacError("the checkpoint's world model does not fit this model (different size, "
                          "env or action space?): " + "; ".join(
                              ([f"shape {', '.join(wrong[:3])}"] if wrong else []) +
                              ([f"missing {', '.join(missing[:3])}"] if missing else []) +

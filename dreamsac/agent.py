@@ -14,9 +14,9 @@ import torch
 from torch import nn
 
 from dreamsac.behavior import ActorCritic
+from dreamsac.errors import ConfigError
 from dreamsac.explore import intrinsic_behavior
 from dreamsac.optim import adamw_factory, clipped_step, phase
-from dreamsac.optim import load_optimizer_state  # noqa: F401  (TEMPORARY: train.py/offline.py import it from here until their split lands)
 from dreamsac.rundir import NonFiniteError
 from dreamsac.world_model.model import METHODS, WorldModel
 
@@ -48,7 +48,7 @@ class Agent(nn.Module):
     def __init__(self, obs_space: dict[str, tuple], action_dim: int, cfg, device="cpu"):
         super().__init__()
         if cfg.method not in METHODS:
-            raise ValueError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
+            raise ConfigError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
         self.cfg, self.action_dim = cfg, action_dim
         self.device = torch.device(device)
         self.precision = resolve_precision(cfg.precision, self.device)  # float32 | bfloat16

@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from dreamsac.nets import TwoHot, mlp, to_autocast_dtype, zero_init_last
+from dreamsac.errors import ConfigError
 from dreamsac.optim import adamw_factory, clipped_step, phase
 
 
@@ -33,7 +34,7 @@ def resolve_actor_grad(actor_grad: str, discrete: bool = False) -> str:
     """`behavior.actor_grad` -> the estimator used: "auto" is DreamerV3 2023's
     `actor_grad_cont: backprop` / `actor_grad_disc: reinforce` (docs/dreamerv3.md)."""
     if actor_grad not in ACTOR_GRADS:
-        raise ValueError(f"unknown behavior.actor_grad '{actor_grad}'; valid: {list(ACTOR_GRADS)}")
+        raise ConfigError(f"unknown behavior.actor_grad '{actor_grad}'; valid: {list(ACTOR_GRADS)}")
     if actor_grad == "auto":
         return "reinforce" if discrete else "dynamics"
     return actor_grad

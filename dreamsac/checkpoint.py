@@ -22,8 +22,10 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from dreamsac.errors import DreamsacError
 
-class CorruptCheckpoint(RuntimeError):
+
+class CorruptCheckpoint(DreamsacError, RuntimeError):
     """A checkpoint file exists but cannot be read back (or holds non-finite numbers)."""
 
 

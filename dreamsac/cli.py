@@ -28,7 +28,17 @@ from pathlib import Path
 
 import yaml
 
-from dreamsac.config import ConfigError, known_presets, load_config, load_saved, merge, parse_overrides
+from dreamsac.adaptation import MODES
+from dreamsac.config import RESUME_KEYS, Config, adaptation_config, known_presets, load_config, resume_config
+from dreamsac.envs import known_envs
+from dreamsac.errors import ConfigError, DreamsacError
+from dreamsac.evaluation.evaluate import EvalOptions, evaluate_run
+from dreamsac.evaluation.probe_report import build_probe_report
+from dreamsac.evaluation.report import build_report
+from dreamsac.explore import EXPLORATIONS
+from dreamsac.offline import collect, fit
+from dreamsac.sweep import run_sweep, shipped_grids
+from dreamsac.train import Trainer
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
@@ -53,25 +63,6 @@ def _run_args(p: argparse.ArgumentParser, logdir_help: str, resume_help: str) ->
                    help="replace the run already in LOGDIR (its checkpoints, logs and replay are deleted)")
 
 
-# Settings a resume may change: none of them is part of the saved state's shape or meaning.
-RESUME_KEYS = ("train", "replay.batch", "replay.length", "replay.capacity", "threads", "device",
-               "precision", "env.num_envs", "dreamsac.energy_metrics_every", "dreamsac.checkpoint_backbone")
-
-
-def _resume_changes(over: dict, prefix: str = "") -> list[str]:
-    """Dotted keys of `over` that a resume may not change."""
-    bad = []
-    for k, v in over.items():
-        key = f"{prefix}{k}"
-        if key in RESUME_KEYS:
-            continue
-        if isinstance(v, dict):
-            bad += _resume_changes(v, key + ".")
-        else:
-            bad.append(key)
-    return bad
-
-
 def _explore(args) -> str | None:
     if args.command != "pretrain":
         return None
@@ -87,7 +78,7 @@ def _variant(args) -> list[str]:
     return [f"env.variant={args.variant}", f"env.split={split}"]
 
 
-def _resolve(args) -> "Config":  # noqa: F821
+def _resolve(args) -> Config:
     extra = [f"{k}={v}" for k, v in (("env.name", args.env), ("method", args.method),
                                       ("seed", args.seed), ("device", args.device),
                                       ("explore.kind", _explore(args))) if v is not None]
@@ -114,14 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "task reward (it is only logged). The checkpoint in LOGDIR is what "
                                    "adaptation loads. Same run directory and resume as `train`.")
     _run_args(p, "run directory (created if missing)", "continue the run in LOGDIR (see train --resume)")
-    from dreamsac.explore import EXPLORATIONS
-
     p.add_argument("--explore", choices=EXPLORATIONS, default=None,
                    help="intrinsic reward: symmetry (RND annealed into |dH|, needs --method dreamsac), "
                         "rnd, icm, plan2explore, or a random policy (default: symmetry)")
     _config_args(p)
-
-    from dreamsac.adaptation import MODES
 
     p = sub.add_parser("finetune", help="adapt a pretrained checkpoint to a task (zero-shot, finetune or finetune-h)",
                        description="Adapt a pretrained world model to the task reward of --env: "
@@ -204,8 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the physics-probe study's report (offline fits and adaptations; docs/results/probe/)")
 
     p = sub.add_parser("sweep", help="run a grid of pretrain/finetune/evaluate jobs (Ray or one by one)",
-                       description="Expand GRID (a YAML file, or the name of a shipped grid: small, "
-                                   "table1, table2, table3, table4) into jobs and run them: on Ray "
+                       description="Expand GRID (a YAML file, or the name of a shipped grid: "
+                                   f"{', '.join(shipped_grids())}) into jobs and run them: on Ray "
                                    "(this machine by default, a cluster with --address) or one after "
                                    "another with --local. Done jobs are skipped on rerun; a failed job "
                                    "is reported with its log and does not stop the others.")
@@ -222,49 +209,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _finetune_config(args):
-    from dreamsac import checkpoint as ckpt
-    from dreamsac.adaptation import source_checkpoint
-
-    if args.source is None or args.mode is None:
-        raise SystemExit(f"dreamsac {args.command}: --from and --mode are required for a new adaptation run")
-    file = source_checkpoint(args.source)
-    state = ckpt.load_checkpoint(file)
-    base = state.get("config") or load_saved(file.parent / "config.yaml").to_dict()
-    extra = [f"{k}={v}" for k, v in (("env.name", args.env), ("seed", args.seed), ("device", args.device))
-             if v is not None]
-    extra += _variant(args)
-    if args.method and args.method != base["method"]:
-        raise SystemExit(f"dreamsac: the checkpoint is a '{base['method']}' model; --method {args.method} "
-                         f"does not match it")
-    return load_config(args.preset, [*extra, "explore.kind=none", f"adapt.mode={args.mode}",
-                                     f"adapt.source={file.resolve()}", *args.overrides], base=base)
-
-
-def _run_config(args) -> "Config":  # noqa: F821
-    """The configuration of a train / pretrain / finetune / fit command: the saved one (plus
-    the safe --set keys) on --resume, else presets and overrides (finetune: on the source's)."""
-    saved = args.logdir / "config.yaml"
+def _run_config(args) -> Config:
+    """The configuration of a train / pretrain / finetune / fit command (config.py has the
+    three routes): the saved one, plus the safe --set keys, on --resume; else presets and
+    overrides, on the source run's configuration for an adaptation."""
     if args.resume and args.overwrite:
         raise SystemExit("dreamsac: --resume and --overwrite contradict each other; give one")
-    if not args.resume:
-        adapting = args.command == "finetune" or (args.command == "fit" and (args.source or args.mode))
-        return _finetune_config(args) if adapting else _resolve(args)
-    if not any((args.logdir / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt")):
-        raise SystemExit(f"dreamsac: nothing to resume: {args.logdir / 'checkpoint.pt'} does not exist")
-    cfg = load_saved(saved)
-    over = parse_overrides(args.overrides)
-    explore_given = getattr(args, "explore", None) is not None
-    if (args.preset or args.env or args.method or args.seed is not None or explore_given or args.variant
-            or args.split):
-        raise SystemExit("dreamsac: with --resume the run keeps its saved config.yaml; only --set "
-                         f"{', '.join(RESUME_KEYS)} may change")
-    bad = _resume_changes(over)
-    if bad:
-        raise SystemExit(f"dreamsac: --resume cannot change {', '.join(bad)} (it is part of the saved state); "
-                         f"only {', '.join(RESUME_KEYS)} may change (docs/config.md)")
-    from dreamsac.config import Config, validate
-    return Config(validate(merge(cfg.to_dict(), over), f"{saved} with --set"))
+    if args.resume:
+        if (args.preset or args.env or args.method or args.seed is not None or getattr(args, "explore", None)
+                or args.variant or args.split):
+            raise SystemExit("dreamsac: with --resume the run keeps its saved config.yaml; only --set "
+                             f"{', '.join(RESUME_KEYS)} may change")
+        return resume_config(args.logdir, args.overrides)
+    if args.command == "finetune" or (args.command == "fit" and (args.source or args.mode)):
+        if args.source is None or args.mode is None:
+            raise SystemExit(f"dreamsac {args.command}: --from and --mode are required for a new adaptation run")
+        extra = [f"{k}={v}" for k, v in (("env.name", args.env), ("seed", args.seed), ("device", args.device))
+                 if v is not None]
+        return adaptation_config(args.source, args.mode, args.preset, [*extra, *_variant(args), *args.overrides],
+                                 method=args.method)
+    return _resolve(args)
 
 
 def _interrupted(args, step: int, signum: int) -> int:
@@ -274,8 +238,6 @@ def _interrupted(args, step: int, signum: int) -> int:
 
 
 def cmd_train(args) -> int:
-    from dreamsac.train import Trainer
-
     cfg = _run_config(args)
     trainer = Trainer(cfg, args.logdir, resume=args.resume, overwrite=args.overwrite)
     summary = trainer.run()
@@ -288,8 +250,6 @@ def cmd_train(args) -> int:
 
 
 def cmd_fit(args) -> int:
-    from dreamsac.offline import fit
-
     cfg = _run_config(args)
     data = args.data
     record = args.logdir / "offline.json"
@@ -306,8 +266,6 @@ def cmd_fit(args) -> int:
 
 
 def cmd_collect(args) -> int:
-    from dreamsac.offline import collect
-
     kwargs = {"size": args.size, "shadows": False}
     if args.split and not args.variant:
         raise SystemExit("dreamsac collect: --split needs --variant")
@@ -320,8 +278,6 @@ def cmd_collect(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from dreamsac.evaluation.evaluate import EvalOptions, evaluate_run
-
     for run in args.runs:
         if not (run / "checkpoint.pt").exists():
             raise FileNotFoundError(f"{run} is not a run directory (no checkpoint.pt)")
@@ -360,15 +316,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _error_line(err: Exception) -> str | None:
     """One line for errors that bad input, files or settings cause; None for everything else."""
-    from dreamsac.checkpoint import CorruptCheckpoint
-    from dreamsac.replay import ReplayError
-    from dreamsac.rundir import RunError
-
     if isinstance(err, ConfigError):
         return f"dreamsac: config error: {err}"
     if isinstance(err, OSError) and err.errno == errno.ENOSPC:  # DiskFull, or a raw ENOSPC
         return f"dreamsac: disk full: {err.strerror}"
-    if isinstance(err, (RunError, ReplayError, CorruptCheckpoint, ValueError)):
+    if isinstance(err, DreamsacError):  # the project's own: run directories, replay, checkpoints, settings
         return f"dreamsac: error: {err}"
     if isinstance(err, yaml.YAMLError):
         mark = getattr(err, "problem_mark", None)
@@ -376,8 +328,6 @@ def _error_line(err: Exception) -> str | None:
         return f"dreamsac: error: {where} is not valid YAML ({getattr(err, 'problem', None) or err}); fix or restore it"
     if isinstance(err, zipfile.BadZipFile):
         return f"dreamsac: error: a file is not a valid zip/npz archive ({err}); restore or delete it"
-    if isinstance(err, KeyError):
-        return f"dreamsac: error: an expected entry {err} is missing (a run file from another version, or damaged?)"
     if isinstance(err, OSError):
         if not err.filename:
             return f"dreamsac: error: {err}"
@@ -399,31 +349,20 @@ def _dispatch(args) -> int:
         return cmd_evaluate(args)
     if args.command == "report":
         if args.probe:
-            from dreamsac.evaluation.probe_report import build_probe_report
-
             summary = build_probe_report(args.roots, args.out, args.title if args.title != "DreamSAC report"
                                          else "Physics probes: offline world models")
         else:
-            from dreamsac.evaluation.report import build_report
-
             summary = build_report(args.roots, args.out, args.title)
         print(f"report of {len(summary['runs'])} runs: {args.out / 'report.md'}, {args.out / 'report.html'}")
         return 0
     if args.command == "sweep":
-        from dreamsac.sweep import run_sweep
-
         res = run_sweep(args.grid, args.root, local=args.local, address=args.address, dry_run=args.dry_run)
         if args.report and not args.dry_run and res["ran"] + res["skipped"] > 0:
-            from dreamsac.evaluation.probe_report import build_probe_report
-            from dreamsac.evaluation.report import build_report
-
             out = Path(res["root"]) / "report"
             (build_probe_report if res["offline"] else build_report)([Path(res["root"])], out, f"Sweep {args.grid}")
             print(f"report: {out / 'report.md'}")
         return 1 if res["failed"] or res["blocked"] else 0
     if args.command == "envs":
-        from dreamsac.envs import known_envs
-
         print("\n".join(known_envs()))
         return 0
     return 1

@@ -19,11 +19,10 @@ from typing import Any, Iterable
 
 import yaml
 
+from dreamsac.checkpoint import atomic_write_text
+from dreamsac.errors import ConfigError
+
 CONFIG_FILE = Path(__file__).with_name("configs.yaml")
-
-
-class ConfigError(ValueError):
-    """A preset, key or value that the configuration does not know."""
 
 
 class Config(dict):
@@ -212,8 +211,6 @@ def validate(cfg: dict, source: str = "the configuration") -> dict:
 
 
 def save_config(cfg: Config, path: str | os.PathLike) -> None:
-    from dreamsac.checkpoint import atomic_write_text
-
     atomic_write_text(path, yaml.safe_dump(cfg.to_dict(), sort_keys=False))
 
 
@@ -230,3 +227,67 @@ def load_saved(path: str | os.PathLike) -> Config:
 
 def known_presets(path: str | os.PathLike = CONFIG_FILE) -> list[str]:
     return sorted(read_file(path).get("presets", {}))
+
+
+# ----------------------------------------------------------------------------- a run's config
+# The three ways a run gets its configuration (`dreamsac train / pretrain / finetune / fit`):
+# a new run resolves presets and overrides (`load_config`); a resumed run reads its saved
+# config.yaml (`resume_config`); an adaptation starts from the source run's (`adaptation_config`).
+
+# Settings a resume may change: none of them is part of the saved state's shape or meaning.
+RESUME_KEYS = ("train", "replay.batch", "replay.length", "replay.capacity", "threads", "device",
+               "precision", "env.num_envs", "dreamsac.energy_metrics_every", "dreamsac.checkpoint_backbone")
+
+
+def resume_changes(over: dict, prefix: str = "") -> list[str]:
+    """Dotted keys of the overrides `over` that a resume may not change."""
+    bad = []
+    for k, v in over.items():
+        key = f"{prefix}{k}"
+        if key in RESUME_KEYS:
+            continue
+        bad += resume_changes(v, key + ".") if isinstance(v, dict) else [key]
+    return bad
+
+
+def resume_config(logdir: str | os.PathLike, overrides: Iterable[str] = ()) -> Config:
+    """The configuration of a resumed run: LOGDIR/config.yaml with the overrides of the
+    RESUME_KEYS applied (any other key is refused, naming it)."""
+    logdir = Path(logdir)
+    if not any((logdir / f).exists() for f in ("checkpoint.pt", "checkpoint.prev.pt")):
+        raise ConfigError(f"nothing to resume: {logdir / 'checkpoint.pt'} does not exist")
+    saved = logdir / "config.yaml"
+    cfg = load_saved(saved)
+    over = parse_overrides(overrides)
+    bad = resume_changes(over)
+    if bad:
+        raise ConfigError(f"--resume cannot change {', '.join(bad)} (it is part of the saved state); "
+                          f"only {', '.join(RESUME_KEYS)} may change (docs/config.md)")
+    return Config(validate(merge(cfg.to_dict(), over), f"{saved} with --set"))
+
+
+def source_checkpoint(path: str | os.PathLike) -> Path:
+    """A run directory or a checkpoint file -> the checkpoint file."""
+    path = Path(path)
+    file = path / "checkpoint.pt" if path.is_dir() else path
+    if not file.exists():
+        raise FileNotFoundError(f"no pretrained checkpoint at {file} (give a run directory or a .pt file)")
+    return file
+
+
+def adaptation_config(source: str | os.PathLike, mode: str, presets: Iterable[str] = (),
+                      overrides: Iterable[str] = (), method: str | None = None) -> Config:
+    """The configuration of a new adaptation run (`dreamsac finetune`, `fit --from`): the
+    source run's config.yaml, which fixes the architecture, then presets and overrides, with
+    no exploration and adapt.mode / adapt.source set. The weights are loaded once, later, by
+    `adaptation.prepare`."""
+    file = source_checkpoint(source)
+    saved = file.parent / "config.yaml"
+    if not saved.exists():
+        raise ConfigError(f"no config.yaml beside {file}: adaptation reads the source run's configuration "
+                          f"from it; give the run directory, or put its config.yaml next to the checkpoint")
+    base = load_saved(saved).to_dict()
+    if method and method != base["method"]:
+        raise ConfigError(f"the checkpoint is a '{base['method']}' model; --method {method} does not match it")
+    return load_config(presets, ["explore.kind=none", f"adapt.mode={mode}", f"adapt.source={file.resolve()}",
+                                 *overrides], base=base)

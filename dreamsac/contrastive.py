@@ -33,7 +33,7 @@ class ViewAugment(nn.Module):
 
     def __init__(self, size: int = 64, generator: torch.Generator | None = None):
         super().__init__()
-        import kornia.augmentation as K
+        import kornia.augmentation as K  # lazy: +0.35 s at import, needed only with L_vr
 
         self.generator = generator
         self.pipeline = nn.Sequential(

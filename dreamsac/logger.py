@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dreamsac.checkpoint import atomic_write_text
+
 
 class Logger:
     def __init__(self, logdir: str | os.PathLike, tensorboard: bool = True, purge_step: int | None = None):
@@ -18,7 +20,7 @@ class Logger:
         self.jsonl = open(self.dir / "metrics.jsonl", "a", buffering=1)
         self.tb = None
         if tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
+            from torch.utils.tensorboard import SummaryWriter  # lazy: +1.1 s at import
 
             self.tb = SummaryWriter(str(self.dir / "tb"), purge_step=purge_step)
         self._sums: dict[str, list] = defaultdict(list)
@@ -47,3 +49,14 @@ class Logger:
         self.jsonl.close()
         if self.tb:
             self.tb.close()
+
+
+def print_json(obj, out: str | os.PathLike | None = None) -> str:
+    """Print `obj` as indented JSON and, with `out`, write it there too (atomically, parents
+    created): the tail of every benchmark and results script."""
+    text = json.dumps(obj, indent=2)
+    print(text)
+    if out is not None:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out, text + "\n")
+    return text

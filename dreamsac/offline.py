@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from dreamsac import checkpoint as ckpt
+from dreamsac.adaptation import prepare
 from dreamsac.agent import Agent, resolve_device
 from dreamsac.config import Config, save_config
 from dreamsac.driver import AgentPolicy, Driver, single, uniform
@@ -76,8 +77,6 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
         torch.manual_seed(cfg.seed)
         agent = Agent(obs, action_dim, cfg, resolve_device(cfg.device))
         if cfg.adapt.mode != "none":  # fit --from: load the source world model, freeze per mode
-            from dreamsac.adaptation import prepare
-
             prepare(agent, cfg, logdir, load_source=state is None)
         replay = Replay.from_folder(data_dir, cfg.replay.capacity, cfg.seed, obs["image"])
         steps = len(replay)

@@ -30,12 +30,13 @@ from pathlib import Path
 import numpy as np
 
 from dreamsac.checkpoint import atomic_save_npz
+from dreamsac.errors import DreamsacError
 
 Step = dict[str, np.ndarray]
 KEYS = ("image", "action", "reward", "is_first", "is_terminal")
 
 
-class ReplayError(ValueError):
+class ReplayError(DreamsacError, ValueError):
     """A replay file that is not a readable DreamSAC episode; the message names it."""
 
 
@@ -125,7 +126,7 @@ class Replay:
         lengths = np.array([_length(e) for e in self.episodes])
         total = int(lengths.sum())
         if total < length:
-            raise ValueError(f"replay holds {total} steps, fewer than one chunk of {length}")
+            raise ReplayError(f"replay holds {total} steps, fewer than one chunk of {length}")
         ends = np.cumsum(lengths)
         starts = self.rng.integers(0, total - length + 1, size=batch)
         firsts = np.searchsorted(ends, starts, side="right")

@@ -21,13 +21,14 @@ import shutil
 from pathlib import Path
 
 from dreamsac import checkpoint as ckpt
+from dreamsac.errors import DreamsacError
 
 RUN_FILES = ("config.yaml", "checkpoint.pt", "checkpoint.prev.pt", "metrics.jsonl", "adaptation.json",
              "job.json", "offline.json")
 RUN_FOLDERS = ("replay", "tb", "predictions", "eval")
 
 
-class RunError(RuntimeError):
+class RunError(DreamsacError, RuntimeError):
     """A run directory that cannot be used as asked; the message says what to do."""
 
 

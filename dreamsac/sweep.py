@@ -52,6 +52,8 @@ from pathlib import Path
 import yaml
 
 from dreamsac.checkpoint import atomic_write_text
+from dreamsac.envs import variants_for
+from dreamsac.errors import ConfigError
 from dreamsac.rundir import holds_run
 
 GRID_KEYS = {"name", "root", "preset", "set", "tasks", "variants", "seeds", "phases", "methods",
@@ -81,36 +83,40 @@ def find_grid(name_or_path: str) -> Path:
     shipped = GRID_DIR / f"{name_or_path}.yaml"
     if shipped.exists():
         return shipped
-    names = sorted(f.stem for f in GRID_DIR.glob("*.yaml"))
-    raise FileNotFoundError(f"no grid file {name_or_path!r}; shipped grids: {', '.join(names)}")
+    raise FileNotFoundError(f"no grid file {name_or_path!r}; shipped grids: {', '.join(shipped_grids())}")
+
+
+def shipped_grids() -> list[str]:
+    """The names of the grids in dreamsac/grids/."""
+    return sorted(f.stem for f in GRID_DIR.glob("*.yaml"))
 
 
 def load_grid(path: Path) -> dict:
     grid = yaml.safe_load(Path(path).read_text()) or {}
     unknown = set(grid) - GRID_KEYS
     if unknown:
-        raise ValueError(f"unknown grid keys {sorted(unknown)}; valid: {sorted(GRID_KEYS)}")
+        raise ConfigError(f"unknown grid keys {sorted(unknown)}; valid: {sorted(GRID_KEYS)}")
     for key in ("tasks", "methods", "seeds"):
         if not grid.get(key):
-            raise ValueError(f"grid {path} needs a non-empty '{key}'")
+            raise ConfigError(f"grid {path} needs a non-empty '{key}'")
     bad = set(grid.get("phases", ONLINE)) - set(PHASES)
     if bad:
-        raise ValueError(f"unknown phases {sorted(bad)}; valid: {list(PHASES)}")
+        raise ConfigError(f"unknown phases {sorted(bad)}; valid: {list(PHASES)}")
     phases = set(grid.get("phases", ONLINE))
     if phases & OFFLINE and phases & {"pretrain", "finetune", "train"}:
-        raise ValueError("a grid is either online (pretrain / finetune / train) or offline (collect / fit / "
+        raise ConfigError("a grid is either online (pretrain / finetune / train) or offline (collect / fit / "
                          f"adapt), not both; phases: {sorted(phases)}")
     stray = set((grid.get("adapt") or {}).get("tasks") or []) - set(grid["tasks"])
     if stray:
-        raise ValueError(f"adapt.tasks names {sorted(stray)}, not among the grid's tasks {grid['tasks']}")
+        raise ConfigError(f"adapt.tasks names {sorted(stray)}, not among the grid's tasks {grid['tasks']}")
     for label, modes in ((grid.get("adapt") or {}).get("methods") or {}).items():
         if label not in grid["methods"]:
-            raise ValueError(f"adapt.methods names {label!r}, which is not one of the grid's methods")
+            raise ConfigError(f"adapt.methods names {label!r}, which is not one of the grid's methods")
         if set(modes) - {"finetune", "finetune-h"}:
-            raise ValueError(f"adapt.methods[{label!r}]: modes {modes}; valid: finetune, finetune-h")
+            raise ConfigError(f"adapt.methods[{label!r}]: modes {modes}; valid: finetune, finetune-h")
     for label, m in grid["methods"].items():
         if set(m) - METHOD_KEYS or "method" not in m:
-            raise ValueError(f"method {label!r}: keys {sorted(m)}; needs 'method', may have {sorted(METHOD_KEYS)}")
+            raise ConfigError(f"method {label!r}: keys {sorted(m)}; needs 'method', may have {sorted(METHOD_KEYS)}")
     return grid
 
 
@@ -121,8 +127,6 @@ def _slug(text: str) -> str:
 def _variants(grid: dict, task: str) -> list[str]:
     """The grid's variants for `task`: a list for every task or a {task: list} mapping; those
     not defined for the task are left out."""
-    from dreamsac.envs import variants_for
-
     spec = grid.get("variants", [""])
     listed = spec.get(task, [""]) if isinstance(spec, dict) else spec
     return [v for v in listed if not v or v in variants_for(task)]

@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 from dreamsac.checkpoint import _atomic
 
@@ -33,7 +34,5 @@ def prediction_strip(truth: np.ndarray, pred: np.ndarray, context: int, every: i
 
 
 def save_png(path: str | os.PathLike, image: np.ndarray) -> None:
-    from PIL import Image
-
     path = Path(path)
     _atomic(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG"))

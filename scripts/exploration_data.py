@@ -15,17 +15,18 @@ Prints and writes JSON: spread (std) and mean magnitude of each. Nothing is asse
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from dreamsac.envs import env_kwargs, make_env
+from dreamsac.logger import print_json
+from dreamsac.runs import load_run
+
 
 def collect(cfg, agent, episodes: int, seed: int) -> dict:
     import mujoco
-
-    from dreamsac.envs import env_kwargs, make_env
 
     env = make_env(cfg.env.name, seed=seed, **env_kwargs(cfg))
     physics = env.physics
@@ -78,7 +79,6 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--out", type=Path)
     args = p.parse_args()
-    from dreamsac.runs import load_run
 
     results = []
     for run in args.runs:
@@ -86,11 +86,7 @@ def main() -> None:
         results.append({"run": str(run), "explore": cfg.explore.kind, "env": cfg.env.name,
                         "t_anneal": cfg.explore.t_anneal, "agent_steps": counters["step"],
                         "updates": counters["updates"], **collect(cfg, agent, args.episodes, args.seed)})
-    text = json.dumps({"episodes": args.episodes, "results": results}, indent=2)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    print_json({"episodes": args.episodes, "results": results}, args.out)
 
 
 if __name__ == "__main__":

@@ -22,12 +22,12 @@ Reported on the held-out half: the one-step and 16-step open-loop RMSE of the bo
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from dreamsac.logger import print_json
 from dreamsac.world_model import InputMatrix, InvariantHamiltonian, MLPHamiltonian, leapfrog_step
 
 D = 16  # coord_dim of the probe preset
@@ -127,10 +127,7 @@ def main() -> None:
     train, test = load(args.data)
     rows = [run(v, train, test, args.steps, args.dt, s) | {"seed": s}
             for v in VARIANTS for s in args.seeds]
-    text = json.dumps({"data": str(args.data), "steps": args.steps, "dt": args.dt, "rows": rows}, indent=2)
-    print(text)
-    if args.out:
-        args.out.write_text(text + "\n")
+    print_json({"data": str(args.data), "steps": args.steps, "dt": args.dt, "rows": rows}, args.out)
 
 
 if __name__ == "__main__":

@@ -16,11 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from dreamsac.config import load_saved
+from dreamsac.envs import env_kwargs, make_env
+from dreamsac.train import Trainer
+
 
 def random_returns(env_name: str, kwargs: dict, episodes: int, seed: int, constant: float | None = None) -> list[float]:
     """Returns of a uniform-random policy, or of one fixed action in every dimension."""
-    from dreamsac.envs import make_env
-
     env = make_env(env_name, seed=seed, **kwargs)
     rng = np.random.default_rng(seed)
     out = []
@@ -76,10 +78,6 @@ def main() -> None:
     p.add_argument("--constants", type=float, nargs="*", default=[-1.0, -0.5, 0.5, 1.0],
                    help="fixed actions to score as well (2 episodes each)")
     args = p.parse_args()
-
-    from dreamsac.config import load_saved
-    from dreamsac.envs import env_kwargs
-    from dreamsac.train import Trainer
 
     cfg = load_saved(args.run / "config.yaml")
     rows = [json.loads(line) for line in (args.run / "metrics.jsonl").read_text().splitlines()]

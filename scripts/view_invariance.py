@@ -17,18 +17,20 @@ state. A freshly initialised model with the same config is scored too, as a refe
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from dreamsac.envs import ensure_gl, make_env
+from dreamsac.evaluation.metrics import first_frame, invariance
+from dreamsac.logger import print_json
+from dreamsac.runs import load_run
+
 
 def render_views(env_name: str, states: int, azimuths: list[float], seed: int, size: int = 64,
                  distance: float = 0.9, elevation: float = -60.0) -> np.ndarray:
     """(M, V, size, size, 3) uint8 images of M states seen from V azimuths."""
-    from dreamsac.envs import ensure_gl, make_env
-
     ensure_gl()  # before dm_control is imported, so it renders with the chosen backend
     from dm_control.mujoco.engine import MovableCamera
 
@@ -52,17 +54,13 @@ def render_views(env_name: str, states: int, azimuths: list[float], seed: int, s
 @torch.no_grad()
 def latents(agent, images: np.ndarray) -> torch.Tensor:
     """(M, V, H, W, 3) -> (M, V, N*Z) posterior slot means of each image as a first frame."""
-    from dreamsac.evaluation.metrics import first_frame, latent
-
     M, V = images.shape[:2]
     flat = torch.as_tensor(images.reshape(M * V, *images.shape[2:]))
-    return latent(first_frame(agent.wm, {"image": flat})).reshape(M, V, -1)
+    return agent.wm.dynamics.latent(first_frame(agent.wm, {"image": flat})).reshape(M, V, -1)
 
 
 def score(z: torch.Tensor) -> dict:
     """The same ratio as `dreamsac evaluate` (dreamsac.evaluation.metrics.invariance)."""
-    from dreamsac.evaluation.metrics import invariance
-
     return invariance(z)
 
 
@@ -74,7 +72,6 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=123)
     p.add_argument("--out", type=Path)
     args = p.parse_args()
-    from dreamsac.runs import load_run
 
     results = []
     for run in args.runs:
@@ -87,11 +84,7 @@ def main() -> None:
                         "trained": trained, "untrained_same_config": score(latents(fresh, images))})
     out = {"azimuths_deg": args.azimuths, "states": args.states, "elevation_deg": -60.0,
            "results": results}
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    print_json(out, args.out)
 
 
 if __name__ == "__main__":

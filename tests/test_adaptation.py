@@ -83,10 +83,9 @@ def test_resume_keeps_freezing(pretrained, tmp_path):
 def test_mismatched_checkpoints_fail_clearly(pretrained, tmp_path, capsys):
     assert finetune(pretrained, tmp_path / "a", "finetune", env="fetch:reach") == 2   # other obs/actions
     assert "does not fit this model" in capsys.readouterr().err
-    with pytest.raises(SystemExit, match="is a 'dreamsac' model"):
-        main(
-            ["finetune", "--from", str(pretrained), "--env", "dmc:cartpole_swingup", "--mode", "zero-shot",
-             "--method", "dreamerv3", "--logdir", str(tmp_path / "b")])
+    assert main(["finetune", "--from", str(pretrained), "--env", "dmc:cartpole_swingup", "--mode", "zero-shot",
+                 "--method", "dreamerv3", "--logdir", str(tmp_path / "b")]) == 2
+    assert "is a 'dreamsac' model" in capsys.readouterr().err
     assert finetune(tmp_path / "nothing", tmp_path / "c", "finetune") == 2
     assert "no pretrained checkpoint" in capsys.readouterr().err
 

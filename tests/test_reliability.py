@@ -295,8 +295,8 @@ def test_cli_errors_are_one_line_and_debug_shows_the_traceback(tmp_path, capsys)
 
 def test_resume_may_repair_the_batch_but_not_the_model(tmp_path, capsys):
     Trainer(cfg("train.steps=45"), tmp_path).run()
-    with pytest.raises(SystemExit, match="cannot change model.deter"):
-        main(["train", "--logdir", str(tmp_path), "--resume", "--set", "model.deter=8"])
+    assert main(["train", "--logdir", str(tmp_path), "--resume", "--set", "model.deter=8"]) == 2
+    assert "cannot change model.deter" in capsys.readouterr().err
     assert main(["train", "--logdir", str(tmp_path), "--resume", "--set", "replay.batch=0"]) == 2
     assert "'replay.batch' must be > 0" in capsys.readouterr().err
     assert main(["train", "--logdir", str(tmp_path), "--resume", "--set", "replay.batch=2",

@@ -11,6 +11,8 @@ import math
 import gymnasium as gym
 import numpy as np
 
+from dreamsac.errors import ConfigError
+
 from .gl import close_at_exit
 from .variants import VariantHost
 from .wrappers import rescale_action, unit_action_space
@@ -78,7 +80,7 @@ class DMCEnv(VariantHost, gym.Env):
         from dm_control import suite
 
         if repeat < 1:
-            raise ValueError(f"repeat must be >= 1, got {repeat}")
+            raise ConfigError(f"repeat must be >= 1, got {repeat}")
         self._env = suite.load(domain, task,
                                task_kwargs={"random": seed, "time_limit": float("inf")})
         self._size, self.repeat = size, repeat

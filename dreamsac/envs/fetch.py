@@ -13,6 +13,8 @@ import math
 import gymnasium as gym
 import numpy as np
 
+from dreamsac.errors import ConfigError
+
 from .fetch_objects import multi_object_push
 from .gl import close_at_exit
 from .variants import VariantHost
@@ -55,13 +57,13 @@ class FetchEnv(VariantHost, gym.Env):
                  reward_type: str = "sparse", n_objects: int = 1, variant=None,
                  split: str = "train"):
         if reward_type not in ("sparse", "dense"):
-            raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
+            raise ConfigError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
         if repeat < 1:
-            raise ValueError(f"repeat must be >= 1, got {repeat}")
+            raise ConfigError(f"repeat must be >= 1, got {repeat}")
         _register_robotics()
         env_id = f"{FETCH_TASKS[task]}{'Dense' if reward_type == 'dense' else ''}-{VERSION}"
         if n_objects != 1 and task != "push":
-            raise ValueError(f"n_objects applies to fetch:push only, got task {task!r}")
+            raise ConfigError(f"n_objects applies to fetch:push only, got task {task!r}")
         if n_objects == 1:
             self._env = gym.make(env_id, render_mode="rgb_array", width=size, height=size,
                                  disable_env_checker=True).unwrapped  # no TimeLimit: ours is outside

@@ -24,6 +24,8 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from dreamsac.errors import ConfigError
+
 from .variants import VariantHost
 from .wrappers import unit_action_space
 
@@ -86,7 +88,7 @@ class ProbeEnv(VariantHost, gym.Env):
                  variant=None, split: str = "train"):
         del shadows  # no lights: accepted so that make_env's common keywords apply
         if repeat < 1:
-            raise ValueError(f"repeat must be >= 1, got {repeat}")
+            raise ConfigError(f"repeat must be >= 1, got {repeat}")
         self.repeat, self.dt, self.substeps, self.force_scale = repeat, dt, substeps, force_scale
         self.raster = _Raster(size, self.half_width)
         self.action_space = unit_action_space(self.force_dim)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from dreamsac.errors import ConfigError
+
 from .dmc import DMCEnv, dmc_tasks
 from .fetch import FETCH_TASKS, FetchEnv
 from .gl import ensure_gl
@@ -48,13 +50,13 @@ def make_env(name: str, seed: int | None = 0, *, size: int = 64, repeat: int | N
     """
     registry = _registry()
     if name not in registry:
-        raise ValueError(f"unknown environment {name!r}; known: {', '.join(sorted(registry))}")
+        raise ConfigError(f"unknown environment {name!r}; known: {', '.join(sorted(registry))}")
     family, args = registry[name]
     if variant is not None:
         v = get_variant(name, variant, split)
         kwargs.update(variant=v, split=split, **v.build_kwargs(split))
     elif split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
+        raise ConfigError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
     if repeat is not None:
         kwargs["repeat"] = repeat
     if family == "probe":

@@ -26,6 +26,8 @@ import fnmatch
 
 import numpy as np
 
+from dreamsac.errors import ConfigError
+
 SPLITS = ("train", "test")
 VIEW_ELEVATION = 15.0         # degrees above the horizontal (MuJoCo elevation -15)
 VIEW_TEST_AZIMUTH = (0.0, 90.0)
@@ -199,15 +201,15 @@ def variants_for(env_name: str) -> list[str]:
 
 
 def get_variant(env_name: str, variant: str, split: str) -> Variant:
-    """The Variant object, or a ValueError naming the valid choices."""
+    """The Variant object, or a ConfigError naming the valid choices."""
     if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
+        raise ConfigError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
     if variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r}; known variants: {', '.join(VARIANTS)}")
+        raise ConfigError(f"unknown variant {variant!r}; known variants: {', '.join(VARIANTS)}")
     v = VARIANTS[variant]
     if not v.supports(env_name):
         valid = variants_for(env_name)
-        raise ValueError(f"variant {variant!r} is not defined for {env_name}; defined for it: "
+        raise ConfigError(f"variant {variant!r} is not defined for {env_name}; defined for it: "
                          f"{', '.join(valid) if valid else 'none'} ({variant!r} applies to "
                          f"{', '.join(v.envs)})")
     return v

@@ -31,6 +31,8 @@ import signal
 import gymnasium as gym
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
+from dreamsac.errors import ConfigError
+
 from .gl import ensure_gl
 from .registry import known_envs, make_env
 
@@ -43,9 +45,9 @@ def make_vector_env(name: str, num_envs: int, seed: int = 0, parallel: bool | No
     when ``num_envs > 1``, else in-process (SyncVectorEnv).
     """
     if num_envs < 1:
-        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        raise ConfigError(f"num_envs must be >= 1, got {num_envs}")
     if name not in known_envs():  # fail here, not inside a worker
-        raise ValueError(f"unknown environment {name!r}; known: {', '.join(known_envs())}")
+        raise ConfigError(f"unknown environment {name!r}; known: {', '.join(known_envs())}")
     if parallel is None:
         parallel = num_envs > 1
     make = _worker_env if parallel else make_env

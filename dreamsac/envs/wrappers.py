@@ -7,6 +7,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from dreamsac.errors import ConfigError
+
 
 def unit_action_space(dim: int) -> gym.spaces.Box:
     """The agent-facing action space: Box(-1, 1, (dim,), float32)."""
@@ -44,7 +46,7 @@ class TimeLimit(Wrapper):
     def __init__(self, env: gym.Env, time_limit: int):
         super().__init__(env)
         if time_limit < 1:
-            raise ValueError(f"time_limit must be >= 1, got {time_limit}")
+            raise ConfigError(f"time_limit must be >= 1, got {time_limit}")
         self.time_limit = int(time_limit)
         self._steps = 0
 

@@ -29,6 +29,7 @@ import torch
 from dreamsac.checkpoint import atomic_write_text
 from dreamsac.driver import AgentPolicy, Driver, single, uniform
 from dreamsac.envs import env_kwargs, make_env, variants_for
+from dreamsac.errors import ConfigError
 from dreamsac.evaluation import metrics as M
 from dreamsac.evaluation import plots
 from dreamsac.runs import load_run
@@ -87,7 +88,7 @@ def windows(episodes: list[dict], horizon: int, count: int, rng: np.random.Gener
     with context C > 1 also the C frames ending at obs0 and their previous actions."""
     valid = [(e, t) for e, ep in enumerate(episodes) for t in range(context - 1, len(ep["action"]) - horizon + 1)]
     if not valid:
-        raise ValueError(f"no episode is longer than the horizon {horizon}; raise --max-steps")
+        raise ConfigError(f"no episode is longer than the horizon {horizon}; raise --max-steps")
     pick = [valid[i] for i in rng.choice(len(valid), size=min(count, len(valid)), replace=False)]
     keys = [k for k in episodes[0] if k not in ("action", "energy", "state")]
     obs0 = {k: np.stack([episodes[e][k][t] for e, t in pick]) for k in keys}
@@ -198,16 +199,16 @@ def evaluate_readout(wm, env, episodes: list[dict], horizons, windows_count: int
     fit_eps, test_eps = episodes[:half], episodes[half:] or episodes[:half]
     xs, ys = [], []
     for ep in fit_eps:
-        xs.append(M.latent(M.mode_state(wm, episode_posterior(wm, ep))).numpy())
+        xs.append(wm.dynamics.latent(wm.dynamics.mode(episode_posterior(wm, ep))).numpy())
         ys.append(readout_target(env, ep["state"]))
     params = M.ridge_fit(np.concatenate(xs), np.concatenate(ys))
     H = max(horizons)
     win = windows(test_eps, H, windows_count, np.random.default_rng(seed + 7))
     start = M.first_frame(wm, _torch(win["obs0"]))
     states = M.rollout(wm, start, torch.as_tensor(win["actions"]))
-    pred = np.stack([ridge_predict_latent(params, s) for s in states], 1)              # (K, H, D)
+    pred = np.stack([ridge_predict_latent(wm, params, s) for s in states], 1)              # (K, H, D)
     truth = readout_target(env, win["states"])                                       # (K, H, D)
-    copy = np.repeat(ridge_predict_latent(params, start)[:, None], H, 1)
+    copy = np.repeat(ridge_predict_latent(wm, params, start)[:, None], H, 1)
     mean = np.broadcast_to(np.concatenate(ys).mean(0), truth.shape)
 
     def rmse(p):
@@ -219,8 +220,9 @@ def evaluate_readout(wm, env, episodes: list[dict], horizons, windows_count: int
             "target": "body positions (world units) and momenta p"}
 
 
-def ridge_predict_latent(params, state: dict) -> np.ndarray:
-    return M.ridge_predict(params, M.latent(state).numpy())
+def ridge_predict_latent(wm, params, state: dict) -> np.ndarray:
+    """The ridge read-out of a state's latent summary (`StateSpaceModel.latent`): (B, D)."""
+    return M.ridge_predict(params, wm.dynamics.latent(state).numpy())
 
 
 def evaluate_energy(wm, win: dict, opts: EvalOptions, out: Path) -> dict:
@@ -260,7 +262,7 @@ def evaluate_invariance(wm, env, opts: EvalOptions, out: Path, keys: list[str]) 
     obs = {"image": torch.as_tensor(images.reshape(Mn * V, *images.shape[2:]))}
     for k in vectors[0]:
         obs[k] = torch.as_tensor(np.repeat(np.stack([v[k] for v in vectors]), V, 0))
-    z = M.latent(M.first_frame(wm, obs)).reshape(Mn, V, -1)
+    z = wm.dynamics.latent(M.first_frame(wm, obs)).reshape(Mn, V, -1)
     result = M.invariance(z)
     result.update({"views": list(opts.views), "states": Mn})
     plots.views_png(out / "views.png", images[:4])
@@ -294,7 +296,7 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
     """Evaluate RUN (a run directory) and write RUN/eval/metrics.json and the PNGs."""
     opts = opts or EvalOptions()
     if opts.policy not in ("random", "agent"):
-        raise ValueError(f"unknown policy {opts.policy!r}; valid: random, agent")
+        raise ConfigError(f"unknown policy {opts.policy!r}; valid: random, agent")
     run = Path(run)
     cfg, agent, counters = load_run(run)
     wm = agent.wm
@@ -315,7 +317,7 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
         if context > 1:  # the same windows, the model first observing C real frames
             result["prediction_context"] = {"context": context, **evaluate_prediction(
                 wm, win, horizons, out, opts.strip_windows, frames, env, use_context=True)}
-        has_h = getattr(wm.dynamics, "hamiltonian", None) is not None
+        has_h = wm.dynamics.hamiltonian is not None
         if has_h:
             result["energy"] = evaluate_energy(wm, win, opts, out)
         else:

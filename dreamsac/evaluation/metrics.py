@@ -21,15 +21,7 @@ def first_frame(wm, obs: dict[str, torch.Tensor]) -> dict:
     zeros = torch.zeros(B, wm.action_dim, device=embed.device)       # no action before a first frame
     first = torch.ones(B, dtype=torch.bool, device=embed.device)
     post, _ = wm.dynamics.obs_step(wm.dynamics.initial(B), zeros, embed, first)
-    return mode_state(wm, post)
-
-
-def mode_state(wm, post: dict) -> dict:
-    """A posterior state with its sample replaced by the mode: slot means (DreamSAC) or the
-    argmax latents (DreamerV3), so that what follows from it is deterministic."""
-    if "mean" in post:
-        return {**post, "stoch": post["mean"]}
-    return {**post, "stoch": wm.dynamics.sample(post["logits"], mode=True)}
+    return wm.dynamics.mode(post)
 
 
 def observe_context(wm, obs: dict[str, torch.Tensor], prev_actions: torch.Tensor) -> dict:
@@ -39,16 +31,7 @@ def observe_context(wm, obs: dict[str, torch.Tensor], prev_actions: torch.Tensor
     is_first = torch.zeros(B, C, dtype=torch.bool)
     is_first[:, 0] = True
     post, _ = wm.dynamics.observe(wm.embed(obs), prev_actions, is_first)
-    return mode_state(wm, {k: v[:, -1] for k, v in post.items()})
-
-
-def latent(post: dict) -> torch.Tensor:
-    """A deterministic summary of a posterior state (B, D): slot means (DreamSAC) or the
-    deterministic state with the categorical probabilities (DreamerV3)."""
-    if "mean" in post:
-        return post["mean"].flatten(1).float()
-    probs = torch.softmax(post["logits"].float(), -1).flatten(1)
-    return torch.cat([post["deter"].float(), probs], -1)
+    return wm.dynamics.mode({k: v[:, -1] for k, v in post.items()})
 
 
 def rollout(wm, state: dict, actions: torch.Tensor, integrator: str | None = None) -> list[dict]:

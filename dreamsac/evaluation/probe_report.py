@@ -27,8 +27,10 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from dreamsac.checkpoint import atomic_write_text
+from dreamsac.evaluation.plots import bands_png
 from dreamsac.evaluation.report import CSS, Cell, Run, Table, _img, _label_order, load_runs, md_escape, safe_name
 
 SCORES = (("foreground_mse", "fg MSE"), ("position_error", "position error"), ("position_lost", "bodies lost"))
@@ -162,8 +164,6 @@ def adaptation_table(curves: dict) -> tuple[Table | None, dict]:
 
 
 def adaptation_figures(curves: dict, out: Path) -> list[Path]:
-    from dreamsac.evaluation.plots import bands_png
-
     files = []
     for (task, variant), by_label in sorted(curves.items()):
         for metric, name in (("foreground_mse_h16", "foreground MSE"), ("state_rmse_h16", "state RMSE")):
@@ -265,8 +265,6 @@ def normalise(runs: list[Run]) -> list[Run]:
     """Runs made by hand (no job.json from the sweep) described as the sweep would: an offline
     fit is labelled by its method alone ("DreamSAC", not "DreamSAC+Policy"), and a `fit --from`
     run is phase "adapt", labelled "<method> (<mode>)"."""
-    import yaml
-
     for r in runs:
         if (r.path / "job.json").exists() or not (r.path / "offline.json").exists():
             continue

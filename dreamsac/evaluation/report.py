@@ -31,8 +31,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from dreamsac.checkpoint import atomic_write_text
+from dreamsac.evaluation.plots import bands_png
 
 EXPLORE_LABELS = {"random": "+Random", "rnd": "+RND", "icm": "+ICM", "plan2explore": "+Plan2Explore",
                   "symmetry": ""}
@@ -63,8 +65,6 @@ def describe(cfg: dict, run: Path) -> dict:
         src = Path(adapt.get("source") or "")
         src_cfg = src.parent / "config.yaml"
         if src_cfg.exists():
-            import yaml
-
             explore = (yaml.safe_load(src_cfg.read_text()) or {}).get("explore", {}).get("kind", "none")
     elif explore != "none":
         phase = "pretrain"
@@ -101,8 +101,6 @@ def md_escape(text) -> str:
 def load_runs(roots: list[Path], warn=None) -> list[Run]:
     """Every run (a folder with checkpoint.pt and config.yaml) under the roots. A run folder
     whose files cannot be read is skipped with a warning naming it."""
-    import yaml
-
     warn = warn or (lambda msg: print(msg, file=sys.stderr))
     runs = []
     for root in roots:
@@ -317,8 +315,6 @@ def reward_table(runs: list[Run], title: str, kind: str) -> Table | None:
 
 # ----------------------------------------------------------------------------- figures
 def learning_curves(runs: list[Run], out: Path) -> list[Path]:
-    from dreamsac.evaluation.plots import bands_png
-
     groups = defaultdict(lambda: defaultdict(list))
     for r in runs:
         if r.phase in ("finetune", "train") and r.curve:

@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from dreamsac.envs.dmc import dmc_tasks
+from dreamsac.errors import ConfigError
 from dreamsac.explore.models import ICM, RND, Plan2Explore, RunningStd, SymmetryCuriosity, slots_from_feat
 from dreamsac.nets import mlp
 
@@ -210,7 +211,7 @@ EXPLORATIONS = (*STREAMS, "random")   # the `explore.kind` choices besides none
 def build_stream(kind: str, dynamics, action_dim: int, cfg) -> Stream | None:
     """The stream of `explore.kind` for a world model's `dynamics` (None for random)."""
     if kind not in EXPLORATIONS:
-        raise ValueError(f"unknown explore.kind '{kind}'; valid: {list(EXPLORATIONS)} (or none)")
+        raise ConfigError(f"unknown explore.kind '{kind}'; valid: {list(EXPLORATIONS)} (or none)")
     if kind == "random":
         return None
     e, m, feat = cfg.explore, cfg.model, dynamics.feat_dim
@@ -219,7 +220,7 @@ def build_stream(kind: str, dynamics, action_dim: int, cfg) -> Stream | None:
         if kind == "rnd":
             return RNDStream(feat, cfg.env.size, m.units, m.layers, **rnd)
         if dynamics.hamiltonian is None:
-            raise ValueError("explore.kind=symmetry needs a Hamiltonian: use --method dreamsac "
+            raise ConfigError("explore.kind=symmetry needs a Hamiltonian: use --method dreamsac "
                              "with dreamsac.dynamics=hamiltonian")
         return SymmetryStream(feat, cfg.env.size, m.units, m.layers, dynamics.hamiltonian, dynamics.flow,
                               m.deter, cfg.dreamsac.slots, e.t_anneal or t_anneal_for(cfg.env.name),

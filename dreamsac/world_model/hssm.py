@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from dreamsac.nets import mlp
+from dreamsac.errors import ConfigError
 from dreamsac.world_model.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian
 from dreamsac.world_model.integrators import euler_step, leapfrog_step
 from dreamsac.world_model.rssm import NormGRUCell
@@ -40,43 +41,51 @@ class MLPDynamics(nn.Module):
 
 
 class HamiltonianSSM(StateSpaceModel):
-    def __init__(self, encoder: nn.Module, action: int, cfg):
+    """`posterior(embed, prior_mean, deter) -> (mean, std)` is the slot encoder's (registered in
+    the world model); deter, hidden and units are the model's sizes; the keywords are the
+    `dreamsac` config's (docs/config.md)."""
+
+    def __init__(self, posterior, action: int, deter: int, hidden: int, units: int, *, slots: int = 6,
+                 coord_dim: int = 64, dynamics: str = "hamiltonian", hamiltonian: str = "lie",
+                 separable: bool = False, h_layers: int = 4, h_heads: int = 4, h_width: int = 128,
+                 g_hidden: int = 128, dt: float = 0.1, train_integrator: str = "euler",
+                 imag_integrator: str = "leapfrog", imag_second_order: bool = True,
+                 prior_init_std: float = 1.0, prior_min_std: float = 0.01):
         super().__init__()
-        m, d = cfg.model, cfg.dreamsac
-        self.posterior = encoder.posterior  # a bound method: the encoder is registered in WorldModel
-        self.slots, self.half = d.slots, d.coord_dim
-        self.zdim = 2 * d.coord_dim
-        self.deter, self.dt = m.deter, d.dt
-        self.train_integrator, self.imag_integrator = d.train_integrator, d.imag_integrator
-        self.imag_second_order = d.imag_second_order
-        for name in (d.train_integrator, d.imag_integrator):
+        self.posterior = posterior  # a bound method of the encoder
+        self.slots, self.half = slots, coord_dim
+        self.zdim = 2 * coord_dim
+        self.deter, self.dt = deter, dt
+        self.train_integrator, self.imag_integrator = train_integrator, imag_integrator
+        self.imag_second_order = imag_second_order
+        for name in (train_integrator, imag_integrator):
             if name not in INTEGRATORS:
-                raise ValueError(f"unknown integrator '{name}'; valid: {sorted(INTEGRATORS)}")
-        self.feat_dim = m.deter + d.slots * self.zdim
-        if d.dynamics == "hamiltonian":
-            if d.hamiltonian == "lie":
-                self.hamiltonian = InvariantHamiltonian(d.slots, d.coord_dim, d.h_layers, d.h_heads,
-                                                        d.h_width, separable=d.separable)
-            elif d.hamiltonian == "mlp":
-                self.hamiltonian = MLPHamiltonian(d.slots, d.coord_dim, d.h_width, d.h_layers)
+                raise ConfigError(f"unknown integrator '{name}'; valid: {sorted(INTEGRATORS)}")
+        self.feat_dim = deter + slots * self.zdim
+        if dynamics == "hamiltonian":
+            if hamiltonian == "lie":
+                self.hamiltonian = InvariantHamiltonian(slots, coord_dim, h_layers, h_heads, h_width,
+                                                        separable=separable)
+            elif hamiltonian == "mlp":
+                self.hamiltonian = MLPHamiltonian(slots, coord_dim, h_width, h_layers)
             else:
-                raise ValueError(f"unknown dreamsac.hamiltonian '{d.hamiltonian}'; valid: ['lie', 'mlp']")
-            self.input_matrix = InputMatrix(d.coord_dim, action, d.g_hidden)
+                raise ConfigError(f"unknown dreamsac.hamiltonian '{hamiltonian}'; valid: ['lie', 'mlp']")
+            self.input_matrix = InputMatrix(coord_dim, action, g_hidden)
             self.mlp_dynamics = None
-        elif d.dynamics == "mlp":
+        elif dynamics == "mlp":
             self.hamiltonian = self.input_matrix = None
-            self.mlp_dynamics = MLPDynamics(d.slots, self.zdim, action, m.units)
+            self.mlp_dynamics = MLPDynamics(slots, self.zdim, action, units)
         else:
-            raise ValueError(f"unknown dreamsac.dynamics '{d.dynamics}'; valid: ['hamiltonian', 'mlp']")
+            raise ConfigError(f"unknown dreamsac.dynamics '{dynamics}'; valid: ['hamiltonian', 'mlp']")
         self.has_energy = self.hamiltonian is not None
         # Sigma_phi: one learned diagonal shared by all slots and states (Eq. 3)
-        self.prior_std_raw = nn.Parameter(torch.full((self.zdim,), _softplus_inv(d.prior_init_std)))
-        self.prior_min_std = d.prior_min_std
-        self.gru_in = nn.Sequential(nn.Linear(d.slots * self.zdim + action, m.hidden, bias=False),
-                                    nn.LayerNorm(m.hidden), nn.SiLU())
-        self.gru = NormGRUCell(m.hidden, m.deter)
-        self.initial_deter = nn.Parameter(torch.zeros(m.deter))
-        self.initial_z = nn.Parameter(0.5 * torch.randn(d.slots, self.zdim))  # distinct learned slots
+        self.prior_std_raw = nn.Parameter(torch.full((self.zdim,), _softplus_inv(prior_init_std)))
+        self.prior_min_std = prior_min_std
+        self.gru_in = nn.Sequential(nn.Linear(slots * self.zdim + action, hidden, bias=False),
+                                    nn.LayerNorm(hidden), nn.SiLU())
+        self.gru = NormGRUCell(hidden, deter)
+        self.initial_deter = nn.Parameter(torch.zeros(deter))
+        self.initial_z = nn.Parameter(0.5 * torch.randn(slots, self.zdim))  # distinct learned slots
 
     # ------------------------------------------------------------------ helpers
     def prior_std(self) -> torch.Tensor:

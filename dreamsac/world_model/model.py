@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from dreamsac.contrastive import SlotProjection, ViewAugment, info_nce
+from dreamsac.errors import ConfigError
 from dreamsac.nets import ConvDecoder, ConvEncoder, TwoHot, mlp, symlog, zero_init_last
 from dreamsac.world_model.hssm import HamiltonianSSM
 from dreamsac.world_model.rssm import RSSM
@@ -17,6 +18,10 @@ from dreamsac.world_model.slots import CNNSlotEncoder, SAViEncoder
 from dreamsac.world_model.ssm import GROUPS, State
 
 METHODS = ("dreamerv3", "dreamsac")
+# the `dreamsac` settings that HamiltonianSSM takes (the others are the encoder's and L_vr's)
+HSSM_KEYS = ("slots", "coord_dim", "dynamics", "hamiltonian", "separable", "h_layers", "h_heads", "h_width",
+             "g_hidden", "dt", "train_integrator", "imag_integrator", "imag_second_order", "prior_init_std",
+             "prior_min_std")
 
 
 class WorldModel(nn.Module):
@@ -29,7 +34,7 @@ class WorldModel(nn.Module):
     def __init__(self, obs_space: dict[str, tuple], action_dim: int, cfg):
         super().__init__()
         if cfg.method not in METHODS:
-            raise ValueError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
+            raise ConfigError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
         m = cfg.model
         self.cfg, self.method, self.action_dim = m, cfg.method, action_dim
         self.decoder_input = "full"  # what the image decoder sees; dreamsac may set "slots"
@@ -60,11 +65,12 @@ class WorldModel(nn.Module):
                 self.encoder = CNNSlotEncoder(d.slots, zdim, m.deter, m.depth, m.units, vec_dim,
                                               d.post_min_std, size)
             else:
-                raise ValueError(f"unknown dreamsac.encoder '{d.encoder}'; valid: ['cnn', 'savi']")
-            self.dynamics = HamiltonianSSM(self.encoder, action_dim, cfg)
+                raise ConfigError(f"unknown dreamsac.encoder '{d.encoder}'; valid: ['cnn', 'savi']")
+            self.dynamics = HamiltonianSSM(self.encoder.posterior, action_dim, m.deter, m.hidden, m.units,
+                                           **{k: d[k] for k in HSSM_KEYS})
             act = "elu"
             if d.decoder_input not in ("full", "slots"):
-                raise ValueError(f"unknown dreamsac.decoder_input '{d.decoder_input}'; valid: ['full', 'slots']")
+                raise ConfigError(f"unknown dreamsac.decoder_input '{d.decoder_input}'; valid: ['full', 'slots']")
             self.decoder_input = d.decoder_input
             if m.loss_scales.vr > 0:  # L_vr (gamma = 0 is the "w/o L_vr" ablation)
                 self.augment = ViewAugment(size)
