@@ -11,10 +11,13 @@ callable `obs -> actions` with obs the batched observations (N, ...) plus `is_fi
 and actions float32 (N, A) in [-1, 1]: `AgentPolicy` (an agent's actor and its recurrent
 state) or `uniform(rng, shape)`.
 
-`is_first` in the policy's obs marks the envs whose latest observation ended an episode (the
-trainer's timing, kept as it was): the policy restarts its state there, and the env ignores
-that action, since the autoreset step comes next. A fresh policy state is the initial state,
-so the reset observation itself needs no flag. (DreamerV3 flags the reset observation.)
+`is_first` in the policy's obs marks the envs whose latest observation is an episode's first
+(the reset observation), exactly the replay steps with `is_first`: the policy restarts its state
+there from the initial state and no previous action, as the world model does in training
+(DreamerV3 does the same). The action taken on an episode's last observation is ignored by the
+env (the autoreset step comes next). Until session 7 the flag was set one step early, on the
+observation that ended the episode, so the first latent of every later training episode was
+filtered from the previous episode's last frame and a discarded action.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ class StepStream:
     def __init__(self, num_envs: int, action_dim: int, info_keys: tuple[str, ...] = ()):
         self.n, self.a, self.info_keys = num_envs, action_dim, info_keys
         self.last = np.ones(num_envs, bool)   # the next observation of each env starts an episode
+        self.first = np.ones(num_envs, bool)  # the latest observation of each env starts an episode
         self.returns = np.zeros(num_envs)
         self.lengths = np.zeros(num_envs, int)
 
@@ -66,11 +70,11 @@ class StepStream:
                 stats = {"return": float(self.returns[i]), "length": int(self.lengths[i])}
                 if "success" in info and _valid(info, "success", i, self.n):
                     stats["success"] = float(np.asarray(info["success"])[i])
-            self.last[i] = last
+            self.first[i], self.last[i] = first, last
             yield i, step, stats
 
     def policy_obs(self, obs: dict) -> dict:
-        return {**obs, "is_first": self.last.copy()}
+        return {**obs, "is_first": self.first.copy()}
 
 
 def _valid(info: dict, key: str, i: int, n: int) -> bool:

@@ -174,8 +174,8 @@ def test_steps_follow_the_replay_layout_across_an_autoreset():
     assert [float(s["energy"]) for s in steps[:3]] == [0.0, 1.0, 2.0]   # info keys copied
     stats = [st for e in emitted for _, _, st in e if st]
     assert stats == [{"return": LENGTH, "length": LENGTH}]
-    # the policy is told is_first on the observation that ended the episode (see driver.py)
-    assert seen == [False] * LENGTH + [True, False]
+    # the policy is told is_first on exactly the replay steps that have it: the reset observations
+    assert seen == [bool(s["is_first"]) for s in steps[:LENGTH + 2]] == [True] + [False] * LENGTH + [True]
 
 
 def test_episode_resets_with_its_seed_and_truncates_at_max_steps():
