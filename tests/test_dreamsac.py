@@ -343,3 +343,38 @@ def test_symmetry_curiosity_pays_for_the_action_not_the_prior_noise():
             (rand - torch.cat((rand[:1], rand[:-1]))).square().sum(-1)   # work term only
     assert r_zero.abs().max() < 1e-6              # the two halves of one batched step: rounding only
     assert r_rand.mean() > 0
+
+
+ONLY_OVERSHOOT = [f"model.loss_scales.{k}=0" for k in ("image", "reward", "cont", "dyn", "rep", "vr")]
+
+
+@pytest.mark.parametrize("method", ["dreamsac", "dreamerv3"])
+def test_overshooting_alone_trains_the_dynamics(method):
+    """With every other loss scaled to 0, the open-loop image loss (model.overshoot = K) still
+    sends a gradient into the prior's dynamics (H_phi and g, or the RSSM's prior and GRU); with
+    K = 0 nothing does. The gradient reaches them only through the K prior steps."""
+    def grads(k):
+        torch.manual_seed(0)
+        agent = Agent({"image": (64, 64, 3)}, 2, load_config(["tiny"], [f"method={method}", f"model.overshoot={k}",
+                                                                        *ONLY_OVERSHOOT]))
+        g, metrics = _wm_grads(agent, batch(B=3, T=8))
+        return g, metrics
+    g, metrics = grads(3)
+    dyn = [k for k in g if k.startswith(("dynamics.hamiltonian.", "dynamics.img_in.", "dynamics.gru"))]
+    assert dyn and metrics["wm/overshoot_loss"] > 0
+    assert any(torch.count_nonzero(g[k]) for k in dyn)
+    g0, metrics0 = grads(0)
+    assert "wm/overshoot_loss" not in metrics0 and all(torch.count_nonzero(v) == 0 for v in g0.values())
+
+
+def test_overshooting_leaves_out_steps_past_an_episode_start():
+    """Targets after an is_first in the window are not scored: with a new episode at every step
+    there is nothing to predict and the loss is exactly 0; with one at the end it is not."""
+    agent = make(["model.overshoot=3"])
+    data = batch(B=2, T=6)
+    d = agent.to_torch({**data, "is_first": np.ones((2, 6), bool)})
+    post, _ = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
+    assert agent.wm.overshoot_loss(post, d).item() == 0.0
+    d = agent.to_torch(data)
+    post, _ = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
+    assert agent.wm.overshoot_loss(post, d).item() > 0.0

@@ -39,6 +39,7 @@ class WorldModel(nn.Module):
         self.cfg, self.method, self.action_dim = m, cfg.method, action_dim
         self.decoder_input = "full"  # what the image decoder sees; dreamsac may set "slots"
         self.vr_head = None          # L_vr's projection head (dreamsac with loss_scales.vr > 0)
+        self.overshoot = m.overshoot  # K open-loop steps of the overshooting image loss (0 = off)
         # reward-free pretraining (paper §3.3): no task reward reaches any parameter, so the
         # reward head is not trained (its loss is still logged); `explore.train_task_actor`
         # asks for the task reward and so keeps it
@@ -156,6 +157,8 @@ class WorldModel(nn.Module):
 
         if self.vr_head is not None:
             losses["vr"] = self.view_loss(batch)
+        if self.overshoot:
+            losses["overshoot"] = self.overshoot_loss(post, batch)
 
         # L_dyn = max(1, KL[sg(q) || p]),  L_rep = max(1, KL[q || sg(p)])   (free bits)
         dyn = self.dynamics.kl(_sg(post), prior)
@@ -163,13 +166,41 @@ class WorldModel(nn.Module):
         losses["dyn"] = dyn.clamp(min=m.kl_free)
         losses["rep"] = rep.clamp(min=m.kl_free)
 
-        assert all(v.shape == (B, T) for k, v in losses.items() if k != "vr"), {k: tuple(v.shape) for k, v in losses.items()}
+        assert all(v.shape == (B, T) for k, v in losses.items() if k not in ("vr", "overshoot")), \
+            {k: tuple(v.shape) for k, v in losses.items()}
         total = sum(scales[k] * v.mean() for k, v in losses.items() if not (k == "reward" and self.reward_free))
         metrics = {f"wm/{k}_loss": v.mean().detach() for k, v in losses.items()}
         metrics.update({"wm/kl": dyn.mean().detach(), "wm/loss": total.detach(),
                         "wm/prior_entropy": self.dynamics.entropy(prior).detach(),
                         "wm/post_entropy": self.dynamics.entropy(post).detach()})
         return total, post, metrics
+
+    def overshoot_loss(self, post: State, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Open-loop image loss over K = model.overshoot steps (not in the paper; off by
+        default; docs/dreamsac.md). From one posterior state s_t per sequence, t drawn
+        uniformly from [0, T - K), the prior's mean is rolled K steps with the recorded actions
+        (the imagination step `img_step(mode=True)`, as in `predict_video`) and decoded:
+
+            L_os = mean over valid (b, k) of || decode(s^prior_{t+k}) - x_{t+k} ||^2,  k = 1..K
+
+        summed over pixels like the image loss. Steps at or after an is_first inside the
+        window are left out. The one-step KL reaches H_phi only through the prior mean, divided
+        by Sigma_phi^2; this term asks the dynamics to predict frames several steps ahead."""
+        B, T = batch["action"].shape[:2]
+        K = min(self.overshoot, T - 1)
+        device = batch["action"].device
+        t0 = torch.randint(0, T - K, (B,), device=device)                      # (B,)
+        rows = torch.arange(B, device=device)
+        state = {k: v[rows, t0] for k, v in post.items()}                      # (B, ...)
+        steps = t0[:, None] + torch.arange(1, K + 1, device=device)            # (B, K)
+        valid = torch.cumprod((~batch["is_first"][rows[:, None], steps]).float(), 1)   # (B, K)
+        target = batch["image"][rows[:, None], steps].float() / 255.0          # (B, K, H, W, 3)
+        errors = []
+        for k in range(K):
+            state = self.dynamics.img_step(state, batch["action"][rows, steps[:, k]], mode=True)
+            errors.append(((self.decode(state) - target[:, k]) ** 2).sum((-3, -2, -1)))   # (B,)
+        err = torch.stack(errors, 1)                                            # (B, K)
+        return (err * valid).sum() / valid.sum().clamp(min=1.0)
 
     def view_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """L_vr (paper Eq. 4, Supp. B.3): InfoNCE between two augmented views of K replay frames.
