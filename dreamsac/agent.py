@@ -115,7 +115,7 @@ class Agent(nn.Module):
             metrics.update(self.ac.update(self.wm, start, start_cont, autocast=self.autocast))
         self.updates += 1
         every = self.cfg.dreamsac.energy_metrics_every or 1
-        if self.wm.dynamics.has_energy and (self.updates - 1) % every == 0:
+        if self.wm.dynamics.hamiltonian is not None and (self.updates - 1) % every == 0:
             with phase("dyn/energy_metrics"):
                 metrics.update(self.wm.dynamics.energy_metrics(start, self.behavior_actor))  # |dH|, drift
         skipped = sum(int(not torch.isfinite(v)) for k, v in metrics.items() if k.endswith("grad_norm"))

@@ -22,10 +22,9 @@ import copy
 import torch
 from torch import nn
 
-from dreamsac.nets import TwoHot, mlp, to_autocast_dtype, zero_init_last
 from dreamsac.errors import ConfigError
+from dreamsac.nets import TwoHot, mlp, to_autocast_dtype, zero_init_last
 from dreamsac.optim import adamw_factory, clipped_step, phase
-
 
 ACTOR_GRADS = ("auto", "dynamics", "reinforce")
 

@@ -36,12 +36,7 @@ def observe_context(wm, obs: dict[str, torch.Tensor], prev_actions: torch.Tensor
 
 def rollout(wm, state: dict, actions: torch.Tensor, integrator: str | None = None) -> list[dict]:
     """Prior states s_1..s_H from `state` with actions (B, H, A); mode (mean) transitions."""
-    kwargs = {"integrator": integrator} if integrator else {}
-    states = []
-    for t in range(actions.shape[1]):
-        state = wm.dynamics.img_step(state, actions[:, t], mode=True, **kwargs)
-        states.append(state)
-    return states
+    return wm.dynamics.rollout(state, actions, **({"integrator": integrator} if integrator else {}))
 
 
 @torch.no_grad()

@@ -2,10 +2,13 @@
 intrinsic reward (`streams`) and the behaviour that learns from them (`behavior`)."""
 
 from dreamsac.explore.behavior import IntrinsicBehavior, intrinsic_behavior
-from dreamsac.explore.models import (ICM, RND, EnsembleLayerNorm, EnsembleLinear, Plan2Explore, RunningStd,
-                                     SymmetryCuriosity, slots_from_feat)
-from dreamsac.explore.streams import (EXPLORATIONS, STREAMS, T_ANNEAL, ICMStream, Plan2ExploreStream, RNDStream,
-                                      Stream, SymmetryStream, anneal_weight, build_stream, combine, t_anneal_for)
+from dreamsac.explore.models import (
+    ICM, RND, EnsembleLayerNorm, EnsembleLinear, Plan2Explore, RunningStd, SymmetryCuriosity, slots_from_feat,
+)
+from dreamsac.explore.streams import (
+    EXPLORATIONS, STREAMS, T_ANNEAL, ICMStream, Plan2ExploreStream, RNDStream, Stream, SymmetryStream,
+    anneal_weight, build_stream, combine, t_anneal_for,
+)
 
 __all__ = ["EXPLORATIONS", "ICM", "RND", "STREAMS", "T_ANNEAL", "EnsembleLayerNorm", "EnsembleLinear", "ICMStream",
            "IntrinsicBehavior", "Plan2Explore", "Plan2ExploreStream", "RNDStream", "RunningStd", "Stream",

@@ -30,6 +30,7 @@ from torch import nn
 
 from dreamsac.nets import mlp
 
+
 # ----------------------------------------------------------------------------- statistics
 class RunningStd(nn.Module):
     """Running mean and (population) variance of a stream with trailing shape `shape`.

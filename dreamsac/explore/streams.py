@@ -16,6 +16,8 @@
 
 from __future__ import annotations
 
+import abc
+
 import torch
 from torch import nn
 
@@ -68,7 +70,7 @@ def combine(r_rnd: torch.Tensor, r_sym: torch.Tensor, w: float) -> torch.Tensor:
     return (1.0 - w) * r_rnd + w * r_sym
 
 
-class Stream(nn.Module):
+class Stream(nn.Module, abc.ABC):
     """The interface of a reward stream (module docstring). `step` holds the env steps seen,
     set by `progress` once per update (the symmetry stream's w_t reads it)."""
 
@@ -79,11 +81,13 @@ class Stream(nn.Module):
     def progress(self, env_step: int) -> None:
         self.step.fill_(env_step)
 
+    @abc.abstractmethod
     def update(self, batch: dict, feat: torch.Tensor) -> tuple[torch.Tensor | None, dict]:
-        raise NotImplementedError
+        ...
 
+    @abc.abstractmethod
     def reward(self, feat: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        raise NotImplementedError
+        ...
 
 
 class RNDStream(Stream):

@@ -16,6 +16,8 @@ from dreamsac.world_model.integrators import (
     leapfrog_step,
     rollout,
 )
+from dreamsac.world_model.model import WorldModel
+from dreamsac.world_model.rssm import RSSM
 from dreamsac.world_model.se3 import (
     DEFAULT_LAYOUT,
     NUM_VECTORS,
@@ -28,9 +30,6 @@ from dreamsac.world_model.se3 import (
     log_se3,
     random_se3,
 )
-
-from dreamsac.world_model.model import WorldModel
-from dreamsac.world_model.rssm import RSSM
 from dreamsac.world_model.ssm import StateSpaceModel
 
 __all__ = [

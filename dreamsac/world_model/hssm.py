@@ -19,8 +19,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dreamsac.nets import mlp
 from dreamsac.errors import ConfigError
+from dreamsac.nets import mlp
 from dreamsac.world_model.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian
 from dreamsac.world_model.integrators import euler_step, leapfrog_step
 from dreamsac.world_model.rssm import NormGRUCell
@@ -77,7 +77,6 @@ class HamiltonianSSM(StateSpaceModel):
             self.mlp_dynamics = MLPDynamics(slots, self.zdim, action, units)
         else:
             raise ConfigError(f"unknown dreamsac.dynamics '{dynamics}'; valid: ['hamiltonian', 'mlp']")
-        self.has_energy = self.hamiltonian is not None
         # Sigma_phi: one learned diagonal shared by all slots and states (Eq. 3)
         self.prior_std_raw = nn.Parameter(torch.full((self.zdim,), _softplus_inv(prior_init_std)))
         self.prior_min_std = prior_min_std

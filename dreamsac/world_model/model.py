@@ -195,11 +195,9 @@ class WorldModel(nn.Module):
         steps = t0[:, None] + torch.arange(1, K + 1, device=device)            # (B, K)
         valid = torch.cumprod((~batch["is_first"][rows[:, None], steps]).float(), 1)   # (B, K)
         target = batch["image"][rows[:, None], steps].float() / 255.0          # (B, K, H, W, 3)
-        errors = []
-        for k in range(K):
-            state = self.dynamics.img_step(state, batch["action"][rows, steps[:, k]], mode=True)
-            errors.append(((self.decode(state) - target[:, k]) ** 2).sum((-3, -2, -1)))   # (B,)
-        err = torch.stack(errors, 1)                                            # (B, K)
+        states = self.dynamics.rollout(state, batch["action"][rows[:, None], steps])    # K x (B, ...)
+        err = torch.stack([((self.decode(s) - target[:, k]) ** 2).sum((-3, -2, -1))
+                           for k, s in enumerate(states)], 1)                   # (B, K)
         return (err * valid).sum() / valid.sum().clamp(min=1.0)
 
     def view_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -250,11 +248,8 @@ class WorldModel(nn.Module):
         post, _ = self.dynamics.observe(embed, batch["action"][:, :context], batch["is_first"][:, :context])
         recon = self.decode(post)
         state = {k: v[:, -1] for k, v in post.items()}
-        preds = []
-        for t in range(context, batch["action"].shape[1]):
-            state = self.dynamics.img_step(state, batch["action"][:, t], mode=True)
-            preds.append(self.decode(state))
-        return torch.cat([recon, *[p[:, None] for p in preds]], 1).clamp(0, 1)
+        preds = [self.decode(s)[:, None] for s in self.dynamics.rollout(state, batch["action"][:, context:])]
+        return torch.cat([recon, *preds], 1).clamp(0, 1)
 
 
 def _sg(state: State) -> State:

@@ -16,13 +16,16 @@ Required                                  what it is
     mode(state)                           the state with its sample replaced by the mode
     latent(state)                         a deterministic summary (B, L) for probes and invariance
     param_groups()                        parameter-name prefixes by adaptation group
-Shared here: feat(state) = concat(h, flat(stoch)) and reset(...) at is_first.
+Shared here: feat(state) = concat(h, flat(stoch)), reset(...) at is_first, and rollout(...),
+the open loop of mode transitions.
 Optional, declared rather than probed:
     hamiltonian = None                    H_phi when the prior integrates a Hamiltonian
-    has_energy = False                    energy_metrics(start, actor) returns dyn/* metrics
+    energy_metrics(start, actor)          dyn/* metrics of that Hamiltonian ({} without one)
 """
 
 from __future__ import annotations
+
+import abc
 
 import torch
 from torch import nn
@@ -33,26 +36,28 @@ State = dict[str, torch.Tensor]
 GROUPS = ("encoder", "dynamics", "deter", "prior", "decoder", "cont", "reward")
 
 
-class StateSpaceModel(nn.Module):
+class StateSpaceModel(nn.Module, abc.ABC):
     deter: int
     feat_dim: int
 
     def __init__(self):
         super().__init__()
-        # the optional parts, set in __init__ (a class attribute would hide a registered module)
+        # the optional part, set in __init__ (a class attribute would hide a registered module)
         self.hamiltonian: nn.Module | None = None
-        self.has_energy = False
 
     # ------------------------------------------------------------------ required
+    @abc.abstractmethod
     def initial(self, batch: int) -> State:
-        raise NotImplementedError
+        ...
 
+    @abc.abstractmethod
     def img_step(self, state: State, action: torch.Tensor, mode: bool = False) -> State:
-        raise NotImplementedError
+        ...
 
+    @abc.abstractmethod
     def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
                  is_first: torch.Tensor) -> tuple[State, State]:
-        raise NotImplementedError
+        ...
 
     def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
                 state: State | None = None) -> tuple[State, State]:
@@ -61,25 +66,30 @@ class StateSpaceModel(nn.Module):
         return filter_sequence(self, embed, action, is_first, state)
 
     @staticmethod
+    @abc.abstractmethod
     def kl(lhs: State, rhs: State) -> torch.Tensor:
-        raise NotImplementedError
+        ...
 
     @staticmethod
+    @abc.abstractmethod
     def entropy(state: State) -> torch.Tensor:
-        raise NotImplementedError
+        ...
 
+    @abc.abstractmethod
     def mode(self, state: State) -> State:
-        raise NotImplementedError
+        ...
 
+    @abc.abstractmethod
     def latent(self, state: State) -> torch.Tensor:
-        raise NotImplementedError
+        ...
 
+    @abc.abstractmethod
     def param_groups(self) -> dict[str, tuple[str, ...]]:
         """Adaptation group -> prefixes of this module's parameter names (only the groups
         'encoder', 'dynamics', 'deter', 'prior' live in the dynamics)."""
-        raise NotImplementedError
 
     def energy_metrics(self, start: State, actor) -> dict:
+        """dyn/* metrics of the prior's Hamiltonian along imagined steps; {} without one."""
         return {}
 
     # ------------------------------------------------------------------ shared
@@ -88,6 +98,15 @@ class StateSpaceModel(nn.Module):
         stoch, deter = state["stoch"], state["deter"]
         flat = stoch.reshape(*deter.shape[:-1], -1)
         return torch.cat([deter, flat.to(deter.dtype)], -1)
+
+    def rollout(self, state: State, actions: torch.Tensor, **step) -> list[State]:
+        """The open loop: prior states s_1..s_K from `state` (B, ...) with actions (B, K, A),
+        mode (mean) transitions; `step` goes to every `img_step` (e.g. an HSSM integrator)."""
+        states = []
+        for a in actions.unbind(1):
+            state = self.img_step(state, a, mode=True, **step)
+            states.append(state)
+        return states
 
     def reset(self, state: State, action: torch.Tensor, is_first: torch.Tensor) -> tuple[State, torch.Tensor]:
         """Rows with is_first (B,) start again from the initial state, with no previous action."""
