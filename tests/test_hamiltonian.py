@@ -25,6 +25,7 @@ from dreamsac.world_model import (
     random_se3,
     rollout,
 )
+from dreamsac.errors import ConfigError
 from dreamsac.world_model.se3 import LOG_KAPPA, canonical_frame
 
 f64 = torch.float64
@@ -184,6 +185,7 @@ CONFIGS = {
     "small": dict(num_slots=3, layers=1, heads=2, width=32),
     "separable": dict(separable=True),
     "separable-small": dict(num_slots=3, layers=2, heads=2, width=32, separable=True),
+    "quadratic-kinetic": dict(num_slots=3, layers=1, heads=2, width=32, kinetic="quadratic"),
 }
 
 
@@ -459,6 +461,28 @@ def test_separable_h_differentiates_only_the_needed_term():
     handle.remove()
     with pytest.raises(RuntimeError, match="separable"):
         InvariantHamiltonian(num_slots=2, dim=16, layers=1, heads=2, width=16).kinetic_energy(p[:, :2])
+
+
+@pytest.mark.parametrize("kind", ["lie", "mlp"])
+def test_quadratic_kinetic_makes_momentum_the_velocity(kind):
+    """kinetic="quadratic": H = |p|^2 / 2 + V(q), so dH/dp = p exactly, whatever V is; V is
+    learned (dH/dq depends on q and on the parameters), and the leapfrog step is symplectic."""
+    torch.manual_seed(4)
+    if kind == "lie":
+        model = InvariantHamiltonian(num_slots=3, dim=16, layers=1, heads=2, width=16, kinetic="quadratic")
+    else:
+        model = MLPHamiltonian(num_slots=3, dim=16, width=16, layers=1, kinetic="quadratic")
+    model = model.double()
+    q, p = slots(2, 3, dim=16, seed=21)
+    dh_dq, dh_dp = hamiltonian_grads(model, q, p)
+    torch.testing.assert_close(dh_dp, p, rtol=0, atol=1e-14)
+    assert dh_dq.abs().max() > 1e-6  # the potential is not trivial
+    dh_dq2, _ = hamiltonian_grads(model, q + 0.3, p)
+    assert (dh_dq2 - dh_dq).abs().max() > 1e-6
+    torch.testing.assert_close(model(q, p), 0.5 * p.pow(2).sum((-2, -1)) + model.potential_energy(q))
+    assert symplectic_defect(leapfrog_step, model, q[:1], p[:1]) < 1e-10
+    with pytest.raises(ConfigError, match="dreamsac.kinetic"):
+        MLPHamiltonian(num_slots=3, dim=16, kinetic="cubic")
 
 
 def axis_rotation(angle_deg: float, axis=(0.0, 0.0, 1.0)) -> torch.Tensor:

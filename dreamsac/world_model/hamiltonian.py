@@ -17,6 +17,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from dreamsac.errors import ConfigError
 from dreamsac.nets import mlp
 from dreamsac.world_model.se3 import FRAME_EPS, SlotLayout, lift, relative
 
@@ -138,6 +139,16 @@ class LieTransformer(nn.Module):
         return self.head(pooled).squeeze(-1)  # (B,)
 
 
+def quadratic_kinetic(p: torch.Tensor) -> torch.Tensor:
+    """K(p) = 1/2 |p|^2 summed over slots (unit mass; `dreamsac.kinetic: quadratic`): (B, N, D) -> (B,).
+
+    Then dq/dt = dH/dp = p, so the momentum *is* the velocity of the coordinates, from the
+    first update on. SE(3) invariant (a sum of squared norms of p's vectors and scalars; p
+    carries no translation) and permutation invariant. A unit mass loses nothing: the encoder
+    sets the scale of p, and V(q) is learned."""
+    return 0.5 * p.pow(2).sum((-2, -1))
+
+
 class MomentumEnergy(nn.Module):
     """Invariant kinetic term K(p) = sum_i MLP(Gram(pi^i, p vectors^i), scalars^i) (separable H).
 
@@ -170,6 +181,7 @@ class InvariantHamiltonian(nn.Module):
     separable=False: H(q, p) = LieTransformer(content(q, p), pair(q))           (paper)
     separable=True:  H(q, p) = K(p) + V(q), K = MomentumEnergy, V = LieTransformer(content(q), pair(q)),
                      for which the leapfrog step is symplectic (SPEC §2 notes).
+    kinetic="quadratic": H(q, p) = 1/2 |p|^2 + V(q) (implies separable; docs/dreamsac.md).
     (B, N, D), (B, N, D) -> (B,). num_slots is not a constraint: any N works.
     """
 
@@ -181,6 +193,7 @@ class InvariantHamiltonian(nn.Module):
         heads: int = 4,
         width: int = 128,
         separable: bool = False,
+        kinetic: str = "learned",
         *,
         num_vectors: int = 4,
         frame_eps: float = FRAME_EPS,
@@ -188,10 +201,11 @@ class InvariantHamiltonian(nn.Module):
         super().__init__()
         self.num_slots = num_slots
         self.layout = SlotLayout(dim, num_vectors)
-        self.separable = separable
+        check_kinetic(kinetic)
+        self.separable = separable = separable or kinetic == "quadratic"
         self.frame_eps = frame_eps
         self.potential = LieTransformer(content_dim(self.layout, not separable), width, layers, heads)
-        self.kinetic = MomentumEnergy(self.layout, width) if separable else None
+        self.kinetic = MomentumEnergy(self.layout, width) if separable and kinetic == "learned" else None
 
     def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         if self.separable:
@@ -208,25 +222,50 @@ class InvariantHamiltonian(nn.Module):
         return self.potential(content_features(q, None, frames, self.layout), pair_features(frames, points))
 
     def kinetic_energy(self, p: torch.Tensor) -> torch.Tensor:
-        """K(p) of a separable H (MomentumEnergy). (B, N, D) -> (B,)."""
+        """K(p) of a separable H (MomentumEnergy, or 1/2 |p|^2). (B, N, D) -> (B,)."""
         if not self.separable:
             raise RuntimeError("kinetic_energy is defined only for separable=True")
-        return self.kinetic(p)
+        return self.kinetic(p) if exists(self.kinetic) else quadratic_kinetic(p)
 
 
 class MLPHamiltonian(nn.Module):
     """Unconstrained H(q, p) = MLP(flatten(q, p)) for the "w/o H_phi" ablation (not invariant).
 
     `layers` hidden layers of `width` units with SiLU. (B, N, D), (B, N, D) -> (B,).
+    kinetic="quadratic": H(q, p) = 1/2 |p|^2 + MLP(flatten(q)) (separable).
     """
 
-    def __init__(self, num_slots: int = 6, dim: int = 64, width: int = 512, layers: int = 3):
+    def __init__(self, num_slots: int = 6, dim: int = 64, width: int = 512, layers: int = 3,
+                 kinetic: str = "learned"):
         super().__init__()
-        self.net = mlp(2 * num_slots * dim, width, layers, 1, norm=False)
+        check_kinetic(kinetic)
+        self.separable = kinetic == "quadratic"
+        self.net = mlp((1 if self.separable else 2) * num_slots * dim, width, layers, 1, norm=False)
 
     def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        if self.separable:
+            return self.kinetic_energy(p) + self.potential_energy(q)
         z = torch.cat((q, p), dim=-1).flatten(-2)  # (B, N * 2D)
         return self.net(z).squeeze(-1)  # (B,)
+
+    def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
+        """V(q) = MLP(flatten(q)) with kinetic="quadratic". (B, N, D) -> (B,)."""
+        if not self.separable:
+            raise RuntimeError("potential_energy is defined only for kinetic='quadratic'")
+        return self.net(q.flatten(-2)).squeeze(-1)
+
+    def kinetic_energy(self, p: torch.Tensor) -> torch.Tensor:
+        if not self.separable:
+            raise RuntimeError("kinetic_energy is defined only for kinetic='quadratic'")
+        return quadratic_kinetic(p)
+
+
+KINETICS = ("learned", "quadratic")
+
+
+def check_kinetic(kinetic: str) -> None:
+    if kinetic not in KINETICS:
+        raise ConfigError(f"unknown dreamsac.kinetic '{kinetic}'; valid: {list(KINETICS)}")
 
 
 class InputMatrix(nn.Module):

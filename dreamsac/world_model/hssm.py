@@ -47,7 +47,7 @@ class HamiltonianSSM(StateSpaceModel):
 
     def __init__(self, posterior, action: int, deter: int, hidden: int, units: int, *, slots: int = 6,
                  coord_dim: int = 64, dynamics: str = "hamiltonian", hamiltonian: str = "lie",
-                 separable: bool = False, h_layers: int = 4, h_heads: int = 4, h_width: int = 128,
+                 separable: bool = False, kinetic: str = "learned", h_layers: int = 4, h_heads: int = 4, h_width: int = 128,
                  g_hidden: int = 128, dt: float = 0.1, train_integrator: str = "euler",
                  imag_integrator: str = "leapfrog", imag_second_order: bool = True,
                  prior_init_std: float = 1.0, prior_min_std: float = 0.01):
@@ -65,9 +65,9 @@ class HamiltonianSSM(StateSpaceModel):
         if dynamics == "hamiltonian":
             if hamiltonian == "lie":
                 self.hamiltonian = InvariantHamiltonian(slots, coord_dim, h_layers, h_heads, h_width,
-                                                        separable=separable)
+                                                        separable=separable, kinetic=kinetic)
             elif hamiltonian == "mlp":
-                self.hamiltonian = MLPHamiltonian(slots, coord_dim, h_width, h_layers)
+                self.hamiltonian = MLPHamiltonian(slots, coord_dim, h_width, h_layers, kinetic=kinetic)
             else:
                 raise ConfigError(f"unknown dreamsac.hamiltonian '{hamiltonian}'; valid: ['lie', 'mlp']")
             self.input_matrix = InputMatrix(coord_dim, action, g_hidden)
