@@ -187,6 +187,30 @@ def test_kl_of_diagonal_gaussians_hand_computed():
     assert HamiltonianSSM.kl(a, a).item() == 0.0
 
 
+def test_hold_is_the_no_change_prior_of_both_models():
+    """`hold(prev, prior)`, evaluation's "copy" prior: the prior's other fields with prev's
+    latent distribution, so that its KL to a posterior that did not change is 0, and it
+    differs from the learned prior's KL when the posterior moved."""
+    from dreamsac.world_model.hssm import HamiltonianSSM
+    from dreamsac.world_model.rssm import RSSM
+
+    g = torch.Generator().manual_seed(0)
+    prev = {"mean": torch.randn(4, 3, 8, generator=g), "std": torch.rand(4, 3, 8, generator=g) + 0.1}
+    prior = {"deter": torch.zeros(4, 5), "mean": torch.randn(4, 3, 8, generator=g), "std": torch.full((4, 3, 8), 0.7)}
+    held = HamiltonianSSM.hold(prev, prior)
+    assert held["mean"] is prev["mean"] and held["std"] is prior["std"] and held["deter"] is prior["deter"]
+    same = {"mean": prev["mean"], "std": prior["std"]}
+    assert torch.allclose(HamiltonianSSM.kl(same, held), torch.zeros(4))
+    moved = {"mean": prev["mean"] + 1.0, "std": prior["std"]}
+    # KL of N(m + 1, s) to N(m, s) over 24 dimensions: 24 / (2 s^2)
+    assert torch.allclose(HamiltonianSSM.kl(moved, held), torch.full((4,), 24 / (2 * 0.49)))
+    logits = torch.log_softmax(torch.randn(4, 2, 5, generator=g), -1)
+    rprior = {"deter": torch.zeros(4, 5), "logits": torch.log_softmax(torch.randn(4, 2, 5, generator=g), -1)}
+    rheld = RSSM.hold({"logits": logits}, rprior)
+    assert torch.allclose(RSSM.kl({"logits": logits}, rheld), torch.zeros(4), atol=1e-6)
+    assert (RSSM.kl({"logits": logits}, rprior) > 1e-3).all()
+
+
 @pytest.mark.parametrize("vr,precision", [(0, "float32"), (1, "float32"), (1, "bfloat16")])
 def test_checkpointed_backbone_is_the_same_function(vr, precision):
     """dreamsac.checkpoint_backbone recomputes the ResNet in backward: the world-model loss and

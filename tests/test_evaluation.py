@@ -98,6 +98,11 @@ def test_evaluate_writes_every_applicable_metric(runs):
         ro = res["state_readout"]                                 # both methods: a linear probe of (pos, p)
         assert set(ro) >= {"model", "copy", "mean"} and all(v["16"] >= 0 for v in (ro["model"], ro["copy"], ro["mean"]))
         assert len(ro["model"]["curve"]) == 16 and ro["copy"]["curve"][0] < ro["copy"]["curve"][-1]
+        one = res["one_step"]                                     # the one-step prior against "copy"
+        assert one["kl"]["gain"] == pytest.approx(one["kl"]["copy"] - one["kl"]["model"])
+        assert one["kl"]["model"] >= 0 and one["kl"]["copy"] >= 0 and one["steps"] > 0
+        assert set(one["readout_r2"]) == {"latent", "deter"}
+        assert all(set(v) == {"position", "momentum"} and max(v.values()) <= 1 for v in one["readout_r2"].values())
     ctx = sac["prediction_context"]                               # probes: also after 5 real frames
     assert ctx["context"] == 5 and set(ctx["foreground_mse"]) == {"4", "16"}
     assert ctx["references"]["copy"] == pred["references"]["copy"]   # the same windows

@@ -164,13 +164,19 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
 
 def episode_posterior(wm, ep: dict) -> dict:
     """The posterior states (T, ...) along one recorded episode, from its first frame."""
+    return episode_filter(wm, ep)[0]
+
+
+def episode_filter(wm, ep: dict) -> tuple[dict, dict]:
+    """The posterior and the one-step prior states (T, ...) along one recorded episode; the
+    prior at t >= 1 is p(s_t | s_{t-1}, a_{t-1}) from the posterior at t - 1."""
     T = len(ep["image"])
     batch = {k: torch.as_tensor(v)[None] for k, v in ep.items() if k not in ("action", "energy", "state")}
     action = torch.cat([torch.zeros(1, wm.action_dim), torch.as_tensor(ep["action"])])[None]
     is_first = torch.zeros(1, T, dtype=torch.bool)
     is_first[0, 0] = True
-    post, _ = wm.dynamics.observe(wm.embed(batch), action, is_first)
-    return {k: v[0] for k, v in post.items()}
+    post, prior = wm.dynamics.observe(wm.embed(batch), action, is_first)
+    return {k: v[0] for k, v in post.items()}, {k: v[0] for k, v in prior.items()}
 
 
 def true_positions(env, states: np.ndarray) -> np.ndarray:
@@ -218,6 +224,47 @@ def evaluate_readout(wm, env, episodes: list[dict], horizons, windows_count: int
     return {"model": rmse(pred), "copy": rmse(copy), "mean": rmse(mean),
             "fit_frames": int(sum(len(x) for x in xs)), "windows": int(len(truth)),
             "target": "body positions (world units) and momenta p"}
+
+
+def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
+    """Does the prior predict, and what does the filtered state hold? Along the recorded
+    episodes (every step after the first):
+      kl         the one-step KL(q(s_t | x_<=t) || p(s_t | s_{t-1}, a_{t-1})) of the learned prior
+                 against the "copy" prior that predicts no change (`StateSpaceModel.hold`), in
+                 nats per step; gain = copy - model. A prior that has learned nothing beyond
+                 "the state stays" has a gain of ~0 whatever its loss curve says.
+      readout_r2 (probes, env given) held-out R^2 of a ridge read-out, fit on the first half of
+                 the episodes, from the filtered latent (`latent`: the slot means, or for the
+                 RSSM h and the categorical probabilities) and from h alone, to the bodies'
+                 positions and, separately, to the momenta. Velocity is not in one frame, so a
+                 momentum R^2 near 0 in the latent means the prior's input cannot say where
+                 the bodies go next."""
+    dyn = wm.dynamics
+    kl_model, kl_copy, feats, ys = [], [], {"latent": [], "deter": []}, []
+    for ep in episodes:
+        post, prior = episode_filter(wm, ep)
+        nxt, cur = {k: v[1:] for k, v in post.items()}, {k: v[:-1] for k, v in post.items()}
+        step_prior = {k: v[1:] for k, v in prior.items()}
+        kl_model.append(dyn.kl(nxt, step_prior).float().numpy())
+        kl_copy.append(dyn.kl(nxt, dyn.hold(cur, step_prior)).float().numpy())
+        if env is not None:
+            feats["latent"].append(dyn.latent(dyn.mode(post)).numpy()[1:])
+            feats["deter"].append(post["deter"].float().numpy()[1:])
+            ys.append(readout_target(env, ep["state"])[1:])
+    model, copy = float(np.concatenate(kl_model).mean()), float(np.concatenate(kl_copy).mean())
+    out = {"kl": {"model": model, "copy": copy, "gain": copy - model},
+           "steps": int(sum(len(k) for k in kl_model))}
+    if env is not None and len(episodes) > 1:
+        half = len(episodes) // 2
+        y_fit, y_test = np.concatenate(ys[:half]), np.concatenate(ys[half:])
+        npos = y_fit.shape[-1] - env.unwrapped.dim                     # positions first, then momenta
+        groups = {"position": slice(0, npos), "momentum": slice(npos, None)}
+        out["readout_r2"] = {}
+        for name, xs in feats.items():
+            err = M.ridge_predict(M.ridge_fit(np.concatenate(xs[:half]), y_fit), np.concatenate(xs[half:])) - y_test
+            out["readout_r2"][name] = {g: float(1 - (err[:, sl] ** 2).sum() / ((y_test[:, sl] - y_test[:, sl].mean(0)) ** 2).sum())
+                                       for g, sl in groups.items()}
+    return out
 
 
 def ridge_predict_latent(wm, params, state: dict) -> np.ndarray:
@@ -333,6 +380,8 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
                 result["probe"] = evaluate_probe(wm, episodes, out)
             else:
                 opts.notes.append("probe energy correlation skipped: no learned H")
+        # last, so that the other metrics draw the same random numbers as without it
+        result["one_step"] = evaluate_one_step(wm, episodes, env if cfg.env.name.startswith("probe:") else None)
     finally:
         env.close()
     result["options"] = {k: v for k, v in asdict(opts).items() if k != "notes"}

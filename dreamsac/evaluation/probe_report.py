@@ -11,6 +11,8 @@ task, so they have no spread):
     per probe   foreground MSE, position error, share of bodies lost, state read-out RMSE at
                 each horizon, conditioned on C = 5 real frames and on 1, beside "copy" and
                 "mean frame"
+    one step    the learned prior's one-step KL against the "copy" prior, and the held-out R^2
+                of the filtered latent and of h for positions and momenta
     energy      Pearson(H_phi, true energy) and sigma_H with Euler vs leapfrog
     adaptation  the curves' first and last points, and the updates each mode needs to reach
                 DreamerV3's final fine-tuned foreground MSE
@@ -84,6 +86,27 @@ def prediction_table(runs: list[Run], task: str, key: str) -> Table | None:
             "held still, and the mean target). Mean ± std over seeds; each score is the mean over the "
             "first H predicted steps.")
     return Table(title, ["score", "H"], labels + [n for _, n in REFS], rows, digits=3, note=note).bold_best(lower=True)
+
+
+def one_step_table(runs: list[Run]) -> Table | None:
+    sel = [r for r in _fits(runs) if "readout_r2" in r.eval.get("one_step", {})]
+    if not sel:
+        return None
+    rows = []
+    for (task, label), rs in sorted(_by(sel, "task", "label").items(), key=lambda kv: (kv[0][0], _label_order(kv[0][1]))):
+        one = [r.eval["one_step"] for r in rs]
+        rows.append(([task, label], [Cell([o["kl"]["model"] for o in one]), Cell([o["kl"]["copy"] for o in one]),
+                                     Cell([o["kl"]["gain"] for o in one])]
+                     + [Cell([o["readout_r2"][src][g] for o in one]) for src in ("latent", "deter")
+                        for g in ("position", "momentum")]))
+    return Table("Does the prior predict? One-step KL against the copy prior, and what the filtered state holds",
+                 ["task", "method"], ["KL model", "KL copy", "gain", "R² latent: position", "R² latent: momentum",
+                                      "R² h: position", "R² h: momentum"], rows, digits=3,
+                 note="KL(posterior_t || prior_t) in nats per step along the evaluation episodes, for the learned "
+                      "prior and for the prior that predicts no change (`hold`); gain = copy - model, ~0 or below "
+                      "for a prior that has learned nothing beyond \"the state stays\". R²: held-out ridge read-out "
+                      "of the bodies' positions and of the momenta from the filtered latent (slot means; for the "
+                      "RSSM, h and the categoricals) and from h alone (docs/evaluation.md).")
 
 
 def energy_table(runs: list[Run]) -> Table | None:
@@ -286,9 +309,7 @@ def build_probe_report(roots: list[Path], out: Path, title: str = "Physics probe
     for task in tasks:
         tables += [t for t in (prediction_table(runs, task, "prediction_context"),
                                prediction_table(runs, task, "prediction")) if t is not None]
-    et = energy_table(runs)
-    if et is not None:
-        tables.append(et)
+    tables += [t for t in (one_step_table(runs), energy_table(runs)) if t is not None]
     curves = adaptation_curves(runs)
     at, reach = adaptation_table(curves)
     if at is not None:

@@ -194,6 +194,11 @@ class HamiltonianSSM(StateSpaceModel):
         return kl.sum((-2, -1))
 
     @staticmethod
+    def hold(prev: State, prior: State) -> State:
+        """Slot means held still, with the learned prior std Sigma_phi."""
+        return {**prior, "mean": prev["mean"]}
+
+    @staticmethod
     def entropy(state: State) -> torch.Tensor:
         s = state["std"].float()
         return (torch.log(s) + 0.5 * math.log(2 * math.pi * math.e)).sum((-2, -1)).mean()

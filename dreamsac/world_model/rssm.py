@@ -81,6 +81,10 @@ class RSSM(StateSpaceModel):
         return (a.exp() * (a - b)).sum((-2, -1))
 
     @staticmethod
+    def hold(prev: State, prior: State) -> State:
+        return {**prior, "logits": prev["logits"]}
+
+    @staticmethod
     def entropy(state: State) -> torch.Tensor:
         logits = state["logits"]
         return -(logits.exp() * logits).sum((-2, -1)).mean()

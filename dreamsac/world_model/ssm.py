@@ -13,6 +13,7 @@ Required                                  what it is
     obs_step(state, a_prev, embed, first) posterior step -> (post, prior)
     observe(embed, action, is_first)      obs_step over (B, T) -> (post, prior), each (B, T, ...)
     kl(lhs, rhs), entropy(state)          of the latent distributions, summed over latent dims
+    hold(prev, prior)                     the "no change" prior: prior with prev's latent distribution
     mode(state)                           the state with its sample replaced by the mode
     latent(state)                         a deterministic summary (B, L) for probes and invariance
     param_groups()                        parameter-name prefixes by adaptation group
@@ -53,6 +54,11 @@ class StateSpaceModel(nn.Module, abc.ABC):
     @abc.abstractmethod
     def img_step(self, state: State, action: torch.Tensor, mode: bool = False) -> State:
         ...
+
+    @abc.abstractmethod
+    def hold(self, prev: State, prior: State) -> State:
+        """The trivial prior that predicts no change: `prior` with its latent distribution
+        replaced by `prev`'s (evaluation's "copy" reference for the one-step KL)."""
 
     @abc.abstractmethod
     def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
