@@ -164,19 +164,13 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
 
 def episode_posterior(wm, ep: dict) -> dict:
     """The posterior states (T, ...) along one recorded episode, from its first frame."""
-    return episode_filter(wm, ep)[0]
-
-
-def episode_filter(wm, ep: dict) -> tuple[dict, dict]:
-    """The posterior and the one-step prior states (T, ...) along one recorded episode; the
-    prior at t >= 1 is p(s_t | s_{t-1}, a_{t-1}) from the posterior at t - 1."""
     T = len(ep["image"])
     batch = {k: torch.as_tensor(v)[None] for k, v in ep.items() if k not in ("action", "energy", "state")}
     action = torch.cat([torch.zeros(1, wm.action_dim), torch.as_tensor(ep["action"])])[None]
     is_first = torch.zeros(1, T, dtype=torch.bool)
     is_first[0, 0] = True
-    post, prior = wm.dynamics.observe(wm.embed(batch), action, is_first)
-    return {k: v[0] for k, v in post.items()}, {k: v[0] for k, v in prior.items()}
+    post, _ = wm.dynamics.observe(wm.embed(batch), action, is_first)
+    return {k: v[0] for k, v in post.items()}
 
 
 def true_positions(env, states: np.ndarray) -> np.ndarray:
@@ -229,10 +223,12 @@ def evaluate_readout(wm, env, episodes: list[dict], horizons, windows_count: int
 def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
     """Does the prior predict, and what does the filtered state hold? Along the recorded
     episodes (every step after the first):
-      kl         the one-step KL(q(s_t | x_<=t) || p(s_t | s_{t-1}, a_{t-1})) of the learned prior
-                 against the "copy" prior that predicts no change (`StateSpaceModel.hold`), in
-                 nats per step; gain = copy - model. A prior that has learned nothing beyond
-                 "the state stays" has a gain of ~0 whatever its loss curve says.
+      kl         the one-step KL(q(s_t | x_<=t) || p(s_t | s_{t-1}, a_{t-1})) of the learned prior,
+                 stepped (`img_step`, mode) from the mode of the posterior at t - 1 as an
+                 open-loop rollout is, against the "copy" prior that predicts no change
+                 (`StateSpaceModel.hold` of that same mode), in nats per step; gain = copy -
+                 model. A prior that has learned nothing beyond "the state stays" has a gain
+                 of ~0 whatever its loss curve says.
       readout_r2 (probes, env given) held-out R^2 of a ridge read-out, fit on the first half of
                  the episodes, from the filtered latent (`latent`: the slot means, or for the
                  RSSM h and the categorical probabilities) and from h alone, to the bodies'
@@ -242,9 +238,9 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
     dyn = wm.dynamics
     kl_model, kl_copy, feats, ys = [], [], {"latent": [], "deter": []}, []
     for ep in episodes:
-        post, prior = episode_filter(wm, ep)
-        nxt, cur = {k: v[1:] for k, v in post.items()}, {k: v[:-1] for k, v in post.items()}
-        step_prior = {k: v[1:] for k, v in prior.items()}
+        post = episode_posterior(wm, ep)
+        nxt, cur = {k: v[1:] for k, v in post.items()}, {k: v[:-1] for k, v in dyn.mode(post).items()}
+        step_prior = dyn.img_step(cur, torch.as_tensor(ep["action"][: len(ep["image"]) - 1]), mode=True)
         kl_model.append(dyn.kl(nxt, step_prior).float().numpy())
         kl_copy.append(dyn.kl(nxt, dyn.hold(cur, step_prior)).float().numpy())
         if env is not None:
