@@ -239,12 +239,13 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
     kl_model, kl_copy, feats, ys = [], [], {"latent": [], "deter": []}, []
     for ep in episodes:
         post = episode_posterior(wm, ep)
-        nxt, cur = {k: v[1:] for k, v in post.items()}, {k: v[:-1] for k, v in dyn.mode(post).items()}
+        mode = dyn.mode(post)
+        nxt, cur = {k: v[1:] for k, v in post.items()}, {k: v[:-1] for k, v in mode.items()}
         step_prior = dyn.img_step(cur, torch.as_tensor(ep["action"][: len(ep["image"]) - 1]), mode=True)
         kl_model.append(dyn.kl(nxt, step_prior).float().numpy())
         kl_copy.append(dyn.kl(nxt, dyn.hold(cur, step_prior)).float().numpy())
         if env is not None:
-            feats["latent"].append(dyn.latent(dyn.mode(post)).numpy()[1:])
+            feats["latent"].append(dyn.latent(mode).numpy()[1:])
             feats["deter"].append(post["deter"].float().numpy()[1:])
             ys.append(readout_target(env, ep["state"])[1:])
     model, copy = float(np.concatenate(kl_model).mean()), float(np.concatenate(kl_copy).mean())
@@ -257,9 +258,8 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
         groups = {"position": slice(0, npos), "momentum": slice(npos, None)}
         out["readout_r2"] = {}
         for name, xs in feats.items():
-            err = M.ridge_predict(M.ridge_fit(np.concatenate(xs[:half]), y_fit), np.concatenate(xs[half:])) - y_test
-            out["readout_r2"][name] = {g: float(1 - (err[:, sl] ** 2).sum() / ((y_test[:, sl] - y_test[:, sl].mean(0)) ** 2).sum())
-                                       for g, sl in groups.items()}
+            pred = M.ridge_predict(M.ridge_fit(np.concatenate(xs[:half]), y_fit), np.concatenate(xs[half:]))
+            out["readout_r2"][name] = {g: M.r_squared(pred[:, sl], y_test[:, sl]) for g, sl in groups.items()}
     return out
 
 

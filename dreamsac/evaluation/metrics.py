@@ -110,6 +110,11 @@ def ridge_predict(params, x: np.ndarray) -> np.ndarray:
     return ((x - mu) / sd) @ w + b
 
 
+def r_squared(pred: np.ndarray, truth: np.ndarray) -> float:
+    """1 - SSE / SST over every row and column of (M, D) arrays (SST about each column's mean)."""
+    return float(1 - ((pred - truth) ** 2).sum() / ((truth - truth.mean(0)) ** 2).sum())
+
+
 def energy_drift(energies: torch.Tensor) -> float:
     """energies (T, B) = H_phi along B rollouts -> sigma_H: std over time, mean over rollouts."""
     return float(energies.float().std(0, unbiased=True).mean())

@@ -50,6 +50,11 @@ def _by(runs, *keys):
     return out
 
 
+def _by_task_label(runs):
+    """[((task, label), runs)], by task and then in the methods' display order."""
+    return sorted(_by(runs, "task", "label").items(), key=lambda kv: (kv[0][0], _label_order(kv[0][1])))
+
+
 def _horizons(runs: list[Run]) -> list[str]:
     hs = {h for r in runs for h in r.eval["prediction"]["foreground_mse"]}
     return sorted(hs, key=int)
@@ -93,7 +98,7 @@ def one_step_table(runs: list[Run]) -> Table | None:
     if not sel:
         return None
     rows = []
-    for (task, label), rs in sorted(_by(sel, "task", "label").items(), key=lambda kv: (kv[0][0], _label_order(kv[0][1]))):
+    for (task, label), rs in _by_task_label(sel):
         one = [r.eval["one_step"] for r in rs]
         rows.append(([task, label], [Cell([o["kl"]["model"] for o in one]), Cell([o["kl"]["copy"] for o in one]),
                                      Cell([o["kl"]["gain"] for o in one])]
@@ -114,7 +119,7 @@ def energy_table(runs: list[Run]) -> Table | None:
     if not sel:
         return None
     rows = []
-    for (task, label), rs in sorted(_by(sel, "task", "label").items(), key=lambda kv: (kv[0][0], _label_order(kv[0][1]))):
+    for (task, label), rs in _by_task_label(sel):
         t8 = [r.eval["energy"]["table8"] for r in rs]
         rows.append(([task, label], [Cell([r.eval["probe"]["pearson"] for r in rs if "probe" in r.eval]),
                                      Cell([t["euler"]["sigma_h"] for t in t8]),
@@ -270,8 +275,7 @@ def _figures(runs: list[Run], figs: Path) -> list[tuple[str, Path]]:
     """One seed per task and method: its prediction strips, H-vs-energy scatter and H curves,
     copied into the report's folder (so the committed report does not point into runs/)."""
     shown = []
-    for (task, label), rs in sorted(_by(_fits(runs), "task", "label").items(),
-                                    key=lambda kv: (kv[0][0], _label_order(kv[0][1]))):
+    for (task, label), rs in _by_task_label(_fits(runs)):
         r = min(rs, key=lambda r: r.seed)
         for name, what in (("context_prediction.png", "prediction from 5 frames (top truth, bottom model)"),
                            ("prediction.png", "prediction from 1 frame"),
