@@ -388,6 +388,35 @@ def test_integrators_under_no_grad_and_with_create_graph(step):
     assert model.potential.embed.weight.grad.abs().sum() > 0
 
 
+@pytest.mark.parametrize("step", [euler_step, leapfrog_step])
+def test_chained_steps_with_create_graph_take_partial_derivatives(step):
+    """Chained steps (rollout): p_{t+1} is computed from q_{t+1}, so dH/dq taken w.r.t. q_{t+1}
+    itself would also follow the path through p_{t+1} (a total derivative). Values must match
+    the no-graph rollout, and the gradient of the rollout must match finite differences."""
+    torch.manual_seed(6)
+    model = InvariantHamiltonian(num_slots=3, dim=16, layers=1, heads=2, width=16).double()
+    gnet = InputMatrix(16, 2, 16).double()
+    q, p = slots(2, 3, dim=16, seed=22)
+    actions = torch.randn(3, 2, 2, dtype=f64, generator=gen(23))
+    weight = torch.randn(2, 3, 16, dtype=f64, generator=gen(24))
+    with torch.no_grad():
+        qs_ref, ps_ref = rollout(step, model, gnet, q, p, actions, dt=0.1)
+
+    def loss(q0):
+        qs, ps = rollout(step, model, gnet, q0, p, actions, dt=0.1, create_graph=True)
+        return qs, ps, (weight * qs[-1]).sum() + (weight * ps[-1]).sum()
+
+    q0 = q.clone().requires_grad_(True)
+    qs, ps, value = loss(q0)
+    assert torch.allclose(qs, qs_ref, atol=1e-12) and torch.allclose(ps, ps_ref, atol=1e-12)
+    (grad,) = torch.autograd.grad(value, q0)
+    for index in [(0, 0, 0), (0, 1, 4), (1, 2, 9), (1, 0, 15)]:
+        e = torch.zeros_like(q)
+        e[index] = 1e-6
+        fd = (loss(q + e)[2] - loss(q - e)[2]).item() / 2e-6
+        assert abs(grad[index].item() - fd) < 1e-6 * max(1.0, abs(fd))
+
+
 def test_rollout_shapes_and_arguments():
     q, p = slots(2, 3, seed=21)
     gnet = InputMatrix(64, 2).double()

@@ -14,7 +14,11 @@ Gradients of H come from torch.autograd.grad inside torch.enable_grad(), so the 
 under torch.no_grad(). create_graph=False (imagination, evaluation): q, p are detached before H
 is differentiated, the returned dH terms carry no graph and nothing is kept; the explicit q, p
 and g(q) a terms still follow the ambient autograd mode. create_graph=True (world-model
-training): the dH terms are differentiable w.r.t. H's parameters and the upstream q, p.
+training): the dH terms are differentiable w.r.t. H's parameters and the upstream q, p. They
+are partial derivatives in both modes, also when steps are chained directly (`rollout`), where
+p_{t+1} is itself computed from q_{t+1}. (The world models split each step's q, p afresh from
+the slot tensor, so they never chained them; `rollout(..., create_graph=True)` did, until
+session 9, and got dH/dq wrong from the second leapfrog step on.)
 torch.inference_mode() is not supported (its tensors cannot enter autograd); use no_grad.
 """
 
@@ -40,10 +44,13 @@ def _grads(
         inputs = [q, p]
         for i in wrt:
             x = inputs[i]
-            if not create_graph:
+            if not create_graph or not x.requires_grad:
                 inputs[i] = x.detach().requires_grad_(True)
-            elif not x.requires_grad:
-                inputs[i] = x.detach().requires_grad_(True)
+            else:
+                # an alias node, so that the gradient is the partial derivative: differentiated
+                # w.r.t. x itself, autograd would also follow every path from x into the other
+                # argument (p_{t+1} is computed from q_{t+1} when steps are chained)
+                inputs[i] = x.view_as(x)
         if not create_graph:
             inputs = [x if i in wrt else x.detach() for i, x in enumerate(inputs)]
         energy = _energy_for(hamiltonian, inputs, wrt)  # (B,)
