@@ -16,9 +16,8 @@ is differentiated, the returned dH terms carry no graph and nothing is kept; the
 and g(q) a terms still follow the ambient autograd mode. create_graph=True (world-model
 training): the dH terms are differentiable w.r.t. H's parameters and the upstream q, p. They
 are partial derivatives in both modes, also when steps are chained directly (`rollout`), where
-p_{t+1} is itself computed from q_{t+1}. (The world models split each step's q, p afresh from
-the slot tensor, so they never chained them; `rollout(..., create_graph=True)` did, until
-session 9, and got dH/dq wrong from the second leapfrog step on.)
+p_{t+1} is itself computed from q_{t+1}: each differentiated input enters H through an alias
+node, so autograd does not also follow the path from q_{t+1} through p_{t+1}.
 torch.inference_mode() is not supported (its tensors cannot enter autograd); use no_grad.
 """
 
