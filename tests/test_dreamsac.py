@@ -211,6 +211,31 @@ def test_hold_is_the_no_change_prior_of_both_models():
     assert (RSSM.kl({"logits": logits}, rprior) > 1e-3).all()
 
 
+def test_average_is_the_best_constant_prior_of_both_models():
+    """`average(states)`, evaluation's "mean" prior: for each model, no other constant latent
+    distribution has a lower mean KL from the states (checked against random perturbations)."""
+    from dreamsac.world_model.hssm import HamiltonianSSM
+    from dreamsac.world_model.rssm import RSSM
+
+    g = torch.Generator().manual_seed(1)
+    post = {"mean": torch.randn(6, 3, 8, generator=g), "std": torch.rand(6, 3, 8, generator=g) + 0.1}
+    prior = {"deter": torch.zeros(6, 5), "mean": torch.zeros(6, 3, 8), "std": torch.full((6, 3, 8), 0.7)}
+    avg = HamiltonianSSM.average(post)
+    assert avg["mean"].shape == (1, 3, 8) and torch.allclose(avg["mean"][0], post["mean"].mean(0))
+    best = HamiltonianSSM.kl(post, HamiltonianSSM.hold(avg, prior)).mean()
+    for _ in range(5):
+        other = {"mean": avg["mean"] + 0.1 * torch.randn(1, 3, 8, generator=g)}
+        assert HamiltonianSSM.kl(post, HamiltonianSSM.hold(other, prior)).mean() > best
+    logits = torch.log_softmax(3 * torch.randn(6, 2, 5, generator=g), -1)
+    rprior = {"deter": torch.zeros(6, 5), "logits": torch.zeros(6, 2, 5)}
+    ravg = RSSM.average({"logits": logits})
+    assert ravg["logits"].shape == (1, 2, 5) and torch.allclose(ravg["logits"].exp().sum(-1), torch.ones(1, 2))
+    rbest = RSSM.kl({"logits": logits}, RSSM.hold(ravg, rprior)).mean()
+    for _ in range(5):
+        other = torch.log_softmax(ravg["logits"] + 0.3 * torch.randn(1, 2, 5, generator=g), -1)
+        assert RSSM.kl({"logits": logits}, RSSM.hold({"logits": other}, rprior)).mean() > rbest
+
+
 @pytest.mark.parametrize("vr,precision", [(0, "float32"), (1, "float32"), (1, "bfloat16")])
 def test_checkpointed_backbone_is_the_same_function(vr, precision):
     """dreamsac.checkpoint_backbone recomputes the ResNet in backward: the world-model loss and

@@ -101,6 +101,7 @@ def test_evaluate_writes_every_applicable_metric(runs):
         one = res["one_step"]                                     # the one-step prior against "copy"
         assert one["kl"]["gain"] == pytest.approx(one["kl"]["copy"] - one["kl"]["model"])
         assert one["kl"]["model"] >= 0 and one["kl"]["copy"] >= 0 and one["steps"] > 0
+        assert one["kl"]["mean"] >= 0 and one["kl"]["gain_over_mean"] == pytest.approx(one["kl"]["mean"] - one["kl"]["model"])
         assert set(one["readout_r2"]) == {"latent", "deter"}
         assert all(set(v) == {"position", "momentum"} and max(v.values()) <= 1 for v in one["readout_r2"].values())
     ctx = sac["prediction_context"]                               # probes: also after 5 real frames

@@ -228,7 +228,9 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
                  open-loop rollout is, against the "copy" prior that predicts no change
                  (`StateSpaceModel.hold` of that same mode), in nats per step; gain = copy -
                  model. A prior that has learned nothing beyond "the state stays" has a gain
-                 of ~0 whatever its loss curve says.
+                 of ~0 whatever its loss curve says. Also against the "mean" prior, the best
+                 constant one (`StateSpaceModel.average` of all the posteriors scored, with the
+                 step's other fields as in `hold`): gain_over_mean = mean - model.
       readout_r2 (probes, env given) held-out R^2 of a ridge read-out, fit on the first half of
                  the episodes, from the filtered latent (`latent`: the slot means, or for the
                  RSSM h and the categorical probabilities) and from h alone, to the bodies'
@@ -236,7 +238,7 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
                  momentum R^2 near 0 in the latent means the prior's input cannot say where
                  the bodies go next."""
     dyn = wm.dynamics
-    kl_model, kl_copy, feats, ys = [], [], {"latent": [], "deter": []}, []
+    kl_model, kl_copy, feats, ys, pairs = [], [], {"latent": [], "deter": []}, [], []
     for ep in episodes:
         post = episode_posterior(wm, ep)
         mode = dyn.mode(post)
@@ -244,12 +246,15 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
         step_prior = dyn.img_step(cur, torch.as_tensor(ep["action"][: len(ep["image"]) - 1]), mode=True)
         kl_model.append(dyn.kl(nxt, step_prior).float().numpy())
         kl_copy.append(dyn.kl(nxt, dyn.hold(cur, step_prior)).float().numpy())
+        pairs.append((nxt, step_prior))
         if env is not None:
             feats["latent"].append(dyn.latent(mode).numpy()[1:])
             feats["deter"].append(post["deter"].float().numpy()[1:])
             ys.append(readout_target(env, ep["state"])[1:])
     model, copy = float(np.concatenate(kl_model).mean()), float(np.concatenate(kl_copy).mean())
-    out = {"kl": {"model": model, "copy": copy, "gain": copy - model},
+    avg = dyn.average({k: torch.cat([nxt[k] for nxt, _ in pairs]) for k in pairs[0][0]})
+    mean = float(np.concatenate([dyn.kl(nxt, dyn.hold(avg, prior)).float().numpy() for nxt, prior in pairs]).mean())
+    out = {"kl": {"model": model, "copy": copy, "gain": copy - model, "mean": mean, "gain_over_mean": mean - model},
            "steps": int(sum(len(k) for k in kl_model))}
     if env is not None and len(episodes) > 1:
         half = len(episodes) // 2

@@ -199,6 +199,11 @@ class HamiltonianSSM(StateSpaceModel):
         return {**prior, "mean": prev["mean"]}
 
     @staticmethod
+    def average(state: State) -> State:
+        """The mean of the slot means, per slot (with a shared std, it minimises the mean KL)."""
+        return {"mean": state["mean"].float().mean(0, keepdim=True)}
+
+    @staticmethod
     def entropy(state: State) -> torch.Tensor:
         s = state["std"].float()
         return (torch.log(s) + 0.5 * math.log(2 * math.pi * math.e)).sum((-2, -1)).mean()

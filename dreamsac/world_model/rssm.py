@@ -85,6 +85,11 @@ class RSSM(StateSpaceModel):
         return {**prior, "logits": prev["logits"]}
 
     @staticmethod
+    def average(state: State) -> State:
+        """The mean of the class probabilities (the mixture minimises the mean KL to it)."""
+        return {"logits": state["logits"].float().exp().mean(0, keepdim=True).log()}
+
+    @staticmethod
     def entropy(state: State) -> torch.Tensor:
         logits = state["logits"]
         return -(logits.exp() * logits).sum((-2, -1)).mean()

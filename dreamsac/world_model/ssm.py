@@ -61,6 +61,12 @@ class StateSpaceModel(nn.Module, abc.ABC):
         replaced by `prev`'s (evaluation's "copy" reference for the one-step KL)."""
 
     @abc.abstractmethod
+    def average(self, state: State) -> State:
+        """The best constant latent distribution of the states (B, ...), as a state of batch 1
+        for `hold`: the one that minimises their mean KL(state_b || it) (evaluation's "mean"
+        reference for the one-step KL: a prior that predicts the average state)."""
+
+    @abc.abstractmethod
     def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
                  is_first: torch.Tensor) -> tuple[State, State]:
         ...
