@@ -170,14 +170,26 @@ class Agent(nn.Module):
         return action.cpu().numpy(), (latent, action)
 
 
+# the prior's dynamics (HamiltonianSSM.param_groups()["dynamics"]): H_phi and g(q), or the black-box MLP
+DYNAMICS_PREFIXES = ("dynamics.hamiltonian.", "dynamics.input_matrix.", "dynamics.mlp_dynamics.")
+
+
 def wm_param_groups(wm: nn.Module, cfg) -> list[dict]:
-    """The world model's optimiser groups: one at model.lr, plus, when
-    dreamsac.prior_std_lr > 0, the prior std Sigma_phi alone at that rate. (Adam moves a
-    parameter by about its lr per update, so Sigma_phi, one softplus parameter per
-    dimension, takes thousands of updates to shrink from its initial 1.0 at lr 3e-4;
-    docs/results/README.md section 7b.)"""
-    lr = cfg.dreamsac.prior_std_lr if cfg.method == "dreamsac" else 0
-    if not lr:
-        return [{"params": list(wm.parameters())}]
-    rest = [p for n, p in wm.named_parameters() if n != "dynamics.prior_std_raw"]
-    return [{"params": rest}, {"params": [wm.dynamics.prior_std_raw], "lr": lr}]
+    """The world model's optimiser groups: one at model.lr, plus, when dreamsac.prior_std_lr >
+    0, the prior std Sigma_phi alone at that rate, and when dreamsac.dynamics_lr > 0, H_phi and
+    g(q) (or the black-box MLP) at that rate. (Adam moves a parameter by about its lr per
+    update: Sigma_phi, one softplus parameter per dimension, takes thousands of updates to
+    shrink from its initial 1.0 at lr 3e-4 (docs/results/README.md section 7b), and V(q) as
+    slowly grows the curvature of a restoring force (section 7g).)"""
+    d = cfg.dreamsac
+    std_lr, dyn_lr = (d.prior_std_lr, d.dynamics_lr) if cfg.method == "dreamsac" else (0, 0)
+    rest, std, dyn = [], [], []
+    for n, p in wm.named_parameters():
+        if std_lr and n == "dynamics.prior_std_raw":
+            std.append(p)
+        elif dyn_lr and n.startswith(DYNAMICS_PREFIXES):
+            dyn.append(p)
+        else:
+            rest.append(p)
+    return [{"params": rest}] + ([{"params": std, "lr": std_lr}] if std else []) + \
+        ([{"params": dyn, "lr": dyn_lr}] if dyn else [])

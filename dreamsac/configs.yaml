@@ -71,6 +71,7 @@ defaults:
     energy_metrics_every: 10   # log dyn/* energy metrics every N updates (they cost ~4% of an update)
     prior_init_std: 1.0      # initial value of the learned prior std Sigma_phi
     prior_std_lr: 0.0        # learning rate of Sigma_phi alone; 0 = model.lr (docs/dreamsac.md)
+    dynamics_lr: 0.0         # learning rate of H_phi and g(q) (or dynamics: mlp) alone; 0 = model.lr
     prior_min_std: 0.01
     vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)
     vr_temperature: 0.07     # InfoNCE temperature tau

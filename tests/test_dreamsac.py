@@ -93,6 +93,23 @@ def test_prior_std_lr_gives_sigma_its_own_learning_rate():
     assert len(make().wm_opt.param_groups) == 1                       # 0: one group at model.lr
 
 
+def test_dynamics_lr_gives_h_and_g_their_own_learning_rate():
+    """dreamsac.dynamics_lr: H_phi and g(q) move by about that rate in Adam's first step, and
+    nothing else does; with the black-box dynamics its MLP is the group."""
+    agent = make(["dreamsac.dynamics_lr=0.01", "dreamsac.prior_std_lr=0.003", "model.lr=1e-4"])
+    assert [g["lr"] for g in agent.wm_opt.param_groups] == [1e-4, 0.003, 0.01]
+    before = {n: p.detach().clone() for n, p in agent.wm.named_parameters()}
+    post, _ = agent.world_model_step(agent.to_torch(batch()))
+    assert post is not None
+    steps = {n: (p.detach() - before[n]).abs().max().item() for n, p in agent.wm.named_parameters()}
+    dynamics = [n for n in steps if n.startswith(("dynamics.hamiltonian.", "dynamics.input_matrix."))]
+    assert dynamics and max(steps[n] for n in dynamics) > 0.009
+    assert all(steps[n] < 0.011 for n in dynamics)
+    assert all(steps[n] < 1.1e-4 for n in steps if n not in dynamics and n != "dynamics.prior_std_raw")
+    mlp = make(["dreamsac.dynamics_lr=0.01", "dreamsac.dynamics=mlp"])
+    assert len(mlp.wm_opt.param_groups[1]["params"]) == len(list(mlp.wm.dynamics.mlp_dynamics.parameters()))
+
+
 def test_gamma_zero_removes_the_view_loss():
     agent = make(["model.loss_scales.vr=0"])
     assert agent.wm.vr_head is None
