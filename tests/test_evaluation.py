@@ -103,6 +103,11 @@ def test_evaluate_writes_every_applicable_metric(runs):
         assert one["kl"]["model"] >= 0 and one["kl"]["copy"] >= 0 and one["steps"] > 0
         assert one["kl"]["mean"] >= 0 and one["kl"]["gain_over_mean"] == pytest.approx(one["kl"]["mean"] - one["kl"]["model"])
         assert set(one["readout_r2"]) == {"latent", "deter"}
+        if res is sac:                                            # a Hamiltonian prior: its kick and drift
+            flow = one["flow"]
+            assert flow["kick"] > 0 and flow["drift"] > 0 and flow["ratio"] == pytest.approx(flow["kick"] / flow["drift"])
+        else:
+            assert "flow" not in one
         assert all(set(v) == {"position", "momentum"} and max(v.values()) <= 1 for v in one["readout_r2"].values())
     ctx = sac["prediction_context"]                               # probes: also after 5 real frames
     assert ctx["context"] == 5 and set(ctx["foreground_mse"]) == {"4", "16"}

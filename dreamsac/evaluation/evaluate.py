@@ -33,6 +33,7 @@ from dreamsac.errors import ConfigError
 from dreamsac.evaluation import metrics as M
 from dreamsac.evaluation import plots
 from dreamsac.runs import load_run
+from dreamsac.world_model.integrators import hamiltonian_grads
 
 HORIZONS = {"dmc:humanoid": (5, 10, 16), "dmc": (16, 100), "fetch": (8, 16), "probe": (16, 100)}
 
@@ -231,6 +232,11 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
                  of ~0 whatever its loss curve says. Also against the "mean" prior, the best
                  constant one (`StateSpaceModel.average` of all the posteriors scored, with the
                  step's other fields as in `hold`): gain_over_mean = mean - model.
+      flow       (a Hamiltonian prior) the two halves of its step at the filtered states, as
+                 mean per-slot norms per step: kick = |dt dH/dq| (the force's change of p) and
+                 drift = |dt dH/dp| (the change of q), and kick / drift. A kick of ~0 against
+                 the drift is a free particle: no restoring force turns the bodies around, and
+                 the open loop drifts away however good its first step is.
       readout_r2 (probes, env given) held-out R^2 of a ridge read-out, fit on the first half of
                  the episodes, from the filtered latent (`latent`: the slot means, or for the
                  RSSM h and the categorical probabilities) and from h alone, to the bodies'
@@ -238,7 +244,7 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
                  momentum R^2 near 0 in the latent means the prior's input cannot say where
                  the bodies go next."""
     dyn = wm.dynamics
-    kl_model, kl_copy, feats, ys, pairs = [], [], {"latent": [], "deter": []}, [], []
+    kl_model, kl_copy, feats, ys, pairs, flows = [], [], {"latent": [], "deter": []}, [], [], []
     for ep in episodes:
         post = episode_posterior(wm, ep)
         mode = dyn.mode(post)
@@ -247,6 +253,10 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
         kl_model.append(dyn.kl(nxt, step_prior).float().numpy())
         kl_copy.append(dyn.kl(nxt, dyn.hold(cur, step_prior)).float().numpy())
         pairs.append((nxt, step_prior))
+        if dyn.hamiltonian is not None:
+            q, p = cur["mean"].float().split(dyn.half, -1)                # (T-1, N, D) each
+            dh_dq, dh_dp = hamiltonian_grads(dyn.hamiltonian, q, p)
+            flows.append(torch.stack([dh_dq.norm(dim=-1).mean(-1), dh_dp.norm(dim=-1).mean(-1)], -1) * dyn.dt)
         if env is not None:
             feats["latent"].append(dyn.latent(mode).numpy()[1:])
             feats["deter"].append(post["deter"].float().numpy()[1:])
@@ -256,6 +266,9 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
     mean = float(np.concatenate([dyn.kl(nxt, dyn.hold(avg, prior)).float().numpy() for nxt, prior in pairs]).mean())
     out = {"kl": {"model": model, "copy": copy, "gain": copy - model, "mean": mean, "gain_over_mean": mean - model},
            "steps": int(sum(len(k) for k in kl_model))}
+    if flows:
+        kick, drift = torch.cat(flows).mean(0).tolist()
+        out["flow"] = {"kick": kick, "drift": drift, "ratio": kick / max(drift, 1e-12)}
     if env is not None and len(episodes) > 1:
         half = len(episodes) // 2
         y_fit, y_test = np.concatenate(ys[:half]), np.concatenate(ys[half:])
