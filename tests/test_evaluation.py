@@ -105,7 +105,9 @@ def test_evaluate_writes_every_applicable_metric(runs):
         assert set(one["readout_r2"]) == {"latent", "deter"}
         if res is sac:                                            # a Hamiltonian prior: its kick and drift
             flow = one["flow"]
-            assert flow["kick"] > 0 and flow["drift"] > 0 and flow["ratio"] == pytest.approx(flow["kick"] / flow["drift"])
+            assert min(flow["kick"], flow["drift"], flow["observed_dq"], flow["observed_dp"]) > 0
+            assert flow["drift_share"] == pytest.approx(flow["drift"] / flow["observed_dq"])
+            assert flow["kick_share"] == pytest.approx(flow["kick"] / flow["observed_dp"])
         else:
             assert "flow" not in one
         assert all(set(v) == {"position", "momentum"} and max(v.values()) <= 1 for v in one["readout_r2"].values())

@@ -233,10 +233,12 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
                  constant one (`StateSpaceModel.average` of all the posteriors scored, with the
                  step's other fields as in `hold`): gain_over_mean = mean - model.
       flow       (a Hamiltonian prior) the two halves of its step at the filtered states, as
-                 mean per-slot norms per step: kick = |dt dH/dq| (the force's change of p) and
-                 drift = |dt dH/dp| (the change of q), and kick / drift. A kick of ~0 against
-                 the drift is a free particle: no restoring force turns the bodies around, and
-                 the open loop drifts away however good its first step is.
+                 mean per-slot norms per step: drift = |dt dH/dp| (its change of q) and kick =
+                 |dt dH/dq| (the force's change of p), each against the change the filter sees,
+                 |q_t - q_{t-1}| and |p_t - p_{t-1}| of the posterior means: drift_share and
+                 kick_share. A drift share of ~0 is a prior that holds the bodies still; a
+                 kick share of ~0 with a drift share of ~1 is a free particle, which no force
+                 turns around, so its open loop drifts off however good its first step is.
       readout_r2 (probes, env given) held-out R^2 of a ridge read-out, fit on the first half of
                  the episodes, from the filtered latent (`latent`: the slot means, or for the
                  RSSM h and the categorical probabilities) and from h alone, to the bodies'
@@ -256,7 +258,8 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
         if dyn.hamiltonian is not None:
             q, p = cur["mean"].float().split(dyn.half, -1)                # (T-1, N, D) each
             dh_dq, dh_dp = hamiltonian_grads(dyn.hamiltonian, q, p)
-            flows.append(torch.stack([dh_dq.norm(dim=-1).mean(-1), dh_dp.norm(dim=-1).mean(-1)], -1) * dyn.dt)
+            dq, dp = (nxt["mean"].float() - cur["mean"].float()).split(dyn.half, -1)
+            flows.append(torch.stack([dyn.dt * dh_dp, dyn.dt * dh_dq, dq, dp]).norm(dim=-1).mean(-1))  # (4, T-1)
         if env is not None:
             feats["latent"].append(dyn.latent(mode).numpy()[1:])
             feats["deter"].append(post["deter"].float().numpy()[1:])
@@ -267,8 +270,9 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
     out = {"kl": {"model": model, "copy": copy, "gain": copy - model, "mean": mean, "gain_over_mean": mean - model},
            "steps": int(sum(len(k) for k in kl_model))}
     if flows:
-        kick, drift = torch.cat(flows).mean(0).tolist()
-        out["flow"] = {"kick": kick, "drift": drift, "ratio": kick / max(drift, 1e-12)}
+        drift, kick, seen_dq, seen_dp = torch.cat(flows, 1).mean(1).tolist()
+        out["flow"] = {"drift": drift, "kick": kick, "observed_dq": seen_dq, "observed_dp": seen_dp,
+                       "drift_share": drift / max(seen_dq, 1e-12), "kick_share": kick / max(seen_dp, 1e-12)}
     if env is not None and len(episodes) > 1:
         half = len(episodes) // 2
         y_fit, y_test = np.concatenate(ys[:half]), np.concatenate(ys[half:])
