@@ -170,10 +170,6 @@ class Agent(nn.Module):
         return action.cpu().numpy(), (latent, action)
 
 
-# the prior's dynamics (HamiltonianSSM.param_groups()["dynamics"]): H_phi and g(q), or the black-box MLP
-DYNAMICS_PREFIXES = ("dynamics.hamiltonian.", "dynamics.input_matrix.", "dynamics.mlp_dynamics.")
-
-
 def wm_param_groups(wm: nn.Module, cfg) -> list[dict]:
     """The world model's optimiser groups: one at model.lr, plus, when dreamsac.prior_std_lr >
     0, the prior std Sigma_phi alone at that rate, and when dreamsac.dynamics_lr > 0, H_phi and
@@ -184,10 +180,12 @@ def wm_param_groups(wm: nn.Module, cfg) -> list[dict]:
     d = cfg.dreamsac
     std_lr, dyn_lr = (d.prior_std_lr, d.dynamics_lr) if cfg.method == "dreamsac" else (0, 0)
     rest, std, dyn = [], [], []
+    # the prior's dynamics, as adaptation groups them: H_phi and g(q), or the black-box MLP
+    dynamics = tuple("dynamics." + k for k in wm.dynamics.param_groups()["dynamics"]) if dyn_lr else ()
     for n, p in wm.named_parameters():
         if std_lr and n == "dynamics.prior_std_raw":
             std.append(p)
-        elif dyn_lr and n.startswith(DYNAMICS_PREFIXES):
+        elif dyn_lr and n.startswith(dynamics):
             dyn.append(p)
         else:
             rest.append(p)
