@@ -34,9 +34,12 @@ defaults:
     bins: 255                # twohot bins for reward and critic
     kl_free: 1.0             # free bits (nats), per time step after summing over latents
     loss_scales: {image: 1.0, vector: 1.0, reward: 1.0, cont: 1.0, dyn: 0.5, rep: 0.1,
-                  vr: 1.0, overshoot: 1.0}   # vr = gamma of L_vr (dreamsac only; 0 = "w/o L_vr")
+                  vr: 1.0, overshoot: 1.0, latent_overshoot: 0.5}   # vr = gamma of L_vr (dreamsac only; 0 = "w/o L_vr");
+                             # latent_overshoot is dyn's 0.5: at K = 1 it is the dynamics KL again
     overshoot: 0             # K: an open-loop image loss over K prior steps (not in the paper; 0 = off;
                              # docs/dreamsac.md)
+    latent_overshoot: 0      # K: the open-loop prior's KL to the posterior over K steps (PlaNet's latent
+                             # overshooting; not in the paper; 0 = off; docs/dreamsac.md)
     lr: 1.0e-4
     eps: 1.0e-8
     clip: 1000.0             # global grad-norm clip of the world model

@@ -444,3 +444,62 @@ def test_overshooting_leaves_out_steps_past_an_episode_start():
     d = agent.to_torch(data)
     post, _ = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
     assert agent.wm.overshoot_loss(post, d).item() > 0.0
+
+
+ONLY_LATENT_OVERSHOOT = [f"model.loss_scales.{k}=0" for k in ("image", "reward", "cont", "dyn", "rep", "vr")]
+
+
+@pytest.mark.parametrize("method", ["dreamsac", "dreamerv3"])
+def test_latent_overshooting_trains_the_dynamics_and_the_start_not_sigma(method):
+    """With every other loss scaled to 0, latent overshooting (model.latent_overshoot = K)
+    sends a gradient into the prior's dynamics (H_phi, or the RSSM's prior and GRU) and, through
+    the window's start, into the encoder; the HSSM's Sigma_phi gets none (`open_loop_kl` holds
+    it). With K = 0 nothing gets a gradient."""
+    def grads(k):
+        torch.manual_seed(0)
+        agent = Agent({"image": (64, 64, 3)}, 2, load_config(
+            ["tiny"], [f"method={method}", f"model.latent_overshoot={k}", *ONLY_LATENT_OVERSHOOT]))
+        return _wm_grads(agent, batch(B=3, T=8))
+    g, metrics = grads(3)
+    assert metrics["wm/latent_overshoot_loss"] > 0
+    dyn = [k for k in g if k.startswith(("dynamics.hamiltonian.", "dynamics.img_in.", "dynamics.gru"))]
+    assert dyn and any(torch.count_nonzero(g[k]) for k in dyn)
+    assert any(torch.count_nonzero(v) for k, v in g.items() if k.startswith("encoder."))
+    assert not any(torch.count_nonzero(v) for k, v in g.items() if k.startswith("decoder."))
+    if method == "dreamsac":
+        assert torch.count_nonzero(g["dynamics.prior_std_raw"]) == 0
+    g0, metrics0 = grads(0)
+    assert "wm/latent_overshoot_loss" not in metrics0 and all(torch.count_nonzero(v) == 0 for v in g0.values())
+
+
+@pytest.mark.parametrize("method", ["dreamsac", "dreamerv3"])
+def test_latent_overshooting_scores_the_window_it_rolls(method):
+    """On posteriors that are the prior's own open loop (each state one mode step from the last
+    with the recorded action a_{t-1} = action[:, t]), every window's prediction is its target,
+    so the loss is 0. Targets one step late score above 0, and so (DreamerV3, whose prior reads
+    the action from the start; DreamSAC's g(q) starts near 0) do actions one step late: an
+    off-by-one between actions, predictions and targets fails one of them. With T = K + 1 the
+    only start is t = 0: the targets t+1..t+K get no gradient, the start does. (DreamSAC with
+    Δt 1 and the quadratic kinetic energy, so that its fresh prior moves the slots.)"""
+    torch.manual_seed(0)
+    extra = ["dreamsac.dt=1.0", "dreamsac.kinetic=quadratic"] if method == "dreamsac" else []
+    agent = Agent({"image": (64, 64, 3)}, 2, load_config(["tiny"], [f"method={method}", "model.latent_overshoot=4",
+                                                                    *extra]))
+    d = agent.to_torch(batch(B=3, T=5))
+    dyn = agent.wm.dynamics
+    with torch.no_grad():
+        post, _ = dyn.observe(agent.wm.embed(d), d["action"], d["is_first"])
+        start = dyn.mode({k: v[:, 0] for k, v in post.items()})
+        states = [start, *dyn.rollout(start, d["action"][:, 1:])]
+        own = {k: torch.stack([s[k] for s in states], 1) for k in start}                # (B, T, ...)
+        late = {k: torch.cat([v[:, :1], v[:, :-1]], 1) for k, v in own.items()}
+        loss = agent.wm.latent_overshoot_loss
+        assert loss(own, d).abs().item() < 1e-4
+        assert loss(late, d).item() > 1e-2
+        if method == "dreamerv3":
+            assert loss(own, {**d, "action": torch.roll(d["action"], 1, dims=1)}).item() > 1e-2
+    leaves = {k: v.clone().requires_grad_(v.is_floating_point()) for k, v in own.items()}
+    noisy = {k: v + 0.1 * torch.randn_like(v) if v.requires_grad else v for k, v in leaves.items()}
+    loss(noisy, d).backward()
+    assert leaves["stoch"].grad[:, 0].abs().sum() > 0                  # the start's sample
+    assert all(v.grad is None or v.grad[:, 1:].abs().sum() == 0 for v in leaves.values())  # no target

@@ -193,6 +193,12 @@ class HamiltonianSSM(StateSpaceModel):
         kl = torch.log(s2 / s1) + (s1 ** 2 + (m1 - m2) ** 2) / (2 * s2 ** 2) - 0.5
         return kl.sum((-2, -1))
 
+    def open_loop_kl(self, post: State, prior: State) -> torch.Tensor:
+        """The KL with Sigma_phi held (no gradient): Sigma_phi is the one-step prior's spread,
+        shared by all states, and an open loop's error over K steps would otherwise widen it,
+        which divides the one-step KL's pull on the prior mean by a larger Sigma_phi^2."""
+        return self.kl(post, {**prior, "std": prior["std"].detach()})
+
     @staticmethod
     def hold(prev: State, prior: State) -> State:
         """Slot means held still, with the learned prior std Sigma_phi."""

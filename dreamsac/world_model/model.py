@@ -41,6 +41,7 @@ class WorldModel(nn.Module):
         self.decoder_input = "full"  # what the image decoder sees; dreamsac may set "slots"
         self.vr_head = None          # L_vr's projection head (dreamsac with loss_scales.vr > 0)
         self.overshoot = m.overshoot  # K open-loop steps of the overshooting image loss (0 = off)
+        self.latent_overshoot = m.latent_overshoot  # K open-loop steps of latent overshooting (0 = off)
         # reward-free pretraining (paper §3.3): no task reward reaches any parameter, so the
         # reward head is not trained (its loss is still logged); `explore.train_task_actor`
         # asks for the task reward and so keeps it
@@ -160,6 +161,8 @@ class WorldModel(nn.Module):
             losses["vr"] = self.view_loss(batch)
         if self.overshoot:
             losses["overshoot"] = self.overshoot_loss(post, batch)
+        if self.latent_overshoot:
+            losses["latent_overshoot"] = self.latent_overshoot_loss(post, batch)
 
         # L_dyn = max(1, KL[sg(q) || p]),  L_rep = max(1, KL[q || sg(p)])   (free bits)
         dyn = self.dynamics.kl(_sg(post), prior)
@@ -167,7 +170,7 @@ class WorldModel(nn.Module):
         losses["dyn"] = dyn.clamp(min=m.kl_free)
         losses["rep"] = rep.clamp(min=m.kl_free)
 
-        assert all(v.shape == (B, T) for k, v in losses.items() if k not in ("vr", "overshoot")), \
+        assert all(v.shape == (B, T) for k, v in losses.items() if k not in ("vr", "overshoot", "latent_overshoot")), \
             {k: tuple(v.shape) for k, v in losses.items()}
         total = sum(scales[k] * v.mean() for k, v in losses.items() if not (k == "reward" and self.reward_free))
         metrics = {f"wm/{k}_loss": v.mean().detach() for k, v in losses.items()}
@@ -176,30 +179,55 @@ class WorldModel(nn.Module):
                         "wm/post_entropy": self.dynamics.entropy(post).detach()})
         return total, post, metrics
 
-    def overshoot_loss(self, post: State, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Open-loop image loss over K = model.overshoot steps (not in the paper; off by
-        default; docs/dreamsac.md). From one posterior state s_t per sequence, t drawn
-        uniformly from [0, T - K), the prior's mean is rolled K steps with the recorded actions
-        (the imagination step `img_step(mode=True)`, as in `predict_video`) and decoded:
-
-            L_os = mean over valid (b, k) of || decode(s^prior_{t+k}) - x_{t+k} ||^2,  k = 1..K
-
-        summed over pixels like the image loss. Steps at or after an is_first inside the
-        window are left out. The one-step KL reaches H_phi only through the prior mean, divided
-        by Sigma_phi^2; this term asks the dynamics to predict frames several steps ahead."""
+    def overshoot_windows(self, post: State, batch: dict[str, torch.Tensor], K: int):
+        """K-step open-loop windows of the overshooting losses: one start s_t per sequence,
+        t drawn uniformly from [0, T - K). Returns the K prior states rolled from s_t with the
+        recorded actions (mode transitions with the imagination step, as in `predict_video`;
+        K x (B, ...)), their steps t+1..t+K (B, K) with the rows (B,) to index the batch, and
+        valid (B, K): 0 at and after an is_first inside the window."""
         B, T = batch["action"].shape[:2]
-        K = min(self.overshoot, T - 1)
         device = batch["action"].device
         t0 = torch.randint(0, T - K, (B,), device=device)                      # (B,)
         rows = torch.arange(B, device=device)
         state = {k: v[rows, t0] for k, v in post.items()}                      # (B, ...)
         steps = t0[:, None] + torch.arange(1, K + 1, device=device)            # (B, K)
         valid = torch.cumprod((~batch["is_first"][rows[:, None], steps]).float(), 1)   # (B, K)
-        target = batch["image"][rows[:, None], steps].float() / 255.0          # (B, K, H, W, 3)
         states = self.dynamics.rollout(state, batch["action"][rows[:, None], steps])    # K x (B, ...)
+        return states, rows, steps, valid
+
+    def overshoot_loss(self, post: State, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Open-loop image loss over K = model.overshoot steps (not in the paper; off by
+        default; docs/dreamsac.md). Over the windows of `overshoot_windows`, the rolled prior
+        means are decoded against the frames that follow:
+
+            L_os = mean over valid (b, k) of || decode(s^prior_{t+k}) - x_{t+k} ||^2,  k = 1..K
+
+        summed over pixels like the image loss. The one-step KL reaches H_phi only through the
+        prior mean, divided by Sigma_phi^2; this term asks the dynamics to predict frames
+        several steps ahead."""
+        K = min(self.overshoot, batch["action"].shape[1] - 1)
+        states, rows, steps, valid = self.overshoot_windows(post, batch, K)
+        target = batch["image"][rows[:, None], steps].float() / 255.0          # (B, K, H, W, 3)
         err = torch.stack([((self.decode(s) - target[:, k]) ** 2).sum((-3, -2, -1))
                            for k, s in enumerate(states)], 1)                   # (B, K)
         return (err * valid).sum() / valid.sum().clamp(min=1.0)
+
+    def latent_overshoot_loss(self, post: State, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Latent overshooting over K = model.latent_overshoot steps (PlaNet's, Hafner et al.
+        2019, §4; not in the DreamSAC paper; off by default; docs/dreamsac.md). Over the windows
+        of `overshoot_windows`, the K-step open-loop prior is scored against the posterior:
+
+            L_lo = mean over valid (b, k) of KL[ sg(q(s_{t+k})) || p(s_{t+k} | s_t, a_{t:t+k}) ]
+
+        with the dynamics' `open_loop_kl` (for the HSSM, Sigma_phi is held, so that the open
+        loop's larger error cannot widen the one-step prior). The targets are stopped; the
+        start s_t is not, so the posterior is asked for a state whose flow stays on the data.
+        No decoder is involved, so a blur cannot lower it, unlike `overshoot_loss`."""
+        K = min(self.latent_overshoot, batch["action"].shape[1] - 1)
+        states, rows, steps, valid = self.overshoot_windows(post, batch, K)
+        kl = torch.stack([self.dynamics.open_loop_kl(_sg({k: v[rows, steps[:, i]] for k, v in post.items()}), s)
+                          for i, s in enumerate(states)], 1)                    # (B, K)
+        return (kl * valid).sum() / valid.sum().clamp(min=1.0)
 
     def view_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """L_vr (paper Eq. 4, Supp. B.3): InfoNCE between two augmented views of K replay frames.

@@ -17,8 +17,8 @@ Required                                  what it is
     mode(state)                           the state with its sample replaced by the mode
     latent(state)                         a deterministic summary (B, L) for probes and invariance
     param_groups()                        parameter-name prefixes by adaptation group
-Shared here: feat(state) = concat(h, flat(stoch)), reset(...) at is_first, and rollout(...),
-the open loop of mode transitions.
+Shared here: feat(state) = concat(h, flat(stoch)), reset(...) at is_first, rollout(...),
+the open loop of mode transitions, and open_loop_kl(post, prior), the KL that scores it.
 Optional, declared rather than probed:
     hamiltonian = None                    H_phi when the prior integrates a Hamiltonian
     energy_metrics(start, actor)          dyn/* metrics of that Hamiltonian ({} without one)
@@ -119,6 +119,11 @@ class StateSpaceModel(nn.Module, abc.ABC):
             state = self.img_step(state, a, mode=True, **step)
             states.append(state)
         return states
+
+    def open_loop_kl(self, post: State, prior: State) -> torch.Tensor:
+        """KL(post || prior) for a prior state reached by `rollout` (latent overshooting,
+        `WorldModel.latent_overshoot_loss`); the one-step `kl` unless a model says otherwise."""
+        return self.kl(post, prior)
 
     def reset(self, state: State, action: torch.Tensor, is_first: torch.Tensor) -> tuple[State, torch.Tensor]:
         """Rows with is_first (B,) start again from the initial state, with no previous action."""
