@@ -503,3 +503,19 @@ def test_latent_overshooting_scores_the_window_it_rolls(method):
     loss(noisy, d).backward()
     assert leaves["stoch"].grad[:, 0].abs().sum() > 0                  # the start's sample
     assert all(v.grad is None or v.grad[:, 1:].abs().sum() == 0 for v in leaves.values())  # no target
+
+
+@pytest.mark.parametrize("kinetic", ["learned", "quadratic"])
+def test_vector_field_is_the_euler_steps_change(kinetic):
+    """dt * vector_field(Z) is exactly the explicit Euler step's change of Z with no action
+    (Eq. 1), and with the quadratic kinetic energy its q half is p itself."""
+    agent = make([f"dreamsac.kinetic={kinetic}"])
+    dyn = agent.wm.dynamics
+    z = torch.randn(4, dyn.slots, dyn.zdim)                                   # (B, N, Z)
+    with torch.no_grad():
+        step = dyn.step_mean(z, torch.zeros(4, 2), "euler") - z
+    field = dyn.vector_field(z)
+    assert field.shape == z.shape and not field.requires_grad
+    assert torch.allclose(dyn.dt * field, step, atol=1e-6)
+    if kinetic == "quadratic":
+        assert torch.allclose(field[..., :dyn.half], z[..., dyn.half:])

@@ -33,7 +33,6 @@ from dreamsac.errors import ConfigError
 from dreamsac.evaluation import metrics as M
 from dreamsac.evaluation import plots
 from dreamsac.runs import load_run
-from dreamsac.world_model.integrators import hamiltonian_grads
 
 HORIZONS = {"dmc:humanoid": (5, 10, 16), "dmc": (16, 100), "fetch": (8, 16), "probe": (16, 100)}
 
@@ -256,10 +255,9 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
         kl_copy.append(dyn.kl(nxt, dyn.hold(cur, step_prior)).float().numpy())
         pairs.append((nxt, step_prior))
         if dyn.hamiltonian is not None:
-            q, p = cur["mean"].float().split(dyn.half, -1)                # (T-1, N, D) each
-            dh_dq, dh_dp = hamiltonian_grads(dyn.hamiltonian, q, p)
+            drift, kick = (dyn.dt * dyn.vector_field(cur["mean"])).split(dyn.half, -1)   # (T-1, N, D) each
             dq, dp = (nxt["mean"].float() - cur["mean"].float()).split(dyn.half, -1)
-            flows.append(torch.stack([dyn.dt * dh_dp, dyn.dt * dh_dq, dq, dp]).norm(dim=-1).mean(-1))  # (4, T-1)
+            flows.append(torch.stack([drift, kick, dq, dp]).norm(dim=-1).mean(-1))  # (4, T-1)
         if env is not None:
             feats["latent"].append(dyn.latent(mode).numpy()[1:])
             feats["deter"].append(post["deter"].float().numpy()[1:])

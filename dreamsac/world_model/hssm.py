@@ -22,7 +22,7 @@ from torch import nn
 from dreamsac.errors import ConfigError
 from dreamsac.nets import mlp
 from dreamsac.world_model.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian
-from dreamsac.world_model.integrators import euler_step, leapfrog_step
+from dreamsac.world_model.integrators import euler_step, hamiltonian_grads, leapfrog_step
 from dreamsac.world_model.rssm import NormGRUCell
 from dreamsac.world_model.ssm import State, StateSpaceModel
 
@@ -110,6 +110,14 @@ class HamiltonianSSM(StateSpaceModel):
         q, p = z.float().split(self.half, -1)
         with torch.autocast(z.device.type, enabled=False):
             return self.hamiltonian(q, p)
+
+    def vector_field(self, z: torch.Tensor) -> torch.Tensor:
+        """The autonomous flow at Z (Eq. 1 with a = 0), [dq/dt, dp/dt] = [dH/dp, -dH/dq]:
+        (B, N, Z) -> (B, N, Z), in fp32 with no graph (for diagnostics)."""
+        q, p = z.float().split(self.half, -1)
+        with torch.autocast(z.device.type, enabled=False):
+            dh_dq, dh_dp = hamiltonian_grads(self.hamiltonian, q, p)
+        return torch.cat([dh_dp, -dh_dq], -1)
 
     def step_mean(self, z: torch.Tensor, action: torch.Tensor, integrator: str,
                   second_order: bool = True) -> torch.Tensor:
