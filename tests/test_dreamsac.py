@@ -450,11 +450,11 @@ ONLY_LATENT_OVERSHOOT = [f"model.loss_scales.{k}=0" for k in ("image", "reward",
 
 
 @pytest.mark.parametrize("method", ["dreamsac", "dreamerv3"])
-def test_latent_overshooting_trains_the_dynamics_and_the_start_not_sigma(method):
+def test_latent_overshooting_trains_the_prior_only(method):
     """With every other loss scaled to 0, latent overshooting (model.latent_overshoot = K)
-    sends a gradient into the prior's dynamics (H_phi, or the RSSM's prior and GRU) and, through
-    the window's start, into the encoder; the HSSM's Sigma_phi gets none (`open_loop_kl` holds
-    it). With K = 0 nothing gets a gradient."""
+    sends a gradient into the prior's dynamics (H_phi, or the RSSM's prior and GRU) and none
+    into the encoder (start and targets are stopped) or the decoder; the HSSM's Sigma_phi
+    gets none either (`open_loop_kl` holds it). With K = 0 nothing gets a gradient."""
     def grads(k):
         torch.manual_seed(0)
         agent = Agent({"image": (64, 64, 3)}, 2, load_config(
@@ -464,8 +464,7 @@ def test_latent_overshooting_trains_the_dynamics_and_the_start_not_sigma(method)
     assert metrics["wm/latent_overshoot_loss"] > 0
     dyn = [k for k in g if k.startswith(("dynamics.hamiltonian.", "dynamics.img_in.", "dynamics.gru"))]
     assert dyn and any(torch.count_nonzero(g[k]) for k in dyn)
-    assert any(torch.count_nonzero(v) for k, v in g.items() if k.startswith("encoder."))
-    assert not any(torch.count_nonzero(v) for k, v in g.items() if k.startswith("decoder."))
+    assert not any(torch.count_nonzero(v) for k, v in g.items() if k.startswith(("encoder.", "decoder.")))
     if method == "dreamsac":
         assert torch.count_nonzero(g["dynamics.prior_std_raw"]) == 0
     g0, metrics0 = grads(0)
@@ -478,8 +477,8 @@ def test_latent_overshooting_scores_the_window_it_rolls(method):
     with the recorded action a_{t-1} = action[:, t]), every window's prediction is its target,
     so the loss is 0. Targets one step late score above 0, and so (DreamerV3, whose prior reads
     the action from the start; DreamSAC's g(q) starts near 0) do actions one step late: an
-    off-by-one between actions, predictions and targets fails one of them. With T = K + 1 the
-    only start is t = 0: the targets t+1..t+K get no gradient, the start does. (DreamSAC with
+    off-by-one between actions, predictions and targets fails one of them. No posterior state,
+    start or target, gets a gradient. (DreamSAC with
     Δt 1 and the quadratic kinetic energy, so that its fresh prior moves the slots.)"""
     torch.manual_seed(0)
     extra = ["dreamsac.dt=1.0", "dreamsac.kinetic=quadratic"] if method == "dreamsac" else []
@@ -501,8 +500,7 @@ def test_latent_overshooting_scores_the_window_it_rolls(method):
     leaves = {k: v.clone().requires_grad_(v.is_floating_point()) for k, v in own.items()}
     noisy = {k: v + 0.1 * torch.randn_like(v) if v.requires_grad else v for k, v in leaves.items()}
     loss(noisy, d).backward()
-    assert leaves["stoch"].grad[:, 0].abs().sum() > 0                  # the start's sample
-    assert all(v.grad is None or v.grad[:, 1:].abs().sum() == 0 for v in leaves.values())  # no target
+    assert all(v.grad is None for v in leaves.values())
 
 
 @pytest.mark.parametrize("kinetic", ["learned", "quadratic"])

@@ -213,18 +213,21 @@ class WorldModel(nn.Module):
         return (err * valid).sum() / valid.sum().clamp(min=1.0)
 
     def latent_overshoot_loss(self, post: State, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Latent overshooting over K = model.latent_overshoot steps (PlaNet's, Hafner et al.
+        """Latent overshooting over K = model.latent_overshoot steps (after PlaNet, Hafner et al.
         2019, §4; not in the DreamSAC paper; off by default; docs/dreamsac.md). Over the windows
-        of `overshoot_windows`, the K-step open-loop prior is scored against the posterior:
+        of `overshoot_windows`, rolled from the stopped posterior s_t, the K-step open-loop
+        prior is scored against the stopped posterior:
 
-            L_lo = mean over valid (b, k) of KL[ sg(q(s_{t+k})) || p(s_{t+k} | s_t, a_{t:t+k}) ]
+            L_lo = mean over valid (b, k) of KL[ sg(q(s_{t+k})) || p(s_{t+k} | sg(s_t), a_{t:t+k}) ]
 
         with the dynamics' `open_loop_kl` (for the HSSM, Sigma_phi is held, so that the open
-        loop's larger error cannot widen the one-step prior). The targets are stopped; the
-        start s_t is not, so the posterior is asked for a state whose flow stays on the data.
-        No decoder is involved, so a blur cannot lower it, unlike `overshoot_loss`."""
+        loop's larger error cannot widen the one-step prior). Only the prior's dynamics learns
+        from it, as only the prior learns from L_dyn. (PlaNet lets the start's gradient reach
+        the posterior; here that made the slots nearly constant, the image going through h:
+        results/README.md §7h.) No decoder is involved, so unlike `overshoot_loss` a blur
+        cannot lower it."""
         K = min(self.latent_overshoot, batch["action"].shape[1] - 1)
-        states, rows, steps, valid = self.overshoot_windows(post, batch, K)
+        states, rows, steps, valid = self.overshoot_windows(_sg(post), batch, K)
         kl = torch.stack([self.dynamics.open_loop_kl(_sg({k: v[rows, steps[:, i]] for k, v in post.items()}), s)
                           for i, s in enumerate(states)], 1)                    # (B, K)
         return (kl * valid).sum() / valid.sum().clamp(min=1.0)
