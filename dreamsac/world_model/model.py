@@ -223,9 +223,9 @@ class WorldModel(nn.Module):
         with the dynamics' `open_loop_kl` (for the HSSM, Sigma_phi is held, so that the open
         loop's larger error cannot widen the one-step prior). Only the prior's dynamics learns
         from it, as only the prior learns from L_dyn. (PlaNet lets the start's gradient reach
-        the posterior; here that made the slots nearly constant, the image going through h:
-        results/README.md §7h.) No decoder is involved, so unlike `overshoot_loss` a blur
-        cannot lower it."""
+        the posterior; on the pendulum that shrank the slots' motion per step fourfold against
+        Sigma_phi, and the prior fell below copy: results/README.md §7h.) No decoder is
+        involved, so unlike `overshoot_loss` a blur cannot lower it."""
         K = min(self.latent_overshoot, batch["action"].shape[1] - 1)
         states, rows, steps, valid = self.overshoot_windows(_sg(post), batch, K)
         kl = torch.stack([self.dynamics.open_loop_kl(_sg({k: v[rows, steps[:, i]] for k, v in post.items()}), s)
