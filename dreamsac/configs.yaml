@@ -61,7 +61,8 @@ defaults:
     hamiltonian: lie         # lie (SE(3)-invariant Lie Transformer) | mlp ("w/o H_phi" ablation)
     separable: false         # H = K(p) + V(q) (leapfrog is symplectic only then)
     kinetic: learned         # learned: K is part of the learned H (the paper) | quadratic: H = |p|^2/2 + V(q),
-                             # so that dq/dt = p from the start (not in the paper; docs/dreamsac.md)
+                             # so that dq/dt = p from the start | residual: H = |p|^2/2 + H_phi(q, p), not
+                             # separable (quadratic and residual: not in the paper; docs/dreamsac.md)
     h_layers: 4
     h_heads: 4
     h_width: 128

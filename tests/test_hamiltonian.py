@@ -186,6 +186,7 @@ CONFIGS = {
     "separable": dict(separable=True),
     "separable-small": dict(num_slots=3, layers=2, heads=2, width=32, separable=True),
     "quadratic-kinetic": dict(num_slots=3, layers=1, heads=2, width=32, kinetic="quadratic"),
+    "residual-kinetic": dict(num_slots=3, layers=1, heads=2, width=32, kinetic="residual"),
 }
 
 
@@ -512,6 +513,27 @@ def test_quadratic_kinetic_makes_momentum_the_velocity(kind):
     assert symplectic_defect(leapfrog_step, model, q[:1], p[:1]) < 1e-10
     with pytest.raises(ConfigError, match="dreamsac.kinetic"):
         MLPHamiltonian(num_slots=3, dim=16, kinetic="cubic")
+
+
+@pytest.mark.parametrize("kind", ["lie", "mlp"])
+def test_residual_kinetic_adds_unit_mass_to_the_full_learned_h(kind):
+    """kinetic="residual": H = |p|^2 / 2 + H_phi(q, p), with H_phi the paper's non-separable
+    network: it is exactly the learned H (same parameters) plus the unit-mass kinetic energy, so
+    dH/dp = p + dH_phi/dp, and its force dH/dq depends on p, which no separable H can do."""
+    torch.manual_seed(4)
+    kw = dict(num_slots=3, dim=16, width=16, layers=1) | (dict(heads=2) if kind == "lie" else {})
+    cls = InvariantHamiltonian if kind == "lie" else MLPHamiltonian
+    model, learned = cls(**kw, kinetic="residual").double(), cls(**kw).double()
+    learned.load_state_dict(model.state_dict())
+    q, p = slots(2, 3, dim=16, seed=21)
+    torch.testing.assert_close(model(q, p), learned(q, p) + 0.5 * p.pow(2).sum((-2, -1)))
+    dh_dq, dh_dp = hamiltonian_grads(model, q, p)
+    assert (dh_dp - p).abs().max() > 1e-6                           # the learned part reaches dq/dt
+    dh_dq2, _ = hamiltonian_grads(model, q, 2 * p)
+    assert (dh_dq2 - dh_dq).abs().max() > 1e-6                      # the force depends on p
+    if kind == "lie":
+        with pytest.raises(ConfigError, match="separable"):
+            cls(**kw, kinetic="residual", separable=True)
 
 
 def axis_rotation(angle_deg: float, axis=(0.0, 0.0, 1.0)) -> torch.Tensor:

@@ -182,6 +182,8 @@ class InvariantHamiltonian(nn.Module):
     separable=True:  H(q, p) = K(p) + V(q), K = MomentumEnergy, V = LieTransformer(content(q), pair(q)),
                      for which the leapfrog step is symplectic (SPEC §2 notes).
     kinetic="quadratic": H(q, p) = 1/2 |p|^2 + V(q) (implies separable; docs/dreamsac.md).
+    kinetic="residual":  H(q, p) = 1/2 |p|^2 + LieTransformer(content(q, p), pair(q)) (not separable):
+                     dq/dt = p + ..., as with "quadratic", and a force that may depend on p.
     (B, N, D), (B, N, D) -> (B,). num_slots is not a constraint: any N works.
     """
 
@@ -201,8 +203,9 @@ class InvariantHamiltonian(nn.Module):
         super().__init__()
         self.num_slots = num_slots
         self.layout = SlotLayout(dim, num_vectors)
-        check_kinetic(kinetic)
+        check_kinetic(kinetic, separable)
         self.separable = separable = separable or kinetic == "quadratic"
+        self.residual = kinetic == "residual"
         self.frame_eps = frame_eps
         self.potential = LieTransformer(content_dim(self.layout, not separable), width, layers, heads)
         self.kinetic = MomentumEnergy(self.layout, width) if separable and kinetic == "learned" else None
@@ -212,7 +215,8 @@ class InvariantHamiltonian(nn.Module):
             return self.kinetic_energy(p) + self.potential_energy(q)  # (B,)
         frames, points = lift(q, self.layout, self.frame_eps)  # (B, N, 3, 3), (B, N, 3)
         pair = pair_features(frames, points)  # (B, N, N, 12)
-        return self.potential(content_features(q, p, frames, self.layout), pair)  # (B,)
+        h = self.potential(content_features(q, p, frames, self.layout), pair)  # (B,)
+        return h + quadratic_kinetic(p) if self.residual else h
 
     def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
         """V(q) of a separable H: the Lie Transformer on q alone. (B, N, D) -> (B,)."""
@@ -233,6 +237,7 @@ class MLPHamiltonian(nn.Module):
 
     `layers` hidden layers of `width` units with SiLU. (B, N, D), (B, N, D) -> (B,).
     kinetic="quadratic": H(q, p) = 1/2 |p|^2 + MLP(flatten(q)) (separable).
+    kinetic="residual":  H(q, p) = 1/2 |p|^2 + MLP(flatten(q, p)) (not separable).
     """
 
     def __init__(self, num_slots: int = 6, dim: int = 64, width: int = 512, layers: int = 3,
@@ -240,13 +245,15 @@ class MLPHamiltonian(nn.Module):
         super().__init__()
         check_kinetic(kinetic)
         self.separable = kinetic == "quadratic"
+        self.residual = kinetic == "residual"
         self.net = mlp((1 if self.separable else 2) * num_slots * dim, width, layers, 1, norm=False)
 
     def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         if self.separable:
             return self.kinetic_energy(p) + self.potential_energy(q)
         z = torch.cat((q, p), dim=-1).flatten(-2)  # (B, N * 2D)
-        return self.net(z).squeeze(-1)  # (B,)
+        h = self.net(z).squeeze(-1)  # (B,)
+        return h + quadratic_kinetic(p) if self.residual else h
 
     def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
         """V(q) = MLP(flatten(q)) with kinetic="quadratic". (B, N, D) -> (B,)."""
@@ -260,12 +267,15 @@ class MLPHamiltonian(nn.Module):
         return quadratic_kinetic(p)
 
 
-KINETICS = ("learned", "quadratic")
+KINETICS = ("learned", "quadratic", "residual")
 
 
-def check_kinetic(kinetic: str) -> None:
+def check_kinetic(kinetic: str, separable: bool = False) -> None:
     if kinetic not in KINETICS:
         raise ConfigError(f"unknown dreamsac.kinetic '{kinetic}'; valid: {list(KINETICS)}")
+    if kinetic == "residual" and separable:
+        raise ConfigError("dreamsac.kinetic 'residual' is a non-separable H (1/2 |p|^2 + H_phi(q, p)); "
+                          "set dreamsac.separable=false, or use kinetic 'quadratic' for a separable one")
 
 
 class InputMatrix(nn.Module):
