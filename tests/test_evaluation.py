@@ -108,6 +108,7 @@ def test_evaluate_writes_every_applicable_metric(runs):
             assert min(flow["kick"], flow["drift"], flow["observed_dq"], flow["observed_dp"]) > 0
             assert flow["drift_share"] == pytest.approx(flow["drift"] / flow["observed_dq"])
             assert flow["kick_share"] == pytest.approx(flow["kick"] / flow["observed_dp"])
+            assert flow["drift_r2"] <= 1 and flow["kick_r2"] <= 1
         else:
             assert "flow" not in one
         assert all(set(v) == {"position", "momentum"} and max(v.values()) <= 1 for v in one["readout_r2"].values())
@@ -258,3 +259,17 @@ def test_sweep_grid_errors_and_dependencies(tmp_path):
     assert "dmc_walker_walk/DreamerV3_Policy/seed0/train_gravity" in jobs
     for name in ("small", "table1", "table3", "table4", "probe"):
         assert expand(load_grid(find_grid(name)), tmp_path)
+
+
+def test_flow_r2_is_one_for_the_seen_change_and_zero_for_its_mean():
+    """flow_r2 scores the q and p halves of each slot apart: the seen change itself scores 1,
+    the mean change 0, and a prior that gets only the q half right scores 1 and <= 0."""
+    from dreamsac.evaluation.evaluate import flow_r2
+    seen = torch.randn(50, 3, 2, 4)                                          # (S, N, [q, p], D)
+    flat = lambda x: x.reshape(50, -1)
+    assert flow_r2(flat(seen), flat(seen), 3) == pytest.approx({"drift_r2": 1.0, "kick_r2": 1.0})
+    mean = seen.mean(0, keepdim=True).expand_as(seen)
+    assert flow_r2(flat(mean), flat(seen), 3) == pytest.approx({"drift_r2": 0.0, "kick_r2": 0.0}, abs=1e-6)
+    half = torch.stack([seen[:, :, 0], torch.zeros_like(seen[:, :, 1])], 2)
+    r2 = flow_r2(flat(half), flat(seen), 3)
+    assert r2["drift_r2"] == pytest.approx(1.0) and r2["kick_r2"] <= 0

@@ -124,7 +124,7 @@ def test_offline_sweep_collects_fits_evaluates_adapts_and_reports(tmp_path):
     summary = build_probe_report([root], tmp_path / "report")
     text = (tmp_path / "report" / "report.md").read_text()
     assert "probe:pendulum: open-loop prediction from 5 real frames" in text and "Pearson(H, E)" in text
-    assert "One-step KL against the copy and mean priors" in text and "R² latent: momentum" in text and "gain over mean" in text
+    assert "One-step KL against the copy and mean priors" in text and "R² latent: momentum" in text and "gain over mean" in text and "kick R²" in text
     assert "updates to DreamerV3" in text and "fg MSE at end" in text and "<img" in (tmp_path / "report" / "report.html").read_text()
     names = {t["target"] for t in summary["targets"]}
     assert any("beats copy and mean frame" in n for n in names) and any("σ_H leapfrog" in n for n in names)

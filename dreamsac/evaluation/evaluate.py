@@ -162,6 +162,18 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
             "references": ref_scores, "windows": int(K)}
 
 
+def flow_r2(pred: torch.Tensor, seen: torch.Tensor, slots: int) -> dict:
+    """R^2 of a prior's step against the change the filter sees, pooled over steps: pred and
+    seen (S, N*Z), each slot [q, p]. drift_r2 scores the q half, kick_r2 the p half (force and
+    action together); 1 is a prior that explains the whole change, 0 one no better than the mean
+    change, below 0 worse."""
+    pred, seen = (x.reshape(len(x), slots, 2, -1) for x in (pred, seen))    # (S, N, 2, D)
+    res = (seen - pred).pow(2).sum((0, 1, 3))                                 # (2,)
+    tot = (seen - seen.mean(0)).pow(2).sum((0, 1, 3)).clamp(min=1e-12)
+    drift_r2, kick_r2 = (1 - res / tot).tolist()
+    return {"drift_r2": drift_r2, "kick_r2": kick_r2}
+
+
 def episode_posterior(wm, ep: dict) -> dict:
     """The posterior states (T, ...) along one recorded episode, from its first frame."""
     T = len(ep["image"])
@@ -238,6 +250,10 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
                  kick_share. A drift share of ~0 is a prior that holds the bodies still; a
                  kick share of ~0 with a drift share of ~1 is a free particle, which no force
                  turns around, so its open loop drifts off however good its first step is.
+                 drift_r2 and kick_r2 (`flow_r2`): how much of those changes the explicit Euler
+                 step explains, direction included, as R^2 pooled over steps: q's by dt dH/dp,
+                 p's by dt (-dH/dq + g(q) a) with the recorded action. A share of 1 can still
+                 point the wrong way; an R^2 near 1 cannot.
       readout_r2 (probes, env given) held-out R^2 of a ridge read-out, fit on the first half of
                  the episodes, from the filtered latent (`latent`: the slot means, or for the
                  RSSM h and the categorical probabilities) and from h alone, to the bodies'
@@ -245,19 +261,24 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
                  momentum R^2 near 0 in the latent means the prior's input cannot say where
                  the bodies go next."""
     dyn = wm.dynamics
-    kl_model, kl_copy, feats, ys, pairs, flows = [], [], {"latent": [], "deter": []}, [], [], []
+    kl_model, kl_copy, feats, ys, pairs, flows, changes = [], [], {"latent": [], "deter": []}, [], [], [], []
     for ep in episodes:
         post = episode_posterior(wm, ep)
         mode = dyn.mode(post)
         nxt, cur = {k: v[1:] for k, v in post.items()}, {k: v[:-1] for k, v in mode.items()}
-        step_prior = dyn.img_step(cur, torch.as_tensor(ep["action"][: len(ep["image"]) - 1]), mode=True)
+        action = torch.as_tensor(ep["action"][: len(ep["image"]) - 1])    # (T-1, A): a_t, frame t -> t+1
+        step_prior = dyn.img_step(cur, action, mode=True)
         kl_model.append(dyn.kl(nxt, step_prior).float().numpy())
         kl_copy.append(dyn.kl(nxt, dyn.hold(cur, step_prior)).float().numpy())
         pairs.append((nxt, step_prior))
         if dyn.hamiltonian is not None:
             drift, kick = (dyn.dt * dyn.vector_field(cur["mean"])).split(dyn.half, -1)   # (T-1, N, D) each
-            dq, dp = (nxt["mean"].float() - cur["mean"].float()).split(dyn.half, -1)
+            seen = nxt["mean"].float() - cur["mean"].float()                             # (T-1, N, Z)
+            dq, dp = seen.split(dyn.half, -1)
             flows.append(torch.stack([drift, kick, dq, dp]).norm(dim=-1).mean(-1))  # (4, T-1)
+            # the explicit Euler step's change, action included: [dt dH/dp, dt (-dH/dq + g(q) a)]
+            euler = dyn.step_mean(cur["mean"], action.float(), "euler") - cur["mean"].float()   # recorded a in [-1, 1]
+            changes.append((euler.flatten(1), seen.flatten(1)))                          # (T-1, N*Z) each
         if env is not None:
             feats["latent"].append(dyn.latent(mode).numpy()[1:])
             feats["deter"].append(post["deter"].float().numpy()[1:])
@@ -270,7 +291,8 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
     if flows:
         drift, kick, seen_dq, seen_dp = torch.cat(flows, 1).mean(1).tolist()
         out["flow"] = {"drift": drift, "kick": kick, "observed_dq": seen_dq, "observed_dp": seen_dp,
-                       "drift_share": drift / max(seen_dq, 1e-12), "kick_share": kick / max(seen_dp, 1e-12)}
+                       "drift_share": drift / max(seen_dq, 1e-12), "kick_share": kick / max(seen_dp, 1e-12),
+                       **flow_r2(*(torch.cat(x) for x in zip(*changes)), dyn.slots)}
     if env is not None and len(episodes) > 1:
         half = len(episodes) // 2
         y_fit, y_test = np.concatenate(ys[:half]), np.concatenate(ys[half:])

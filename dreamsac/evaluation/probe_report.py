@@ -106,12 +106,15 @@ def one_step_table(runs: list[Run]) -> Table | None:
                                      Cell([o["kl"]["mean"] for o in one if "mean" in o["kl"]]),
                                      Cell([o["kl"]["gain_over_mean"] for o in one if "mean" in o["kl"]]),
                                      Cell([o["flow"]["drift_share"] for o in one if "flow" in o]),
-                                     Cell([o["flow"]["kick_share"] for o in one if "flow" in o])]
+                                     Cell([o["flow"]["kick_share"] for o in one if "flow" in o]),
+                                     # evaluations written before flow_r2 leave these blank
+                                     Cell([o["flow"]["drift_r2"] for o in one if "drift_r2" in o.get("flow", {})]),
+                                     Cell([o["flow"]["kick_r2"] for o in one if "kick_r2" in o.get("flow", {})])]
                      + [Cell([o["readout_r2"][src][g] for o in one]) for src in ("latent", "deter")
                         for g in ("position", "momentum")]))
     return Table("Does the prior predict? One-step KL against the copy and mean priors, and what the filtered state holds",
                  ["task", "method"], ["KL model", "KL copy", "gain", "KL mean", "gain over mean", "drift share",
-                                      "kick share", "R² latent: position", "R² latent: momentum",
+                                      "kick share", "drift R²", "kick R²", "R² latent: position", "R² latent: momentum",
                                       "R² h: position", "R² h: momentum"], rows, digits=3,
                  note="KL(posterior_t || prior_t) in nats per step along the evaluation episodes, for the learned "
                       "prior and for the prior that predicts no change (`hold`); gain = copy - model, ~0 or below "
@@ -119,7 +122,8 @@ def one_step_table(runs: list[Run]) -> Table | None:
                       "constant prior's (the average posterior, `average`), gain over mean = mean - model. drift "
                       "and kick share: the prior's |dt dH/dp| and |dt dH/dq| over the changes of q and p that the "
                       "filter sees (~0 drift: holds still; ~0 kick with ~1 drift: a free particle, no force turns "
-                      "it). R²: held-out ridge read-out "
+                      "it). drift and kick R²: how much of those changes, direction included, the explicit Euler step "
+                      "explains (the kick with g(q) a). R² latent/h: held-out ridge read-out "
                       "of the bodies' positions and of the momenta from the filtered latent (slot means; for the "
                       "RSSM, h and the categoricals) and from h alone (docs/evaluation.md).")
 
