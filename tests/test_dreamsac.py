@@ -478,8 +478,8 @@ def test_latent_overshooting_scores_the_window_it_rolls(method):
     so the loss is 0. Targets one step late score above 0, and so (DreamerV3, whose prior reads
     the action from the start; DreamSAC's g(q) starts near 0) do actions one step late: an
     off-by-one between actions, predictions and targets fails one of them. No posterior state,
-    start or target, gets a gradient. (DreamSAC with
-    Δt 1 and the quadratic kinetic energy, so that its fresh prior moves the slots.)"""
+    start or target, gets a gradient. (DreamSAC with Δt 1 and the quadratic kinetic energy, so
+    that its fresh prior moves the slots.)"""
     torch.manual_seed(0)
     extra = ["dreamsac.dt=1.0", "dreamsac.kinetic=quadratic"] if method == "dreamsac" else []
     agent = Agent({"image": (64, 64, 3)}, 2, load_config(["tiny"], [f"method={method}", "model.latent_overshoot=4",

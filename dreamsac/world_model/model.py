@@ -180,12 +180,13 @@ class WorldModel(nn.Module):
         return total, post, metrics
 
     def overshoot_windows(self, post: State, batch: dict[str, torch.Tensor], K: int):
-        """K-step open-loop windows of the overshooting losses: one start s_t per sequence,
-        t drawn uniformly from [0, T - K). Returns the K prior states rolled from s_t with the
+        """K-step open-loop windows of the overshooting losses (K at most T - 1): one start s_t
+        per sequence, t drawn uniformly from [0, T - K). Returns the K prior states rolled from s_t with the
         recorded actions (mode transitions with the imagination step, as in `predict_video`;
         K x (B, ...)), their steps t+1..t+K (B, K) with the rows (B,) to index the batch, and
         valid (B, K): 0 at and after an is_first inside the window."""
         B, T = batch["action"].shape[:2]
+        K = min(K, T - 1)
         device = batch["action"].device
         t0 = torch.randint(0, T - K, (B,), device=device)                      # (B,)
         rows = torch.arange(B, device=device)
@@ -205,8 +206,7 @@ class WorldModel(nn.Module):
         summed over pixels like the image loss. The one-step KL reaches H_phi only through the
         prior mean, divided by Sigma_phi^2; this term asks the dynamics to predict frames
         several steps ahead."""
-        K = min(self.overshoot, batch["action"].shape[1] - 1)
-        states, rows, steps, valid = self.overshoot_windows(post, batch, K)
+        states, rows, steps, valid = self.overshoot_windows(post, batch, self.overshoot)
         target = batch["image"][rows[:, None], steps].float() / 255.0          # (B, K, H, W, 3)
         err = torch.stack([((self.decode(s) - target[:, k]) ** 2).sum((-3, -2, -1))
                            for k, s in enumerate(states)], 1)                   # (B, K)
@@ -226,9 +226,9 @@ class WorldModel(nn.Module):
         the posterior; on the pendulum that shrank the slots' motion per step fourfold against
         Sigma_phi, and the prior fell below copy: results/README.md §7h.) No decoder is
         involved, so unlike `overshoot_loss` a blur cannot lower it."""
-        K = min(self.latent_overshoot, batch["action"].shape[1] - 1)
-        states, rows, steps, valid = self.overshoot_windows(_sg(post), batch, K)
-        kl = torch.stack([self.dynamics.open_loop_kl(_sg({k: v[rows, steps[:, i]] for k, v in post.items()}), s)
+        post = _sg(post)
+        states, rows, steps, valid = self.overshoot_windows(post, batch, self.latent_overshoot)
+        kl = torch.stack([self.dynamics.open_loop_kl({k: v[rows, steps[:, i]] for k, v in post.items()}, s)
                           for i, s in enumerate(states)], 1)                    # (B, K)
         return (kl * valid).sum() / valid.sum().clamp(min=1.0)
 
