@@ -24,7 +24,7 @@ from torch import nn
 
 from dreamsac.errors import ConfigError
 from dreamsac.nets import TwoHot, mlp, to_autocast_dtype, zero_init_last
-from dreamsac.optim import adamw_factory, clipped_step, phase
+from dreamsac.optim import adamw_factory, clipped_step, frozen, phase
 
 ACTOR_GRADS = ("auto", "dynamics", "reinforce")
 
@@ -173,19 +173,21 @@ class ActorCritic(nn.Module):
         N = start_cont.shape[0]
         assert start_cont.shape == (N,) and all(v.shape[0] == N for v in start.values()), \
             {k: tuple(v.shape) for k, v in start.items()}
-        traj = self.imagine(wm, start, b.horizon)
-        H = b.horizon
-        assert traj["feat"].shape[:2] == (H + 1, N) and traj["action"].shape[:2] == (H, N), \
-            (traj["feat"].shape, traj["action"].shape)
-        if reward_fn is not None:  # intrinsic rewards read the full-precision features
-            reward = reward_fn(traj["feat"], traj["action"])            # (H, N)
-        # cast once for the six heads that read them (reward, continue, critic twice, slow
-        # critic, actor), each of which starts with a Linear that would cast it again: the same
-        # forward numbers; in backward their gradients now add up in bf16 at this one cast
-        feat = to_autocast_dtype(traj["feat"])                          # (H+1, N, F)
-        if reward_fn is None:
-            reward = wm.reward(feat[1:]).mean()                         # (H, N)
-        cont = (wm.cont_logits(feat[1:]) > 0).float()                  # (H, N), mode of Bernoulli
+        # the world model only carries this loss's gradient to the actor (optim.frozen)
+        with frozen(wm):
+            traj = self.imagine(wm, start, b.horizon)
+            H = b.horizon
+            assert traj["feat"].shape[:2] == (H + 1, N) and traj["action"].shape[:2] == (H, N), \
+                (traj["feat"].shape, traj["action"].shape)
+            if reward_fn is not None:  # intrinsic rewards read the full-precision features
+                reward = reward_fn(traj["feat"], traj["action"])        # (H, N)
+            # cast once for the six heads that read them (reward, continue, critic twice, slow
+            # critic, actor), each of which starts with a Linear that would cast it again: the
+            # same forward numbers; in backward their gradients now add up in bf16 at this cast
+            feat = to_autocast_dtype(traj["feat"])                      # (H+1, N, F)
+            if reward_fn is None:
+                reward = wm.reward(feat[1:]).mean()                     # (H, N)
+            cont = (wm.cont_logits(feat[1:]) > 0).float()              # (H, N), mode of Bernoulli
         value = self.critic(feat).mean()                                # (H+1, N)
         assert reward.shape == cont.shape == (H, N) and value.shape == (H + 1, N), (reward.shape, value.shape)
         ret = lambda_return(reward, value, cont, b.discount, b.lam)     # (H, N)

@@ -70,6 +70,49 @@ class ChannelNorm(nn.LayerNorm):
         return super().forward(x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
 
 
+class _SiLUDerivative(torch.autograd.Function):
+    """g * silu'(x) as one autograd node, with its own analytic derivative (silu'')."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(x, g)
+        return torch.ops.aten.silu_backward(g, x)
+
+    @staticmethod
+    def backward(ctx, gg: torch.Tensor):
+        x, g = ctx.saved_tensors
+        s = torch.sigmoid(x)
+        d1 = s * (1 + x * (1 - s))                   # silu'(x)
+        d2 = s * (1 - s) * (2 + x * (1 - 2 * s))     # silu''(x)
+        return gg * g * d2, gg * d1
+
+
+class _SiLU(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(x)
+        return nn.functional.silu(x)
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor) -> torch.Tensor:
+        (x,) = ctx.saved_tensors
+        return _SiLUDerivative.apply(x, g)
+
+
+class SecondOrderSiLU(nn.Module):
+    """SiLU(x) = x sigmoid(x), for networks that are differentiated twice (H_phi: the
+    dynamics use dH/dq and dH/dp, and training differentiates through them again).
+
+    The same function and derivatives as nn.SiLU, but under create_graph torch writes
+    silu'(x) = s (1 + x (1 - s)) as a sigmoid and five elementwise products, each a node that
+    saves a tensor of the layer's size; here the derivative is one node that saves (x, g) and
+    knows its own derivative silu''(x) = s (1 - s) (2 + x (1 - 2 s)) (docs/performance.md).
+    Higher orders still work, through ordinary ops."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _SiLU.apply(x)
+
+
 def mlp(inp: int, units: int, layers: int, out: int | None = None, norm: bool = True,
         act: type[nn.Module] = nn.SiLU) -> nn.Sequential:
     """`layers` x (Linear -> LayerNorm -> act), then an optional Linear to `out`.

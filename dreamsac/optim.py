@@ -3,9 +3,12 @@ and the profiler ranges that name the phases of an update.
 
     clipped_step   backward into the given parameters only, clip the global grad norm, step;
                    a non-finite loss or norm steps nothing (docs/reliability.md)
+    frozen         a forward pass that records no gradient for a module's parameters
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import torch
 from torch import nn
@@ -18,6 +21,25 @@ PHASES = ("wm/forward", "wm/backward_step", "ac/imagine_loss", "ac/backward_step
 def phase(name: str):
     """A named profiler range around one phase of the update (one of PHASES)."""
     return torch.profiler.record_function(name)
+
+
+@contextlib.contextmanager
+def frozen(*modules: nn.Module):
+    """Run a forward pass with the modules' parameters not requiring grad, restored after.
+
+    For a loss whose backward goes into other parameters only (the actor-critic's, through the
+    world model's imagination): autograd then saves no input for a weight gradient that would
+    be thrown away, e.g. a Linear keeps its weight but not its (N, in) input, and the leapfrog's
+    H-gradient graph drops the same terms in its second order. The gradients into every other
+    tensor are the same. Parameters frozen before (adaptation) stay frozen."""
+    params = [p for m in modules for p in m.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
 
 
 def adamw_factory(device: torch.device):

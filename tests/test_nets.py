@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from dreamsac.nets import ConvDecoder, ConvEncoder, TwoHot, symexp, symlog
+from dreamsac.nets import ConvDecoder, ConvEncoder, SecondOrderSiLU, TwoHot, symexp, symlog
 
 
 def test_symlog_values_and_inverse():
@@ -65,3 +65,38 @@ def test_conv_decoder_channels_last_matches_reference(act):
     g_out, = torch.autograd.grad(out.square().sum(), feat)
     g_ref, = torch.autograd.grad(ref.square().sum(), feat)
     torch.testing.assert_close(g_out, g_ref, rtol=1e-4, atol=1e-5)
+
+
+def test_second_order_silu_has_silus_derivatives_in_fewer_saved_bytes():
+    """SecondOrderSiLU is nn.SiLU to the third derivative (gradcheck and gradgradcheck in
+    float64, and the same first and second derivatives as torch's), while an H-like gradient
+    taken with create_graph saves fewer bytes for the second backward."""
+    x = torch.randn(5, 7, dtype=torch.float64, requires_grad=True)
+    act = SecondOrderSiLU()
+    assert torch.autograd.gradcheck(act, (x,))
+    assert torch.autograd.gradgradcheck(act, (x,))
+    g = torch.randn(5, 7, dtype=torch.float64, requires_grad=True)
+    derivs = []
+    for f in (act, torch.nn.SiLU()):
+        (d1,) = torch.autograd.grad(f(x), x, g, create_graph=True)            # g * silu'(x)
+        d2x, d2g = torch.autograd.grad(d1.sin().sum(), (x, g), create_graph=True)
+        (d3,) = torch.autograd.grad(d2x.sum(), x)
+        derivs.append((f(x), d1, d2x, d2g, d3))
+    for ours, torchs in zip(*derivs):
+        assert torch.allclose(ours, torchs, rtol=1e-12, atol=1e-12)
+
+    def saved_bytes(f):
+        total = 0
+
+        def pack(t):
+            nonlocal total
+            total += t.numel() * t.element_size()
+            return t
+
+        w = torch.randn(7, 64, dtype=torch.float64)
+        with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+            energy = f(x @ w).sum()
+            torch.autograd.grad(energy, x, create_graph=True)
+        return total
+
+    assert saved_bytes(act) < 0.6 * saved_bytes(torch.nn.SiLU()), (saved_bytes(act), saved_bytes(torch.nn.SiLU()))

@@ -10,6 +10,7 @@ InputMatrix: g_phi(q^i) in R^{D x A}, shared across slots (Supp. C.2).
 Shapes: B batch, N slots, D slot size (64), A action size, W width (128), h heads, d = W / h.
 Every activation inside H is smooth (SiLU): the dynamics need dH/dq, dH/dp and training
 differentiates through them again (create_graph=True), so H must be twice differentiable.
+It is nets.SecondOrderSiLU, whose derivative is one autograd node, not six.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import torch
 from torch import nn
 
 from dreamsac.errors import ConfigError
-from dreamsac.nets import mlp
+from dreamsac.nets import SecondOrderSiLU, mlp
 from dreamsac.world_model.se3 import FRAME_EPS, SlotLayout, lift, relative
 
 PAIR_DIM = 12  # u_i^{-1} u_j = (R_i^T R_j, R_i^T (x^j - x^i)): 9 rotation entries + 3 translation
@@ -90,7 +91,7 @@ class LieSelfAttention(nn.Module):
         self.scale = (width // heads) ** -0.5
         self.to_qkv = nn.Linear(width, 3 * width, bias=False)
         self.to_out = nn.Linear(width, width)
-        self.pair_bias = mlp(PAIR_DIM, pair_hidden, 1, heads, norm=False)
+        self.pair_bias = mlp(PAIR_DIM, pair_hidden, 1, heads, norm=False, act=SecondOrderSiLU)
 
     def forward(self, x: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
         """(B, N, W), (B, N, N, 12) -> (B, N, W)."""
@@ -105,7 +106,7 @@ class LieSelfAttention(nn.Module):
 class FeedForward(nn.Module):
     def __init__(self, width: int, mult: int = 4):
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(width, width * mult), nn.SiLU(), nn.Linear(width * mult, width))
+        self.net = nn.Sequential(nn.Linear(width, width * mult), SecondOrderSiLU(), nn.Linear(width * mult, width))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
@@ -128,7 +129,7 @@ class LieTransformer(nn.Module):
             for _ in range(layers)
         )
         self.norm = nn.LayerNorm(width)
-        self.head = mlp(width, width, 1, 1, norm=False)
+        self.head = mlp(width, width, 1, 1, norm=False, act=SecondOrderSiLU)
 
     def forward(self, content: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
         x = self.embed(content)  # (B, N, W)
@@ -162,7 +163,7 @@ class MomentumEnergy(nn.Module):
         self.layout = layout
         m = layout.num_vectors + 1
         self.register_buffer("triu", torch.triu_indices(m, m), persistent=False)
-        self.net = mlp(self.triu.shape[1] + layout.num_scalars, width, 2, 1, norm=False)
+        self.net = mlp(self.triu.shape[1] + layout.num_scalars, width, 2, 1, norm=False, act=SecondOrderSiLU)
 
     def forward(self, p: torch.Tensor) -> torch.Tensor:
         pi, pv, ps = self.layout.split(p)
@@ -246,7 +247,7 @@ class MLPHamiltonian(nn.Module):
         check_kinetic(kinetic)
         self.separable = kinetic == "quadratic"
         self.residual = kinetic == "residual"
-        self.net = mlp((1 if self.separable else 2) * num_slots * dim, width, layers, 1, norm=False)
+        self.net = mlp((1 if self.separable else 2) * num_slots * dim, width, layers, 1, norm=False, act=SecondOrderSiLU)
 
     def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         if self.separable:
