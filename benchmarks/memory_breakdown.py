@@ -4,11 +4,12 @@
     python benchmarks/memory_breakdown.py --methods dreamsac --set dreamsac.checkpoint_backbone=true
 
 Runs the world-model loss of one synthetic batch phase by phase (encoder, posterior filter,
-decoder and heads, L_vr) under torch.autograd.graph.saved_tensors_hooks and sums the bytes of
-every tensor autograd keeps for the backward pass (storage shared between saved tensors is
-counted once). These activations are what makes one method's peak memory larger than the
-other's; parameters, gradients, optimiser moments and temporaries are not included. The
-actor-critic keeps no graph through imagination (REINFORCE) and is left out. Nothing is asserted.
+decoder and heads, L_vr), then the actor-critic loss (imagination from every posterior state:
+with the backprop actor, the default, autograd keeps the whole imagined graph), under
+torch.autograd.graph.saved_tensors_hooks, and sums the bytes of every tensor autograd keeps for
+the backward pass (storage shared between saved tensors is counted once). These activations are
+what makes one method's peak memory larger than the other's; parameters, gradients, optimiser
+moments and temporaries are not included. Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -69,11 +70,15 @@ def breakdown(method: str, presets: list[str], overrides: list[str], B: int, T: 
             cont = wm.cont_logits(feat).sum()
             kl = wm.dynamics.kl(post, prior).sum()
         phases["decoder_heads_kl"] = m.mb
-        if hasattr(wm, "vr_head"):
+        if getattr(wm, "vr_head", None) is not None:
             with SavedBytes() as m:
                 wm.view_loss(batch)
             phases["view_loss"] = m.mb
-    del image, reward, cont, kl
+        start = {k: v.detach().reshape(-1, *v.shape[2:]) for k, v in post.items()}
+        with SavedBytes() as m:
+            losses = agent.ac.loss(wm, start, torch.ones(B * T))
+        phases["imagination_actor_critic"] = m.mb
+    del image, reward, cont, kl, losses
     return {"method": method, "overrides": overrides, "saved_MB": phases, "total_saved_MB": sum(phases.values()),
             "params_MB": sum(p.numel() * p.element_size() for p in agent.parameters()) / 2**20}
 

@@ -173,8 +173,9 @@ class ActorCritic(nn.Module):
         N = start_cont.shape[0]
         assert start_cont.shape == (N,) and all(v.shape[0] == N for v in start.values()), \
             {k: tuple(v.shape) for k, v in start.items()}
-        # the world model only carries this loss's gradient to the actor (optim.frozen)
-        with frozen(wm):
+        # H and g only carry this loss's gradient to the actor: their weights need none, and
+        # without it their twice-differentiated graph is 0.4x the size (optim.frozen)
+        with frozen(*wm.dynamics.fp32_modules()):
             traj = self.imagine(wm, start, b.horizon)
             H = b.horizon
             assert traj["feat"].shape[:2] == (H + 1, N) and traj["action"].shape[:2] == (H, N), \

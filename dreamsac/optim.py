@@ -31,7 +31,9 @@ def frozen(*modules: nn.Module):
     world model's imagination): autograd then saves no input for a weight gradient that would
     be thrown away, e.g. a Linear keeps its weight but not its (N, in) input, and the leapfrog's
     H-gradient graph drops the same terms in its second order. The gradients into every other
-    tensor are the same. Parameters frozen before (adaptation) stay frozen."""
+    tensor are the same. Parameters frozen before (adaptation) stay frozen.
+    Only for modules that run outside autocast: autocast caches its cast of a weight only while
+    that weight requires grad, so a frozen bf16 layer would cast (and save) it at every call."""
     params = [p for m in modules for p in m.parameters() if p.requires_grad]
     for p in params:
         p.requires_grad_(False)

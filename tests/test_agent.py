@@ -216,3 +216,26 @@ def test_dreamerv3_torch_size_has_that_repositorys_world_model_size():
     params = sum(p.numel() for p in agent.wm.parameters())
     assert abs(params / 1e6 - 15.69) < 0.01, params
     assert (match["batch"], match["length"], agent.ac.actor_grad) == (16, 64, "dynamics")
+
+
+def test_memory_breakdown_counts_every_phase_of_both_methods():
+    """`benchmarks/memory_breakdown.py` runs on today's world models (it broke once unnoticed):
+    each phase saves some bytes for backward, DreamSAC's L_vr included, and the imagined
+    actor-critic phase is there."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    bench_dir = Path(__file__).parent.parent / "benchmarks"
+    sys.path.insert(0, str(bench_dir))
+    try:
+        spec = importlib.util.spec_from_file_location("memory_breakdown", bench_dir / "memory_breakdown.py")
+        bench = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(bench)
+        for method, extra in (("dreamerv3", set()), ("dreamsac", {"view_loss"})):
+            row = bench.breakdown(method, ["tiny"], ["behavior.horizon=3"], 2, 4)
+            phases = {"encoder", "posterior_filter", "decoder_heads_kl", "imagination_actor_critic"} | extra
+            assert set(row["saved_MB"]) == phases, row
+            assert all(v > 0 for v in row["saved_MB"].values()), row
+    finally:
+        sys.path.remove(str(bench_dir))

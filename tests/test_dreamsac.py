@@ -179,40 +179,47 @@ def test_first_order_imagination_keeps_the_forward_pass_and_the_world_model_loss
     assert s2 < 0.8 * s1, (s1, s2)
 
 
-@pytest.mark.parametrize("method", ["dreamsac", "dreamerv3"])
-def test_actor_critic_loss_records_no_world_model_weight_gradient(method, monkeypatch):
-    """ActorCritic.loss runs the world model under optim.frozen: the actor's and critic's
-    gradients are exactly those of the loss without it, autograd saves fewer bytes (no inputs
-    of world-model weight gradients, in the leapfrog's second order too), and afterwards every
-    world-model parameter requires grad again, except one frozen before (as adaptation does)."""
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_imagination_records_no_gradient_for_h_and_g_weights(precision, monkeypatch):
+    """ActorCritic.loss imagines with H_phi and g(q) frozen (optim.frozen on
+    dynamics.fp32_modules()): the actor's and critic's gradients are exactly those of the loss
+    without it, autograd saves fewer bytes (no inputs of H's weight gradients, in the leapfrog's
+    second order too; under bf16 autocast as well, which caches only casts of weights that
+    require grad, and H runs in fp32), and afterwards every parameter requires grad again,
+    except one frozen before (as adaptation does)."""
     import contextlib
 
     import dreamsac.behavior as behavior
 
-    agent = make([f"method={method}"])
+    agent = make([f"precision={precision}"])
+    assert agent.wm.dynamics.fp32_modules() == (agent.wm.dynamics.hamiltonian, agent.wm.dynamics.input_matrix)
     d = agent.to_torch(batch())
     _, post, _ = agent.wm.loss(d)
     start = {k: v.detach().reshape(-1, *v.shape[2:]) for k, v in post.items()}
     cont = torch.ones(start["deter"].shape[0])
-    decoder = next(agent.wm.decoder.parameters())
-    decoder.requires_grad_(False)
+    held = next(agent.wm.dynamics.input_matrix.parameters())
+    held.requires_grad_(False)
     params = [*agent.ac.actor.parameters(), *agent.ac.critic.parameters()]
 
+    def loss():
+        torch.manual_seed(1)
+        with agent.autocast():
+            actor_loss, critic_loss, _ = agent.ac.loss(agent.wm, start, cont)
+        return actor_loss + critic_loss
+
     def grads_and_bytes():
-        torch.manual_seed(1)
-        actor_loss, critic_loss, _ = agent.ac.loss(agent.wm, start, cont)
-        grads = torch.autograd.grad(actor_loss + critic_loss, params)
-        torch.manual_seed(1)
-        return grads, _saved_tensor_bytes(lambda: agent.ac.loss(agent.wm, start, cont))
+        grads = torch.autograd.grad(loss(), params)
+        return grads, _saved_tensor_bytes(loss)
 
     frozen_grads, frozen_bytes = grads_and_bytes()
-    assert all(p.requires_grad for p in agent.wm.parameters() if p is not decoder)
-    assert not decoder.requires_grad
+    assert all(p.requires_grad for p in agent.parameters() if p is not held and not
+               any(p is q for q in agent.ac.slow_critic.parameters()))
+    assert not held.requires_grad
     monkeypatch.setattr(behavior, "frozen", lambda *modules: contextlib.nullcontext())
     plain_grads, plain_bytes = grads_and_bytes()
     assert all(torch.equal(a, b) for a, b in zip(frozen_grads, plain_grads))
     assert any(g.abs().sum() > 0 for g in frozen_grads[:len(list(agent.ac.actor.parameters()))])
-    assert frozen_bytes < 0.95 * plain_bytes, (frozen_bytes, plain_bytes)
+    assert frozen_bytes < 0.9 * plain_bytes, (frozen_bytes, plain_bytes)
 
 
 def _saved_tensor_bytes(fn) -> int:

@@ -105,6 +105,10 @@ class HamiltonianSSM(StateSpaceModel):
         return {"encoder": (), "dynamics": ("hamiltonian.", "input_matrix.", "mlp_dynamics."),
                 "deter": ("gru", "initial_deter"), "prior": ("prior_std_raw", "initial_z")}
 
+    def fp32_modules(self) -> tuple[nn.Module, ...]:
+        """H_phi and g(q): the integrators call them with autocast off (step_mean)."""
+        return tuple(m for m in (self.hamiltonian, self.input_matrix) if m is not None)
+
     def energy(self, z: torch.Tensor) -> torch.Tensor:
         """H_phi(Z): (B, N, Z) -> (B,)."""
         q, p = z.float().split(self.half, -1)

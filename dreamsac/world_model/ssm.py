@@ -104,6 +104,11 @@ class StateSpaceModel(nn.Module, abc.ABC):
         """dyn/* metrics of the prior's Hamiltonian along imagined steps; {} without one."""
         return {}
 
+    def fp32_modules(self) -> tuple[nn.Module, ...]:
+        """The modules that run in fp32 under any autocast (H_phi and g(q)); () without them.
+        The actor-critic loss freezes these while it imagines (optim.frozen)."""
+        return ()
+
     # ------------------------------------------------------------------ shared
     def feat(self, state: State) -> torch.Tensor:
         """(..., F) features: concat(h, flat(stoch)), F = D + the latent's size."""
