@@ -174,7 +174,7 @@ class ActorCritic(nn.Module):
         assert start_cont.shape == (N,) and all(v.shape[0] == N for v in start.values()), \
             {k: tuple(v.shape) for k, v in start.items()}
         # H and g only carry this loss's gradient to the actor: their weights need none, and
-        # without it their twice-differentiated graph is 0.4x the size (optim.frozen)
+        # without it autograd keeps less of their twice-differentiated graph (optim.frozen)
         with frozen(*wm.dynamics.fp32_modules()):
             traj = self.imagine(wm, start, b.horizon)
             H = b.horizon
