@@ -59,6 +59,9 @@ class _ToyDynamics(torch.nn.Module):
     def feat(self, state):
         return state["x"]
 
+    def fp32_modules(self):  # the StateSpaceModel interface: nothing that runs outside autocast
+        return ()
+
     def img_step(self, state, action):
         x = state["x"]
         return {"x": torch.cat([action, 0.9 * x[..., 1:2] + 0.1 * action, torch.ones_like(action)], -1)}
