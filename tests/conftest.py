@@ -12,6 +12,25 @@ def one_thread():
 
 
 @pytest.fixture
+def saved_tensor_bytes():
+    """A function fn -> the bytes of the tensors autograd saves for backward while fn() runs."""
+
+    def measure(fn) -> int:
+        total = 0
+
+        def pack(t):
+            nonlocal total
+            total += t.numel() * t.element_size()
+            return t
+
+        with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+            fn()
+        return total
+
+    return measure
+
+
+@pytest.fixture
 def make():
     """make_env (shadows off unless given) that closes every env it built when the test ends."""
     from dreamsac.envs import make_env

@@ -154,7 +154,7 @@ def test_integrators_are_selected_by_config():
         make(["dreamsac.hamiltonian=gnn"])
 
 
-def test_first_order_imagination_keeps_the_forward_pass_and_the_world_model_loss():
+def test_first_order_imagination_keeps_the_forward_pass_and_the_world_model_loss(saved_tensor_bytes):
     """dreamsac.imag_second_order=false drops only the backprop actor's gradient through dH:
     the imagined trajectory, and every world-model gradient (the filter trains H through dH),
     are unchanged; the actor still gets a gradient, a different one, and the graph is smaller."""
@@ -170,7 +170,7 @@ def test_first_order_imagination_keeps_the_forward_pass_and_the_world_model_loss
         torch.manual_seed(1)
         traj = agent.ac.imagine(agent.wm, start, 5)
         (actor_grad,) = torch.autograd.grad(traj["feat"][-1].square().sum(), [agent.ac.actor.net[0].weight])
-        saved = _saved_tensor_bytes(lambda: agent.ac.imagine(agent.wm, start, 5)["feat"].sum())
+        saved = saved_tensor_bytes(lambda: agent.ac.imagine(agent.wm, start, 5)["feat"].sum())
         out[second] = traj["feat"].detach(), wm_grads, actor_grad, saved
     (f1, g1, a1, s1), (f2, g2, a2, s2) = out["true"], out["false"]
     assert torch.allclose(f1, f2, atol=1e-6)
@@ -180,7 +180,7 @@ def test_first_order_imagination_keeps_the_forward_pass_and_the_world_model_loss
 
 
 @pytest.mark.parametrize("precision", ["float32", "bfloat16"])
-def test_imagination_records_no_gradient_for_h_and_g_weights(precision, monkeypatch):
+def test_imagination_records_no_gradient_for_h_and_g_weights(precision, monkeypatch, saved_tensor_bytes):
     """ActorCritic.loss imagines with H_phi and g(q) frozen (optim.frozen on
     dynamics.fp32_modules()): the actor's and critic's gradients are exactly those of the loss
     without it, autograd saves fewer bytes (no inputs of H's weight gradients, in the leapfrog's
@@ -199,6 +199,7 @@ def test_imagination_records_no_gradient_for_h_and_g_weights(precision, monkeypa
     cont = torch.ones(start["deter"].shape[0])
     held = next(agent.wm.dynamics.input_matrix.parameters())
     held.requires_grad_(False)
+    flags = [p.requires_grad for p in agent.parameters()]
     params = [*agent.ac.actor.parameters(), *agent.ac.critic.parameters()]
 
     def loss():
@@ -209,31 +210,16 @@ def test_imagination_records_no_gradient_for_h_and_g_weights(precision, monkeypa
 
     def grads_and_bytes():
         grads = torch.autograd.grad(loss(), params)
-        return grads, _saved_tensor_bytes(loss)
+        return grads, saved_tensor_bytes(loss)
 
     frozen_grads, frozen_bytes = grads_and_bytes()
-    assert all(p.requires_grad for p in agent.parameters() if p is not held and not
-               any(p is q for q in agent.ac.slow_critic.parameters()))
+    assert [p.requires_grad for p in agent.parameters()] == flags
     assert not held.requires_grad
     monkeypatch.setattr(behavior, "frozen", lambda *modules: contextlib.nullcontext())
     plain_grads, plain_bytes = grads_and_bytes()
     assert all(torch.equal(a, b) for a, b in zip(frozen_grads, plain_grads))
     assert any(g.abs().sum() > 0 for g in frozen_grads[:len(list(agent.ac.actor.parameters()))])
     assert frozen_bytes < 0.9 * plain_bytes, (frozen_bytes, plain_bytes)
-
-
-def _saved_tensor_bytes(fn) -> int:
-    """Bytes of the tensors autograd saves for backward while fn() runs."""
-    total = 0
-
-    def pack(t):
-        nonlocal total
-        total += t.numel() * t.element_size()
-        return t
-
-    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
-        fn()
-    return total
 
 
 def test_kl_of_diagonal_gaussians_hand_computed():

@@ -67,7 +67,7 @@ def test_conv_decoder_channels_last_matches_reference(act):
     torch.testing.assert_close(g_out, g_ref, rtol=1e-4, atol=1e-5)
 
 
-def test_second_order_silu_has_silus_derivatives_in_fewer_saved_bytes():
+def test_second_order_silu_has_silus_derivatives_in_fewer_saved_bytes(saved_tensor_bytes):
     """SecondOrderSiLU is nn.SiLU to the third derivative (gradcheck and gradgradcheck in
     float64, and the same first and second derivatives as torch's), while an H-like gradient
     taken with create_graph saves fewer bytes for the second backward."""
@@ -85,18 +85,9 @@ def test_second_order_silu_has_silus_derivatives_in_fewer_saved_bytes():
     for ours, torchs in zip(*derivs):
         assert torch.allclose(ours, torchs, rtol=1e-12, atol=1e-12)
 
-    def saved_bytes(f):
-        total = 0
-
-        def pack(t):
-            nonlocal total
-            total += t.numel() * t.element_size()
-            return t
-
+    def saved_bytes(f):  # an H-like gradient: d/dx of sum f(x W), kept for a second backward
         w = torch.randn(7, 64, dtype=torch.float64)
-        with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
-            energy = f(x @ w).sum()
-            torch.autograd.grad(energy, x, create_graph=True)
-        return total
+        return saved_tensor_bytes(lambda: torch.autograd.grad(f(x @ w).sum(), x, create_graph=True))
 
-    assert saved_bytes(act) < 0.6 * saved_bytes(torch.nn.SiLU()), (saved_bytes(act), saved_bytes(torch.nn.SiLU()))
+    ours, torchs = saved_bytes(act), saved_bytes(torch.nn.SiLU())
+    assert ours < 0.6 * torchs, (ours, torchs)
