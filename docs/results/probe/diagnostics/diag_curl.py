@@ -15,6 +15,7 @@ episode:
                                    one of those fields too, the curl-free ones: a nested pair
     free1, gradient2: the same pair one degree lower (linear fields; symmetric ones)
     free_zp2:   y = F(z, zp) + c   zp: p's top-8 components, degree 2 (a velocity-dependent force)
+    control1:   y = b + c          the control term alone: what every field must beat
 and the prior's own kick (no fit). Prints held-out R^2, pooled over the 8 outputs. If the
 gradient fit is close to the free one, dp is (nearly) conservative in the latent coordinates
 and a learned V could represent it; if it is far below, no V(q) can."""
@@ -69,6 +70,8 @@ def design(kind, z, zp, a):
     deg = int(kind[-1])
     c = control(z, a)                                          # (n, A (1 + d))
     per_out = lambda feats: np.einsum("jk,nf->njkf", np.eye(d), feats).reshape(n * d, d * feats.shape[1])
+    if kind.startswith("control"):  # the trivial answer: the control term (and a constant) alone
+        return per_out(np.hstack([np.ones((n, 1)), c]))
     if kind.startswith("gradient"):
         es = monomials(d, deg)
         grad = np.stack([np.stack([-d_mono(z, e, j) for e in es], -1) for j in range(d)], 1)  # (n, d, K)
@@ -114,7 +117,7 @@ for run in sys.argv[1:]:
                 (cat(DP, k) @ pq.components_.T) * sq) for k in parts}
     y_test = data["test"][3] / sq
     out = {}
-    for kind in ("free1", "gradient2", "free2", "gradient3", "free_zp2"):
+    for kind in ("control1", "free1", "gradient2", "free2", "gradient3", "free_zp2"):
         pred, alpha = fit(kind, data["train"], data["val"], data["test"])
         out[kind] = round(r2(y_test, pred / sq), 3)
         out[kind + " alpha"] = alpha
