@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import contextlib
+import warnings
 
 import numpy as np
 import torch
@@ -36,11 +37,14 @@ def resolve_precision(name: str, device: torch.device) -> str:
     """`precision` -> float32 | bfloat16. "auto" is bfloat16 where its matmuls are fast: a CUDA
     GPU with bf16 support, or a CPU with AMX tiles (docs/performance.md: 2.1x faster than fp32
     at the dreamerv3-torch size, but slower at the tiny preset, whose ops are too small)."""
+    amx = getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)  # private, hence the fallback
     if name != "auto":
+        if name == "bfloat16" and device.type == "cpu" and not amx():
+            warnings.warn("precision=bfloat16 on a CPU without AMX emulates bf16 and ran 4-6x slower than "
+                          "float32 (docs/performance.md); set precision=auto to pick the fast one", stacklevel=2)
         return name
     if device.type == "cuda":  # native bf16 from Ampere (compute capability 8) on; older cards emulate it
         return "bfloat16" if torch.cuda.get_device_properties(device).major >= 8 else "float32"
-    amx = getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)  # private, hence the fallback
     return "bfloat16" if device.type == "cpu" and amx() else "float32"
 
 

@@ -62,7 +62,10 @@ defaults:
     separable: false         # H = K(p) + V(q) (leapfrog is symplectic only then)
     kinetic: learned         # learned: K is part of the learned H (the paper) | quadratic: H = |p|^2/2 + V(q),
                              # so that dq/dt = p from the start | residual: H = |p|^2/2 + H_phi(q, p), not
-                             # separable (quadratic and residual: not in the paper; docs/dreamsac.md)
+                             # separable | metric: H = p^T M(q)^-1 p / 2 + V(q), a mass that depends on q,
+                             # unit at the start (lie H only) (quadratic, residual, metric: not in the paper;
+                             # docs/dreamsac.md)
+    metric_bound: 0.5        # kinetic metric: |L(q) - I| < b, the inverse mass within ((1-b)^2, (1+b)^2); 0: unbounded
     h_layers: 4
     h_heads: 4
     h_width: 128
@@ -181,7 +184,7 @@ presets:
     replay: {batch: 16, length: 32}
     train: {steps: 600, log_every: 100, save_every: 200, eval_every: 0}
     env: {shadows: false}
-    precision: bfloat16
+    precision: auto           # bf16 where it is fast (an AMX CPU, a bf16 GPU), else fp32
     threads: 1
 
   # DreamerV3 12M-parameter model with the paper's batch; for a GPU.
@@ -200,7 +203,7 @@ presets:
     train: {steps: 50000, prefill: 2500, train_ratio: 64, log_every: 1000, eval_every: 5000,
             eval_episodes: 5, save_every: 5000}
     env: {shadows: false, num_envs: 1}
-    precision: bfloat16
+    precision: auto           # bf16 where it is fast (an AMX CPU, a bf16 GPU), else fp32
     threads: 1
 
   # The same model with larger learning rates, a shorter discount and one update per 2 agent
@@ -215,5 +218,5 @@ presets:
     train: {steps: 20000, prefill: 2500, train_ratio: 256, log_every: 500, eval_every: 2500,
             eval_episodes: 3, save_every: 2500}
     env: {shadows: false, num_envs: 1}
-    precision: bfloat16
+    precision: auto           # bf16 where it is fast (an AMX CPU, a bf16 GPU), else fp32
     threads: 1

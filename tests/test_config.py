@@ -1,3 +1,5 @@
+import warnings
+
 import pytest
 
 from dreamsac.config import ConfigError, load_config, parse_overrides
@@ -61,8 +63,18 @@ def test_precision_is_checked_and_auto_follows_the_hardware(monkeypatch):
         load_config([], ["precision=bf16"])
     assert load_config([], ["precision=auto"]).precision == "auto"
     cpu = torch.device("cpu")
-    assert resolve_precision("float32", cpu) == "float32" and resolve_precision("bfloat16", cpu) == "bfloat16"
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
-    assert resolve_precision("auto", cpu) == "bfloat16"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # bf16 where it is fast: nothing to say
+        assert resolve_precision("float32", cpu) == "float32" and resolve_precision("bfloat16", cpu) == "bfloat16"
+        assert resolve_precision("auto", cpu) == "bfloat16"
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
-    assert resolve_precision("auto", cpu) == "float32"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert resolve_precision("auto", cpu) == "float32"
+    # asked for by name on a CPU that emulates it: honoured, with one line that says what to set
+    with pytest.warns(UserWarning, match="without AMX.*precision=auto"):
+        assert resolve_precision("bfloat16", cpu) == "bfloat16"
+    # the CPU presets ask for auto, so that they never pick the slow path
+    for preset in ("probe", "cpu_learn", "cpu_learn_fast"):
+        assert load_config([preset], []).precision == "auto"

@@ -132,12 +132,19 @@ class LieTransformer(nn.Module):
         self.head = mlp(width, width, 1, 1, norm=False, act=SecondOrderSiLU)
 
     def forward(self, content: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
+        return self.readout(self.encode(content, pair))
+
+    def encode(self, content: torch.Tensor, pair: torch.Tensor) -> torch.Tensor:
+        """The blocks' per-slot output, normalised: invariant, permutation equivariant. -> (B, N, W)."""
         x = self.embed(content)  # (B, N, W)
         for norm_attn, attn, norm_ff, ff in self.blocks:
             x = x + attn(norm_attn(x), pair)
             x = x + ff(norm_ff(x))
-        pooled = self.norm(x).mean(dim=-2)  # (B, W)
-        return self.head(pooled).squeeze(-1)  # (B,)
+        return self.norm(x)
+
+    def readout(self, x: torch.Tensor) -> torch.Tensor:
+        """Mean over slots, then the head: (B, N, W) -> (B,)."""
+        return self.head(x.mean(dim=-2)).squeeze(-1)
 
 
 def quadratic_kinetic(p: torch.Tensor) -> torch.Tensor:
@@ -173,6 +180,25 @@ class MomentumEnergy(nn.Module):
         return self.net(torch.cat((gram, ps), dim=-1)).squeeze(-1).sum(-1)  # (B,)
 
 
+def metric_kinetic(p: torch.Tensor, frames: torch.Tensor, factor: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
+    """K(q, p) = 1/2 |p|^2 + 1/2 sum_i (|L_i(q) p~_i|^2 - |p~_i|^2) (`dreamsac.kinetic: metric`):
+    a position-dependent inverse mass M^-1(q)_i = L_i^T L_i acting on p~_i, slot i's momentum in
+    its own frame (R_i^T on pi^i and p's k vectors; scalars as they are). p (B, N, D), frames
+    (B, N, 3, 3), factor L (B, N, D, D) -> (B,).
+
+    Where R_i is orthogonal it is 1/2 sum_i |L_i p~_i|^2. Written as a correction to 1/2 |p|^2 so
+    that L = I gives the unit mass exactly, also where the smooth Gram-Schmidt shrinks a frame
+    (se3.canonical_frame). Then dq/dt = dH/dp = R_i L^T L p~ and the force -dH/dq gains
+    -1/2 p~^T d(L^T L)/dq p~: quadratic in the velocity, as the centripetal force of a bob whose
+    coordinates draw a curve (results/README.md 7i). SE(3) invariant: L depends on invariant
+    features of q alone, p~ is invariant, and p carries no translation."""
+    pi, pv, ps = layout.split(p)
+    p_vectors = torch.cat((pi.unsqueeze(-2), pv), dim=-2)  # (B, N, k + 1, 3)
+    p_frame = torch.cat((in_frame(frames, p_vectors), ps), dim=-1)  # (B, N, D)
+    mapped = (factor @ p_frame.unsqueeze(-1)).squeeze(-1)  # (B, N, D)
+    return quadratic_kinetic(p) + 0.5 * (mapped.pow(2) - p_frame.pow(2)).sum((-2, -1))
+
+
 # ----------------------------------------------------------------------------- Hamiltonians
 class InvariantHamiltonian(nn.Module):
     """H_phi(q, p): SE(3)- and permutation-invariant Lie Transformer (paper Eq. 2, Supp. C.2).
@@ -185,6 +211,10 @@ class InvariantHamiltonian(nn.Module):
     kinetic="quadratic": H(q, p) = 1/2 |p|^2 + V(q) (implies separable; docs/dreamsac.md).
     kinetic="residual":  H(q, p) = 1/2 |p|^2 + LieTransformer(content(q, p), pair(q)) (not separable):
                      dq/dt = p + ..., as with "quadratic", and a force that may depend on p.
+    kinetic="metric":    H(q, p) = 1/2 sum_i |L_i(q) p~_i|^2 + V(q) (not separable; metric_kinetic): one
+                     Lie Transformer on q gives V (pooled) and, per slot, L_i = I + a bounded
+                     map of its output (mass_factor), zero at initialisation, so the start is
+                     "quadratic"; metric_bound b keeps the inverse mass in ((1 - b)^2, (1 + b)^2).
     (B, N, D), (B, N, D) -> (B,). num_slots is not a constraint: any N works.
     """
 
@@ -198,6 +228,7 @@ class InvariantHamiltonian(nn.Module):
         separable: bool = False,
         kinetic: str = "learned",
         *,
+        metric_bound: float = 0.5,
         num_vectors: int = 4,
         frame_eps: float = FRAME_EPS,
     ):
@@ -208,16 +239,38 @@ class InvariantHamiltonian(nn.Module):
         self.separable = separable = separable or kinetic == "quadratic"
         self.residual = kinetic == "residual"
         self.frame_eps = frame_eps
-        self.potential = LieTransformer(content_dim(self.layout, not separable), width, layers, heads)
+        if not 0 <= metric_bound < 1:
+            raise ConfigError(f"dreamsac.metric_bound must be in [0, 1) (0: unbounded), got {metric_bound}")
+        self.metric_bound = metric_bound
+        with_p = not (separable or kinetic == "metric")
+        self.potential = LieTransformer(content_dim(self.layout, with_p), width, layers, heads)
         self.kinetic = MomentumEnergy(self.layout, width) if separable and kinetic == "learned" else None
+        self.metric = None  # L_i - I, zero at the start; made without drawing from torch's generator,
+        if kinetic == "metric":  # so every other weight is drawn as with kinetic="quadratic" (a paired A/B)
+            self.metric = nn.Linear(width, dim * dim, device="meta").to_empty(device="cpu")
+            nn.init.zeros_(self.metric.weight)
+            nn.init.zeros_(self.metric.bias)
 
     def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         if self.separable:
             return self.kinetic_energy(p) + self.potential_energy(q)  # (B,)
         frames, points = lift(q, self.layout, self.frame_eps)  # (B, N, 3, 3), (B, N, 3)
         pair = pair_features(frames, points)  # (B, N, N, 12)
+        if exists(self.metric):
+            x = self.potential.encode(content_features(q, None, frames, self.layout), pair)  # (B, N, W)
+            return self.potential.readout(x) + metric_kinetic(p, frames, self.mass_factor(x), self.layout)  # (B,)
         h = self.potential(content_features(q, p, frames, self.layout), pair)  # (B,)
         return h + quadratic_kinetic(p) if self.residual else h
+
+    def mass_factor(self, x: torch.Tensor) -> torch.Tensor:
+        """L_i = I + b W_i / sqrt(1 + |W_i|_F^2), W_i a linear map of slot i's features x_i, b the
+        metric_bound: |L_i - I|_2 < b, so L_i's singular values lie in (1 - b, 1 + b) and the
+        inverse mass L^T L in ((1 - b)^2, (1 + b)^2). Unbounded, the mass grew without limit
+        (L^T L -> 0: a prior that holds still; results/README.md 7j). (B, N, W) -> (B, N, D, D)."""
+        d = self.layout.dim
+        w = self.metric(x).unflatten(-1, (d, d))  # (B, N, D, D)
+        w = w * torch.rsqrt(1 + w.pow(2).sum((-2, -1), keepdim=True)) if self.metric_bound else w
+        return torch.eye(d, dtype=x.dtype, device=x.device) + (self.metric_bound or 1.0) * w
 
     def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
         """V(q) of a separable H: the Lie Transformer on q alone. (B, N, D) -> (B,)."""
@@ -245,6 +298,9 @@ class MLPHamiltonian(nn.Module):
                  kinetic: str = "learned"):
         super().__init__()
         check_kinetic(kinetic)
+        if kinetic == "metric":
+            raise ConfigError("dreamsac.kinetic 'metric' needs dreamsac.hamiltonian 'lie' (its mass is per slot, "
+                              "in the slot's frame); use 'quadratic' or 'residual' with the MLP H")
         self.separable = kinetic == "quadratic"
         self.residual = kinetic == "residual"
         self.net = mlp((1 if self.separable else 2) * num_slots * dim, width, layers, 1, norm=False, act=SecondOrderSiLU)
@@ -268,15 +324,16 @@ class MLPHamiltonian(nn.Module):
         return quadratic_kinetic(p)
 
 
-KINETICS = ("learned", "quadratic", "residual")
+KINETICS = ("learned", "quadratic", "residual", "metric")
 
 
 def check_kinetic(kinetic: str, separable: bool = False) -> None:
     if kinetic not in KINETICS:
         raise ConfigError(f"unknown dreamsac.kinetic '{kinetic}'; valid: {list(KINETICS)}")
-    if kinetic == "residual" and separable:
-        raise ConfigError("dreamsac.kinetic 'residual' is a non-separable H (1/2 |p|^2 + H_phi(q, p)); "
-                          "set dreamsac.separable=false, or use kinetic 'quadratic' for a separable one")
+    if kinetic in ("residual", "metric") and separable:
+        raise ConfigError(f"dreamsac.kinetic '{kinetic}' is a non-separable H (its kinetic energy depends on q "
+                          "or its force on p); set dreamsac.separable=false, or use kinetic 'quadratic' "
+                          "for a separable one")
 
 
 class InputMatrix(nn.Module):

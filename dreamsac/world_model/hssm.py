@@ -47,7 +47,7 @@ class HamiltonianSSM(StateSpaceModel):
 
     def __init__(self, posterior, action: int, deter: int, hidden: int, units: int, *, slots: int = 6,
                  coord_dim: int = 64, dynamics: str = "hamiltonian", hamiltonian: str = "lie",
-                 separable: bool = False, kinetic: str = "learned", h_layers: int = 4, h_heads: int = 4, h_width: int = 128,
+                 separable: bool = False, kinetic: str = "learned", metric_bound: float = 0.5, h_layers: int = 4, h_heads: int = 4, h_width: int = 128,
                  g_hidden: int = 128, dt: float = 0.1, train_integrator: str = "euler",
                  imag_integrator: str = "leapfrog", imag_second_order: bool = True,
                  prior_init_std: float = 1.0, prior_min_std: float = 0.01):
@@ -65,7 +65,8 @@ class HamiltonianSSM(StateSpaceModel):
         if dynamics == "hamiltonian":
             if hamiltonian == "lie":
                 self.hamiltonian = InvariantHamiltonian(slots, coord_dim, h_layers, h_heads, h_width,
-                                                        separable=separable, kinetic=kinetic)
+                                                        separable=separable, kinetic=kinetic,
+                                                        metric_bound=metric_bound)
             elif hamiltonian == "mlp":
                 self.hamiltonian = MLPHamiltonian(slots, coord_dim, h_width, h_layers, kinetic=kinetic)
             else:

@@ -19,7 +19,7 @@ from dreamsac.world_model.ssm import GROUPS, State
 
 METHODS = ("dreamerv3", "dreamsac")
 # the `dreamsac` settings that HamiltonianSSM takes (the others are the encoder's and L_vr's)
-HSSM_KEYS = ("slots", "coord_dim", "dynamics", "hamiltonian", "separable", "kinetic",
+HSSM_KEYS = ("slots", "coord_dim", "dynamics", "hamiltonian", "separable", "kinetic", "metric_bound",
              "h_layers", "h_heads", "h_width",
              "g_hidden", "dt", "train_integrator", "imag_integrator", "imag_second_order", "prior_init_std",
              "prior_min_std")

@@ -16,6 +16,14 @@ episode:
     free1, gradient2: the same pair one degree lower (linear fields; symmetric ones)
     free_zp2:   y = F(z, zp) + c   zp: p's top-8 components, degree 2 (a velocity-dependent force)
     control1:   y = b + c          the control term alone: what every field must beat
+Which part of the velocity dependence (session 12), each nested in free_zp2:
+    free2_p1:   y = F2(z) + L zp + c             + a force linear in the velocity
+    free2_zp:   y = F2(z) + sum B_ij z_i zp_j + c + bilinear in position and velocity
+    free2_pp:   y = F2(z) + sum C_ij zp_i zp_j + c + quadratic in the velocity (centripetal)
+and which of it a non-separable H could give (-dH/dq for H of q and p; nested in free_zp2):
+    metric3:      y = -d/dz [V(z) + 1/2 zp^T M(z) zp] + c   V of degree <= 3, M linear in z: a
+                  position-dependent mass, whose force is quadratic in the velocity
+    gradient_zp3: y = -d/dz F(z, zp) + c   F every polynomial of degree <= 3 in (z, zp)
 and the prior's own kick (no fit). Prints held-out R^2, pooled over the 8 outputs. If the
 gradient fit is close to the free one, dp is (nearly) conservative in the latent coordinates
 and a learned V could represent it; if it is far below, no V(q) can."""
@@ -33,6 +41,8 @@ from dreamsac.world_model.hssm import bound_action
 from dreamsac.world_model.integrators import control_force
 
 torch.set_num_threads(1)
+KINDS = ("control1", "free1", "gradient2", "free2", "gradient3", "free_zp2",
+         "free2_p1", "free2_zp", "free2_pp", "metric3", "gradient_zp3")
 ALPHAS = [1e-3, 1e-2, 1e-1, 1, 10, 100, 1e3, 1e4, 1e5]
 
 
@@ -67,15 +77,24 @@ def design(kind, z, zp, a):
     free1 / free2 (a free field of degree 1 / 2), gradient2 / gradient3 (-dV/dz with V of
     degree 2 / 3: the curl-free fields among free1 / free2), free_zp2."""
     n, d = z.shape
-    deg = int(kind[-1])
+    deg = int(kind[-1]) if kind[-1].isdigit() else 2
     c = control(z, a)                                          # (n, A (1 + d))
     per_out = lambda feats: np.einsum("jk,nf->njkf", np.eye(d), feats).reshape(n * d, d * feats.shape[1])
     if kind.startswith("control"):  # the trivial answer: the control term (and a constant) alone
         return per_out(np.hstack([np.ones((n, 1)), c]))
-    if kind.startswith("gradient"):
-        es = monomials(d, deg)
-        grad = np.stack([np.stack([-d_mono(z, e, j) for e in es], -1) for j in range(d)], 1)  # (n, d, K)
+    if kind.startswith(("gradient", "metric")):
+        x = z if kind[:-1] == "gradient" else np.hstack([z, zp])
+        es = [e for e in monomials(x.shape[1], deg) if any(e[:d])]  # those that depend on z
+        if kind.startswith("metric"):  # V(z) (zp-degree 0) and zp_i zp_j z_k (z-degree 1)
+            es = [e for e in es if sum(e[d:]) == 0 or (sum(e[d:]) == 2 and sum(e[:d]) == 1)]
+        grad = np.stack([np.stack([-d_mono(x, e, j) for e in es], -1) for j in range(d)], 1)  # (n, d, K)
         return np.hstack([grad.reshape(n * d, -1), per_out(c)])
+    if kind.startswith("free2_"):  # a degree-2 field of z plus one kind of velocity term
+        f2 = np.stack([mono(z, e) for e in monomials(d, 2)], -1)
+        extra = {"p1": zp,
+                 "zp": (z[:, :, None] * zp[:, None, :]).reshape(n, -1),
+                 "pp": np.stack([mono(zp, e) for e in monomials(d, 2) if sum(e) == 2], -1)}[kind[6:]]
+        return per_out(np.hstack([f2, extra, np.ones((n, 1)), c]))
     x = np.hstack([z, zp]) if kind.startswith("free_zp") else z
     feats = np.stack([mono(x, e) for e in monomials(x.shape[1], deg)], -1)
     return per_out(np.hstack([feats, np.ones((n, 1)), c]))
@@ -117,7 +136,7 @@ for run in sys.argv[1:]:
                 (cat(DP, k) @ pq.components_.T) * sq) for k in parts}
     y_test = data["test"][3] / sq
     out = {}
-    for kind in ("control1", "free1", "gradient2", "free2", "gradient3", "free_zp2"):
+    for kind in KINDS:
         pred, alpha = fit(kind, data["train"], data["val"], data["test"])
         out[kind] = round(r2(y_test, pred / sq), 3)
         out[kind + " alpha"] = alpha
