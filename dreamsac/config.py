@@ -202,6 +202,10 @@ def validate(cfg: dict, source: str = "the configuration") -> dict:
     if isinstance(size, int) and (size < 16 or size & (size - 1)):
         raise ConfigError(f"'env.size' must be a power of two >= 16 (the encoders halve it down to 4x4), "
                           f"got {size} (in {source})")
+    bound = _get(cfg, "dreamsac.metric_bound")
+    if isinstance(bound, (int, float)) and not isinstance(bound, bool) and not 0 <= bound < 1:
+        raise ConfigError(f"'dreamsac.metric_bound' must be in [0, 1) (0: an unbounded mass), got {bound!r} "
+                          f"(in {source}); set it with --set dreamsac.metric_bound=...")
     b = cfg.get("behavior", {})
     if isinstance(b.get("min_std"), (int, float)) and isinstance(b.get("max_std"), (int, float)) \
             and b["min_std"] > b["max_std"]:

@@ -52,6 +52,10 @@ def test_type_errors_and_bad_syntax():
     with pytest.raises(ConfigError, match="key.path=value"):
         parse_overrides(["train.steps"])
     assert parse_overrides(["a.b=1", "a.c=x", "d=[1, 2]"]) == {"a": {"b": 1, "c": "x"}, "d": [1, 2]}
+    for bad in ("1.0", "-0.1"):  # the mass bound is a fraction of the unit inverse mass
+        with pytest.raises(ConfigError, match=r"'dreamsac.metric_bound' must be in \[0, 1\)"):
+            load_config([], [f"dreamsac.metric_bound={bad}"])
+    assert load_config([], ["dreamsac.metric_bound=0"]).dreamsac.metric_bound == 0
 
 
 def test_precision_is_checked_and_auto_follows_the_hardware(monkeypatch):

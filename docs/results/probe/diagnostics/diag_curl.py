@@ -21,8 +21,9 @@ Which part of the velocity dependence (session 12), each nested in free_zp2:
     free2_zp:   y = F2(z) + sum B_ij z_i zp_j + c + bilinear in position and velocity
     free2_pp:   y = F2(z) + sum C_ij zp_i zp_j + c + quadratic in the velocity (centripetal)
 and which of it a non-separable H could give (-dH/dq for H of q and p; nested in free_zp2):
-    metric3:      y = -d/dz [V(z) + 1/2 zp^T M(z) zp] + c   V of degree <= 3, M linear in z: a
-                  position-dependent mass, whose force is quadratic in the velocity
+    metric3:      y = -d/dz [V(z) + 1/2 (zp + m)^T M(z) (zp + m)] + c   V of degree <= 3, M linear
+                  in z, m any offset (zp is centred): a position-dependent mass, whose force is
+                  quadratic in the velocity
     gradient_zp3: y = -d/dz F(z, zp) + c   F every polynomial of degree <= 3 in (z, zp)
 and the prior's own kick (no fit). Prints held-out R^2, pooled over the 8 outputs. If the
 gradient fit is close to the free one, dp is (nearly) conservative in the latent coordinates
@@ -74,8 +75,7 @@ def control(z, a):
 
 def design(kind, z, zp, a):
     """Rows (n * 8) x columns: the stacked regression of y.flatten() for each model; kind is
-    free1 / free2 (a free field of degree 1 / 2), gradient2 / gradient3 (-dV/dz with V of
-    degree 2 / 3: the curl-free fields among free1 / free2), free_zp2."""
+    one of KINDS (the module docstring says what each is)."""
     n, d = z.shape
     deg = int(kind[-1]) if kind[-1].isdigit() else 2
     c = control(z, a)                                          # (n, A (1 + d))
@@ -85,8 +85,9 @@ def design(kind, z, zp, a):
     if kind.startswith(("gradient", "metric")):
         x = z if kind[:-1] == "gradient" else np.hstack([z, zp])
         es = [e for e in monomials(x.shape[1], deg) if any(e[:d])]  # those that depend on z
-        if kind.startswith("metric"):  # V(z) (zp-degree 0) and zp_i zp_j z_k (z-degree 1)
-            es = [e for e in es if sum(e[d:]) == 0 or (sum(e[d:]) == 2 and sum(e[:d]) == 1)]
+        if kind.startswith("metric"):  # V(z) (zp-degree 0), and z_k zp_i zp_j, z_k zp_i: zp is centred, so
+            # (zp + m)^T M(z) (zp + m) with M linear in z has both
+            es = [e for e in es if sum(e[d:]) == 0 or (sum(e[d:]) in (1, 2) and sum(e[:d]) == 1)]
         grad = np.stack([np.stack([-d_mono(x, e, j) for e in es], -1) for j in range(d)], 1)  # (n, d, K)
         return np.hstack([grad.reshape(n * d, -1), per_out(c)])
     if kind.startswith("free2_"):  # a degree-2 field of z plus one kind of velocity term
