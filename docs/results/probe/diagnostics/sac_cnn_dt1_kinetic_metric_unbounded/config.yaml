@@ -55,6 +55,7 @@ dreamsac:
   hamiltonian: lie
   separable: false
   kinetic: metric
+  metric_bound: 0.0  # added in session 12: the code this ran had no bound, which metric_bound 0 reproduces
   h_layers: 1
   h_heads: 2
   h_width: 32
