@@ -320,6 +320,9 @@ class NoiseViews(torch.nn.Module):
         return torch.rand_like(x)
 
 
+VR_STEPS = 100  # both L_vr tests train this long: the shortcut test, and its positive control
+
+
 @pytest.mark.parametrize("encoder", ["savi", "cnn"])
 def test_view_loss_has_no_shortcut_around_the_pixels(encoder, monkeypatch):
     """L_vr on pairs of *independent* noise images (no shared pixels), each frame with its own
@@ -332,7 +335,7 @@ def test_view_loss_has_no_shortcut_around_the_pixels(encoder, monkeypatch):
     K, (B, T) = 16, (4, 8)
     chance = math.log(2 * K - 1)
     losses = []
-    for step in range(60):
+    for step in range(VR_STEPS):
         data = agent.to_torch(batch(B, T, seed=step, goal=True))
         loss = wm.view_loss(data)
         opt.zero_grad()
@@ -355,13 +358,14 @@ def scenes(n, rng):
 @pytest.mark.parametrize("encoder", ["savi", "cnn"])
 def test_view_loss_learns_from_the_pixels(encoder):
     """The positive control of the shortcut test: with real augmented views of distinct
-    frames, encoder and head lower L_vr well below chance in the same 60 steps."""
+    frames, encoder and head lower L_vr well below chance in the same VR_STEPS steps. (60 steps
+    were enough on the AMX machine; on an AMD one the SAVi encoder needed ~80, session 12.)"""
     agent = make([f"dreamsac.encoder={encoder}", "dreamsac.vr_frames=16"])
     wm = agent.wm
     opt = torch.optim.Adam([*wm.encoder.parameters(), *wm.vr_head.parameters()], 1e-3)
     rng = np.random.default_rng(0)
     losses = []
-    for step in range(60):
+    for step in range(VR_STEPS):
         data = batch(4, 8, seed=step)
         data["image"] = scenes(32, rng).reshape(4, 8, 64, 64, 3)
         loss = wm.view_loss(agent.to_torch(data))
