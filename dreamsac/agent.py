@@ -40,8 +40,9 @@ def resolve_precision(name: str, device: torch.device) -> str:
     amx = getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)  # private, hence the fallback
     if name != "auto":
         if name == "bfloat16" and device.type == "cpu" and not amx():
-            warnings.warn("precision=bfloat16 on a CPU without AMX emulates bf16 and ran 4-6x slower than "
-                          "float32 (docs/performance.md); set precision=auto to pick the fast one", stacklevel=2)
+            warnings.warn("precision=bfloat16 on a CPU without AMX emulates bf16, several times slower than "
+                          "float32 (docs/performance.md, session 12); set precision=auto to pick the fast one",
+                          stacklevel=2)
         return name
     if device.type == "cuda":  # native bf16 from Ampere (compute capability 8) on; older cards emulate it
         return "bfloat16" if torch.cuda.get_device_properties(device).major >= 8 else "float32"
