@@ -66,9 +66,14 @@ def content_features(
     _, qv, qs = layout.split(q)
     if not exists(p):
         return torch.cat((in_frame(frames, qv), qs), dim=-1)
-    pi, pv, ps = layout.split(p)
-    p_vectors = torch.cat((pi.unsqueeze(-2), pv), dim=-2)  # (B, N, k + 1, 3)
-    return torch.cat((in_frame(frames, qv), in_frame(frames, p_vectors), qs, ps), dim=-1)
+    _, _, ps = layout.split(p)
+    return torch.cat((in_frame(frames, qv), momentum_in_frame(p, frames, layout), qs, ps), dim=-1)
+
+
+def momentum_in_frame(p: torch.Tensor, frames: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
+    """R_i^T on the momentum pi^i and p's k vectors: (B, N, D), (B, N, 3, 3) -> (B, N, 3 (k + 1))."""
+    pi, pv, _ = layout.split(p)
+    return in_frame(frames, torch.cat((pi.unsqueeze(-2), pv), dim=-2))  # of (B, N, k + 1, 3)
 
 
 def content_dim(layout: SlotLayout, with_p: bool) -> int:
@@ -192,9 +197,7 @@ def metric_kinetic(p: torch.Tensor, frames: torch.Tensor, factor: torch.Tensor, 
     -1/2 p~^T d(L^T L)/dq p~: quadratic in the velocity, as the centripetal force of a bob whose
     coordinates draw a curve (results/README.md 7i). SE(3) invariant: L depends on invariant
     features of q alone, p~ is invariant, and p carries no translation."""
-    pi, pv, ps = layout.split(p)
-    p_vectors = torch.cat((pi.unsqueeze(-2), pv), dim=-2)  # (B, N, k + 1, 3)
-    p_frame = torch.cat((in_frame(frames, p_vectors), ps), dim=-1)  # (B, N, D)
+    p_frame = torch.cat((momentum_in_frame(p, frames, layout), layout.split(p)[2]), dim=-1)  # (B, N, D)
     mapped = (factor @ p_frame.unsqueeze(-1)).squeeze(-1)  # (B, N, D)
     return quadratic_kinetic(p) + 0.5 * (mapped.pow(2) - p_frame.pow(2)).sum((-2, -1))
 
