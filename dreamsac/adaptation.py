@@ -53,13 +53,19 @@ def plan(mode: str, model_lr: float, hamiltonian_lr: float) -> dict[str, float |
 
 
 def transfer(agent, state: dict, cfg) -> None:
-    """Copy the pretrained world model into `agent`, except the reward head (re-initialised)."""
+    """Copy the pretrained world model into `agent`, except the reward head (re-initialised).
+    Parameters the source lacks are refused, except the world model's neutral extensions
+    (`WorldModel.neutral_extensions`: e.g. `dreamsac.kinetic: metric`'s mass factor, which starts
+    at the unit mass), so a `kinetic: quadratic` run can be adapted with a learned mass."""
     if state.get("method") != cfg.method:
         raise DreamsacError(f"the checkpoint is of method '{state.get('method')}', not '{cfg.method}'; "
                          f"adapt a checkpoint with the method it was trained with")
     own = agent.state_dict()
     source = {k: v for k, v in state["agent"].items() if k.startswith("wm.") and not k.startswith("wm.reward_head.")}
+    neutral = tuple(f"wm.{p}" for p in agent.wm.neutral_extensions())
     missing = [k for k in own if k.startswith("wm.") and not k.startswith("wm.reward_head.") and k not in source]
+    kept = [k for k in missing if neutral and k.startswith(neutral)]  # e.g. a learned mass added to a
+    missing = [k for k in missing if k not in kept]                    # quadratic-kinetic H: starts as I
     wrong = [f"{k} {tuple(v.shape)} vs {tuple(own[k].shape)}" for k, v in source.items()
              if k in own and v.shape != own[k].shape]
     extra = [k for k in source if k not in own]
@@ -71,6 +77,9 @@ def transfer(agent, state: dict, cfg) -> None:
                              ([f"unexpected {', '.join(extra[:3])}"] if extra else [])))
     own.update(source)
     agent.load_state_dict(own)
+    if kept:
+        print(f"  not in the checkpoint, kept at their neutral start (the model computes what the source did): "
+              f"{', '.join(sorted({k.rsplit('.', 1)[0] for k in kept}))}")
 
 
 def freeze(agent, cfg) -> list[dict]:

@@ -6,9 +6,11 @@ import pytest
 import torch
 
 from dreamsac import checkpoint as ckpt
-from dreamsac.adaptation import group_of, plan
+from dreamsac.adaptation import group_of, plan, transfer
+from dreamsac.agent import Agent
 from dreamsac.cli import main
-from dreamsac.config import Config
+from dreamsac.config import Config, load_config
+from dreamsac.errors import DreamsacError
 from dreamsac.world_model import WorldModel
 
 pytestmark = pytest.mark.slow
@@ -111,3 +113,36 @@ def test_finetune_on_a_variant_uses_its_test_split(pretrained, tmp_path, capsys)
     assert finetune(pretrained, tmp_path / "bad", "finetune", extra=["--variant", "heavy"]) == 2
     err = capsys.readouterr().err
     assert "not defined for dmc:cartpole_swingup" in err and "gravity" in err
+
+
+def test_a_quadratic_run_adapts_into_a_learned_mass_and_nothing_else_may_be_missing(capsys):
+    """`fit --from QUADRATIC_RUN --set dreamsac.kinetic=metric`: the mass factor is the one
+    parameter the source may lack (it starts at L = I), so the adapted model's H and prior step
+    are the source's; a source lacking any other weight is still refused."""
+    torch.manual_seed(0)
+    space = {"image": (64, 64, 3)}
+    src = Agent(space, 2, load_config(["tiny"], ["method=dreamsac", "dreamsac.kinetic=quadratic"]))
+    cfg = load_config(["tiny"], ["method=dreamsac", "dreamsac.kinetic=metric"])
+    dst = Agent(space, 2, cfg)
+    state = {"method": "dreamsac", "agent": src.state_dict()}
+    assert not any(".metric." in k for k in state["agent"])
+    transfer(dst, state, cfg)
+    assert "hamiltonian.metric" in capsys.readouterr().out        # said what was not loaded
+    h_src, h_dst = src.wm.dynamics.hamiltonian, dst.wm.dynamics.hamiltonian
+    assert all(torch.count_nonzero(p) == 0 for p in h_dst.metric.parameters())
+    q, p = torch.randn(2, 5, cfg.dreamsac.slots, cfg.dreamsac.coord_dim).unbind(0)  # (B, N, D) each
+    assert torch.allclose(h_dst(q, p), h_src(q, p), atol=1e-5)
+    z, a = torch.cat((q, p), -1), torch.randn(5, 2)                 # (B, N, Z), (B, A)
+    for integrator in ("euler", "leapfrog"):
+        assert torch.allclose(dst.wm.dynamics.step_mean(z, a, integrator),
+                              src.wm.dynamics.step_mean(z, a, integrator), atol=1e-5)
+    with torch.no_grad():                                         # the metric does change H once it moves
+        next(h_dst.metric.parameters()).normal_()
+    assert not torch.allclose(h_dst(q, p), h_src(q, p), atol=1e-5)
+    other = next(k for k in state["agent"] if k.startswith("wm.dynamics.hamiltonian.potential."))
+    del state["agent"][other]
+    with pytest.raises(DreamsacError, match="missing"):
+        transfer(Agent(space, 2, cfg), state, cfg)
+    quadratic = load_config(["tiny"], ["method=dreamsac", "dreamsac.kinetic=quadratic"])
+    with pytest.raises(DreamsacError, match="missing"):           # nor into a model with no such extension
+        transfer(Agent(space, 2, quadratic), state, quadratic)

@@ -106,6 +106,11 @@ class HamiltonianSSM(StateSpaceModel):
         return {"encoder": (), "dynamics": ("hamiltonian.", "input_matrix.", "mlp_dynamics."),
                 "deter": ("gru", "initial_deter"), "prior": ("prior_std_raw", "initial_z")}
 
+    def neutral_extensions(self) -> tuple[str, ...]:
+        """`kinetic: metric`'s mass factor starts at zero (L = I): with it, H is the quadratic
+        kinetic H of the same weights, so a `kinetic: quadratic` model can be extended by it."""
+        return ("hamiltonian.metric.",) if getattr(self.hamiltonian, "metric", None) is not None else ()
+
     def fp32_modules(self) -> tuple[nn.Module, ...]:
         """H_phi and g(q): the integrators call them with autocast off (step_mean)."""
         return tuple(m for m in (self.hamiltonian, self.input_matrix) if m is not None)

@@ -96,6 +96,11 @@ class WorldModel(nn.Module):
         dyn = self.dynamics.param_groups()
         return {g: own.get(g, ()) + tuple(f"dynamics.{p}" for p in dyn.get(g, ())) for g in GROUPS}
 
+    def neutral_extensions(self) -> tuple[str, ...]:
+        """The dynamics' parameters that start where they change nothing
+        (`StateSpaceModel.neutral_extensions`), as prefixes of this module's parameter names."""
+        return tuple(f"dynamics.{p}" for p in self.dynamics.neutral_extensions())
+
     # ------------------------------------------------------------------ pieces
     def embed(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """(B, T, ...) observations -> (B, T, E) (dreamerv3) or (B, T, L, D) tokens (dreamsac)."""

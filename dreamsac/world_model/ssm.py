@@ -104,6 +104,12 @@ class StateSpaceModel(nn.Module, abc.ABC):
         """dyn/* metrics of the prior's Hamiltonian along imagined steps; {} without one."""
         return {}
 
+    def neutral_extensions(self) -> tuple[str, ...]:
+        """Prefixes of parameters whose initial values leave the model's function unchanged (a
+        learned mass that starts at the unit mass). A checkpoint without them can be adapted
+        into this model (adaptation.transfer); () without such parameters."""
+        return ()
+
     def fp32_modules(self) -> tuple[nn.Module, ...]:
         """The modules that run in fp32 under any autocast (H_phi and g(q)); () without them.
         The actor-critic loss freezes these while it imagines (optim.frozen)."""
