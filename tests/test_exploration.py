@@ -218,7 +218,6 @@ def test_ema_target_rate_and_reward_uses_target():
     with torch.no_grad():
         h.scale.fill_(3.0)  # the source changes; the target keeps scale 1 until updated
     z = torch.tensor([[[[1.0, 0.0]]], [[[0.0, 0.0]]]])  # (2, 1, 1, 2): q = 1
-    a = torch.zeros(1, 1, 1)
     move_q = lambda z, a: z * torch.tensor([0.0, 1.0]) + torch.tensor([2.0, 0.0]) * a[:, None]  # q <- 2a
     a1 = torch.ones(1, 1, 1)                              # q: 2 with the action, 0 without
     assert torch.allclose(cur.reward(z, a1, a1[0], move_q), torch.tensor([[4.0]]))  # 1 * 2^2
