@@ -80,6 +80,8 @@ defaults:
     prior_std_lr: 0.0        # learning rate of Sigma_phi alone; 0 = model.lr (docs/dreamsac.md)
     dynamics_lr: 0.0         # learning rate of H_phi and g(q) (or dynamics: mlp) alone; 0 = model.lr
     prior_min_std: 0.01
+    prior_from: sample       # the filter's prior step starts from the previous posterior's sample (the
+                             # paper's) | mean (not in the paper; docs/dreamsac.md, regression dilution)
     vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)
     vr_temperature: 0.07     # InfoNCE temperature tau
     vr_dim: 128              # projection-head width of the slot embedding

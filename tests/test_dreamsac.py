@@ -233,6 +233,30 @@ def test_kl_of_diagonal_gaussians_hand_computed():
     assert HamiltonianSSM.kl(a, a).item() == 0.0
 
 
+@pytest.mark.parametrize("prior_from", ["sample", "mean"])
+def test_prior_from_picks_where_the_filters_integrator_starts(prior_from):
+    """`dreamsac.prior_from`: the filter's prior mean is the training integrator applied to the
+    previous posterior's sample (the paper's) or to its mean; the GRU reads the sample either way."""
+    agent = make(["dreamsac.kinetic=quadratic", f"dreamsac.prior_from={prior_from}"])
+    dyn = agent.wm.dynamics
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(3, dyn.slots, dyn.zdim, generator=g)              # (B, N, Z)
+    prev = {"deter": torch.randn(3, dyn.deter, generator=g), "mean": mean, "std": torch.full_like(mean, 0.3),
+            "stoch": mean + 0.3 * torch.randn(mean.shape, generator=g)}
+    action, embed = torch.rand(3, 2, generator=g) * 2 - 1, agent.wm.embed({k: torch.as_tensor(v) for k, v in
+                                                                   batch(B=3, T=1).items()})[:, 0]
+    with torch.no_grad():
+        _, prior = dyn.obs_step(prev, action, embed, torch.zeros(3, dtype=torch.bool))
+        start = prev["mean"] if prior_from == "mean" else prev["stoch"]
+        other = prev["stoch"] if prior_from == "mean" else prev["mean"]
+        from_sample = dyn.img_step(prev, action, integrator="euler")   # the GRU's input: always the sample
+        assert torch.allclose(prior["mean"], dyn.step_mean(start, action, "euler"), atol=1e-5)
+        assert not torch.allclose(prior["mean"], dyn.step_mean(other, action, "euler"), atol=1e-3)
+        assert torch.allclose(prior["deter"], from_sample["deter"], atol=1e-6)
+    with pytest.raises(ValueError, match="unknown dreamsac.prior_from 'mode'"):
+        make(["dreamsac.prior_from=mode"])
+
+
 def test_hold_is_the_no_change_prior_of_both_models():
     """`hold(prev, prior)`, evaluation's "copy" prior: the prior's other fields with prev's
     latent distribution, so that its KL to a posterior that did not change is 0, and it

@@ -50,7 +50,7 @@ class HamiltonianSSM(StateSpaceModel):
                  separable: bool = False, kinetic: str = "learned", metric_bound: float = 0.5, h_layers: int = 4, h_heads: int = 4, h_width: int = 128,
                  g_hidden: int = 128, dt: float = 0.1, train_integrator: str = "euler",
                  imag_integrator: str = "leapfrog", imag_second_order: bool = True,
-                 prior_init_std: float = 1.0, prior_min_std: float = 0.01):
+                 prior_init_std: float = 1.0, prior_min_std: float = 0.01, prior_from: str = "sample"):
         super().__init__()
         self.posterior = posterior  # a bound method of the encoder
         self.slots, self.half = slots, coord_dim
@@ -58,6 +58,9 @@ class HamiltonianSSM(StateSpaceModel):
         self.deter, self.dt = deter, dt
         self.train_integrator, self.imag_integrator = train_integrator, imag_integrator
         self.imag_second_order = imag_second_order
+        if prior_from not in ("sample", "mean"):
+            raise ConfigError(f"unknown dreamsac.prior_from '{prior_from}'; valid: ['sample', 'mean']")
+        self.prior_from = prior_from
         for name in (train_integrator, imag_integrator):
             if name not in INTEGRATORS:
                 raise ConfigError(f"unknown integrator '{name}'; valid: {sorted(INTEGRATORS)}")
@@ -159,14 +162,16 @@ class HamiltonianSSM(StateSpaceModel):
         return {"deter": deter, "mean": z, "std": std, "stoch": z}
 
     def img_step(self, state: State, action: torch.Tensor, mode: bool = False,
-                 integrator: str | None = None) -> State:
+                 integrator: str | None = None, start: torch.Tensor | None = None) -> State:
         """Prior step: h_{t+1} = f(h_t, Z_t, a_t), Z_{t+1} ~ N(integrator(Z_t, a_t), Sigma).
 
         integrator=None is imagination (the imagination integrator, and the H gradients' graph
-        only with dreamsac.imag_second_order); the posterior filter names its integrator."""
+        only with dreamsac.imag_second_order); the posterior filter names its integrator.
+        start: the (B, N, Z) slots the integrator starts from, if not Z_t (obs_step)."""
         action = bound_action(action)
         z = state["stoch"]
         deter = self.gru(self.gru_in(torch.cat([z.flatten(1).to(action.dtype), action], -1)), state["deter"])
+        z = z if start is None else start
         if integrator is None:
             mean = self.step_mean(z, action, self.imag_integrator, self.imag_second_order)
         else:
@@ -177,9 +182,13 @@ class HamiltonianSSM(StateSpaceModel):
 
     def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
                  is_first: torch.Tensor) -> tuple[State, State]:
-        """Posterior step: the prior (training integrator) seeds the slots, the frame corrects them."""
+        """Posterior step: the prior (training integrator) seeds the slots, the frame corrects them.
+        The integrator starts from the previous posterior's sample (`prior_from: sample`, the paper's
+        and DreamerV3's) or its mean (`mean`): from a sample, the best drift is the mean's shrunk
+        by Var(p) / (Var(p) + std_p^2), regression dilution (docs/dreamsac.md)."""
         state, action = self.reset(state, action, is_first)
-        prior = self.img_step(state, action, integrator=self.train_integrator)
+        start = state["mean"] if self.prior_from == "mean" else None
+        prior = self.img_step(state, action, integrator=self.train_integrator, start=start)
         mean, std = self.posterior(embed, prior["mean"], prior["deter"])
         post = {"deter": prior["deter"], "mean": mean, "std": std, "stoch": mean + std * torch.randn_like(std)}
         return post, prior
