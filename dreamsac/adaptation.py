@@ -64,7 +64,7 @@ def transfer(agent, state: dict, cfg) -> None:
     source = {k: v for k, v in state["agent"].items() if k.startswith("wm.") and not k.startswith("wm.reward_head.")}
     neutral = tuple(f"wm.{p}" for p in agent.wm.neutral_extensions())
     missing = [k for k in own if k.startswith("wm.") and not k.startswith("wm.reward_head.") and k not in source]
-    kept = [k for k in missing if neutral and k.startswith(neutral)]  # e.g. a learned mass added to a
+    kept = [k for k in missing if k.startswith(neutral)]            # e.g. a learned mass added to a
     missing = [k for k in missing if k not in kept]                    # quadratic-kinetic H: starts as I
     wrong = [f"{k} {tuple(v.shape)} vs {tuple(own[k].shape)}" for k, v in source.items()
              if k in own and v.shape != own[k].shape]

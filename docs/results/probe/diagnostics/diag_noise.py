@@ -2,10 +2,9 @@
 previous posterior's *sample* (mean + std * eps), so the best drift from that input is the
 mode's drift shrunk by Var(p) / (Var(p) + E[std_p^2]) per direction (errors in variables).
 Prints, along 4 fresh episodes' posteriors: the spread of the posterior mean of q and p, their
-posterior std, the predicted shrink factor, and the least-squares slope of the filter's change of
-q on p from the mean and from one sample. python diag_noise.py RUN..."""
+posterior std, the predicted shrink factor, and the least-squares slope of the filter's dq/dt
+(its change of q over dreamsac.dt) on p from the mean and from one sample. python diag_noise.py RUN..."""
 import sys
-import numpy as np
 import torch
 from dreamsac.envs import env_kwargs, make_env
 from dreamsac.evaluation.evaluate import EvalOptions, collect, episode_posterior
@@ -20,8 +19,8 @@ for run in sys.argv[1:]:
     with torch.no_grad():
         for ep in eps:
             post = episode_posterior(agent.wm, ep)
-            means.append(post["mean"].float().squeeze(0) if post["mean"].dim() == 4 else post["mean"].float())
-            stds.append(post["std"].float().squeeze(0) if post["std"].dim() == 4 else post["std"].float())
+            means.append(post["mean"].float())                 # (T, N, Z)
+            stds.append(post["std"].float())
     gen = torch.Generator().manual_seed(0)
     rows = {"q": [], "p": []}
     dq, p_mean, p_samp = [], [], []
@@ -29,7 +28,7 @@ for run in sys.argv[1:]:
         for name, sl in (("q", slice(0, dyn.half)), ("p", slice(dyn.half, None))):
             rows[name].append((m[..., sl], s[..., sl]))
         q, p = m[..., :dyn.half], m[..., dyn.half:]
-        dq.append(q[1:] - q[:-1])                          # (T-1, N, D): the filter's change of q
+        dq.append((q[1:] - q[:-1]) / dyn.dt)               # (T-1, N, D): the filter's dq/dt
         p_mean.append(p[:-1])
         p_samp.append(p[:-1] + s[:-1, :, dyn.half:] * torch.randn(p[:-1].shape, generator=gen))
     print(run)
@@ -45,4 +44,4 @@ for run in sys.argv[1:]:
     for label, x in (("posterior mean", torch.cat(p_mean)), ("posterior sample", torch.cat(p_samp))):
         x = x.reshape(-1)
         slope = float((x * y).sum() / (x * x).sum())
-        print(f"  slope of dq on p, pooled over dims, from the {label}: {slope:.3f}")
+        print(f"  slope of dq/dt on p, pooled over dims, from the {label}: {slope:.3f}")
