@@ -113,35 +113,36 @@ def fit(kind, train, val, test):
     return (Xte @ ridge(Xall, yall, best)).reshape(-1, 8), best
 
 
-for run in sys.argv[1:]:
-    cfg, agent, _ = load_run(run)
-    env = make_env(cfg.env.name, seed=0, **env_kwargs(cfg))
-    eps = collect(env, agent, EvalOptions(episodes=8, seed=0))
-    dyn = agent.wm.dynamics
-    Q, P, DP, A, KICK = [], [], [], [], []
-    with torch.no_grad():
-        for ep in eps:
-            zz = episode_posterior(agent.wm, ep)["mean"].float()               # (T, N, Z)
-            a = bound_action(torch.as_tensor(ep["action"][:len(ep["image"]) - 1]).float())
-            q, p = zz[:-1].split(dyn.half, -1)
-            field = dyn.vector_field(zz[:-1])
-            kick = dyn.dt * (field[..., dyn.half:] + control_force(dyn.input_matrix, q, a))
-            Q.append(q.flatten(1).numpy()); P.append(p.flatten(1).numpy()); A.append(a.numpy())
-            DP.append((zz[1:, :, dyn.half:] - p).flatten(1).numpy()); KICK.append(kick.flatten(1).numpy())
-    parts = {"train": range(0, 3), "val": range(3, 4), "test": range(4, 8)}
-    cat = lambda xs, part: np.concatenate([xs[i] for i in parts[part]])
-    pq = PCA(8).fit(cat(Q, "train")); pp = PCA(8).fit(cat(P, "train"))
-    sq, sp = np.sqrt(pq.explained_variance_), np.sqrt(pp.explained_variance_)
-    # z' = z / s: a gradient field y = -dV/dz becomes y' = s y = -dV/dz' (so fit y', score y)
-    data = {k: (pq.transform(cat(Q, k)) / sq, pp.transform(cat(P, k)) / sp, cat(A, k),
-                (cat(DP, k) @ pq.components_.T) * sq) for k in parts}
-    y_test = data["test"][3] / sq
-    out = {}
-    for kind in KINDS:
-        pred, alpha = fit(kind, data["train"], data["val"], data["test"])
-        out[kind] = round(r2(y_test, pred / sq), 3)
-        out[kind + " alpha"] = alpha
-    out["prior kick"] = round(r2(y_test, cat(KICK, "test") @ pq.components_.T), 3)
-    out["share of dp in q's 8 PCs"] = round(float(((cat(DP, "test") @ pq.components_.T) ** 2).sum()
-                                                 / (cat(DP, "test") ** 2).sum()), 3)
-    print(run, "held-out R^2:", out, flush=True)
+if __name__ == "__main__":
+    for run in sys.argv[1:]:
+        cfg, agent, _ = load_run(run)
+        env = make_env(cfg.env.name, seed=0, **env_kwargs(cfg))
+        eps = collect(env, agent, EvalOptions(episodes=8, seed=0))
+        dyn = agent.wm.dynamics
+        Q, P, DP, A, KICK = [], [], [], [], []
+        with torch.no_grad():
+            for ep in eps:
+                zz = episode_posterior(agent.wm, ep)["mean"].float()               # (T, N, Z)
+                a = bound_action(torch.as_tensor(ep["action"][:len(ep["image"]) - 1]).float())
+                q, p = zz[:-1].split(dyn.half, -1)
+                field = dyn.vector_field(zz[:-1])
+                kick = dyn.dt * (field[..., dyn.half:] + control_force(dyn.input_matrix, q, a))
+                Q.append(q.flatten(1).numpy()); P.append(p.flatten(1).numpy()); A.append(a.numpy())
+                DP.append((zz[1:, :, dyn.half:] - p).flatten(1).numpy()); KICK.append(kick.flatten(1).numpy())
+        parts = {"train": range(0, 3), "val": range(3, 4), "test": range(4, 8)}
+        cat = lambda xs, part: np.concatenate([xs[i] for i in parts[part]])
+        pq = PCA(8).fit(cat(Q, "train")); pp = PCA(8).fit(cat(P, "train"))
+        sq, sp = np.sqrt(pq.explained_variance_), np.sqrt(pp.explained_variance_)
+        # z' = z / s: a gradient field y = -dV/dz becomes y' = s y = -dV/dz' (so fit y', score y)
+        data = {k: (pq.transform(cat(Q, k)) / sq, pp.transform(cat(P, k)) / sp, cat(A, k),
+                    (cat(DP, k) @ pq.components_.T) * sq) for k in parts}
+        y_test = data["test"][3] / sq
+        out = {}
+        for kind in KINDS:
+            pred, alpha = fit(kind, data["train"], data["val"], data["test"])
+            out[kind] = round(r2(y_test, pred / sq), 3)
+            out[kind + " alpha"] = alpha
+        out["prior kick"] = round(r2(y_test, cat(KICK, "test") @ pq.components_.T), 3)
+        out["share of dp in q's 8 PCs"] = round(float(((cat(DP, "test") @ pq.components_.T) ** 2).sum()
+                                                     / (cat(DP, "test") ** 2).sum()), 3)
+        print(run, "held-out R^2:", out, flush=True)
