@@ -7,6 +7,7 @@
     dreamsac finetune --from runs/p --env dmc:walker_walk --mode finetune --logdir runs/f
     dreamsac finetune --from runs/p --env dmc:walker_walk --variant gravity --mode finetune --logdir runs/g
     dreamsac evaluate runs/p runs/f                  # world-model evaluations into RUN/eval/
+    dreamsac evaluate runs/p --set dreamsac.imag_integrator=euler   # ... into RUN/eval_<overrides>/
     dreamsac report runs/ --out report               # paper-style tables, curves, one HTML page
     dreamsac collect --env probe:pendulum --out data/pend --episodes 60   # a fixed dataset
     dreamsac fit --data data/pend --env probe:pendulum --method dreamsac --logdir runs/fp --preset probe
@@ -177,6 +178,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: 5 on the probes, none elsewhere (the paper conditions on 1)")
     p.add_argument("--no-tsne", action="store_true", help="skip the t-SNE plot")
     p.add_argument("--seed", type=int, default=12345, help="seed of the episodes and samples (default 12345)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="step the trained model differently: only dreamsac.imag_integrator (the open "
+                        "loop's), dreamsac.train_integrator (the filter's) and dreamsac.dt; writes "
+                        "RUN/eval_<overrides> and leaves RUN/eval as it was")
+    p.add_argument("--name", default="", help="write RUN/eval_NAME instead of RUN/eval (default with --set: "
+                                              "from the overrides)")
 
     p = sub.add_parser("report", help="the paper's tables and figures from evaluated runs",
                        description="Collect runs (any folder with checkpoint.pt under each RUN_DIR), "
@@ -285,7 +292,8 @@ def cmd_evaluate(args) -> int:
         opts = EvalOptions(episodes=args.episodes, max_steps=args.max_steps, policy=args.policy,
                            horizons=tuple(args.horizons or ()), windows=args.windows,
                            drift_steps=args.drift_steps, view_states=args.view_states, context=args.context,
-                           tsne=not args.no_tsne, seed=args.seed)
+                           tsne=not args.no_tsne, seed=args.seed, overrides=tuple(args.overrides),
+                           name=args.name)
         res = evaluate_run(run, opts)
         pred = ", ".join(f"H={h} {v:.4f}" for h, v in res["prediction"]["horizons"].items())
         extra = ""
@@ -296,7 +304,7 @@ def cmd_evaluate(args) -> int:
             extra += f"; view ratio {res['invariance']['ratio']:.3f}"
         if "probe" in res:
             extra += f"; corr(H, E) {res['probe']['pearson']:.3f}"
-        print(f"{run}: MSE {pred}{extra} -> {run / 'eval'}")
+        print(f"{run}: MSE {pred}{extra} -> {opts.out_dir(run)}")
     return 0
 
 

@@ -246,15 +246,32 @@ RESUME_KEYS = ("train", "replay.batch", "replay.length", "replay.capacity", "thr
                "precision", "env.num_envs", "dreamsac.energy_metrics_every", "dreamsac.checkpoint_backbone")
 
 
-def resume_changes(over: dict, prefix: str = "") -> list[str]:
-    """Dotted keys of the overrides `over` that a resume may not change."""
+# what `dreamsac evaluate --set` may change: how a trained world model is stepped, none of its
+# parameters (docs/evaluation.md)
+EVAL_KEYS = ("dreamsac.imag_integrator", "dreamsac.train_integrator", "dreamsac.dt")
+
+
+def resume_changes(over: dict, prefix: str = "", allowed: tuple[str, ...] = RESUME_KEYS) -> list[str]:
+    """Dotted keys of the overrides `over` outside `allowed` (by default: what a resume may not
+    change)."""
     bad = []
     for k, v in over.items():
         key = f"{prefix}{k}"
-        if key in RESUME_KEYS:
+        if key in allowed:
             continue
-        bad += resume_changes(v, key + ".") if isinstance(v, dict) else [key]
+        bad += resume_changes(v, key + ".", allowed) if isinstance(v, dict) else [key]
     return bad
+
+
+def eval_config(cfg: Config, overrides: Iterable[str], source: str) -> Config:
+    """A saved run's configuration with evaluation-time overrides (EVAL_KEYS) applied; any other
+    key is refused, naming it, since it would not match the checkpoint's training."""
+    over = parse_overrides(overrides)
+    bad = resume_changes(over, allowed=EVAL_KEYS)
+    if bad:
+        raise ConfigError(f"evaluate --set cannot change {', '.join(bad)}; it may change only "
+                          f"{', '.join(EVAL_KEYS)} (docs/evaluation.md)")
+    return Config(validate(merge(cfg.to_dict(), over), f"{source} with --set"))
 
 
 def resume_config(logdir: str | os.PathLike, overrides: Iterable[str] = ()) -> Config:

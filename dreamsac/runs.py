@@ -23,13 +23,14 @@ written so far resumes, so they are never renamed):
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import torch
 
 from dreamsac import checkpoint as ckpt
 from dreamsac.agent import Agent, obs_shapes
-from dreamsac.config import Config, load_saved
+from dreamsac.config import Config, eval_config, load_saved
 from dreamsac.envs import env_kwargs, make_env
 from dreamsac.optim import load_optimizer_state
 from dreamsac.replay import Replay
@@ -73,12 +74,16 @@ def restore(state: dict, cfg: Config, agent, replay: Replay, image_shape: tuple,
     return dict(state["counters"])
 
 
-def load_run(run: str | os.PathLike, fresh: bool = False) -> tuple[Config, Agent, dict]:
+def load_run(run: str | os.PathLike, fresh: bool = False, overrides: Iterable[str] = ()) -> tuple[Config, Agent, dict]:
     """Rebuild a run's agent from RUN/config.yaml and RUN/checkpoint.pt (for evaluation and
     scripts). Returns (cfg, agent in eval mode on CPU, counters). `fresh=True` skips loading
-    the weights: the same architecture at its initialisation, as a reference."""
+    the weights: the same architecture at its initialisation, as a reference. `overrides`
+    ("key=value", config.EVAL_KEYS only) change how the model is stepped, e.g.
+    dreamsac.imag_integrator=euler."""
     run = Path(run)
     cfg = load_saved(run / "config.yaml")
+    if overrides:
+        cfg = eval_config(cfg, overrides, str(run / "config.yaml"))
     env = make_env(cfg.env.name, **env_kwargs(cfg))
     obs, action_dim = obs_shapes(env.observation_space), int(env.action_space.shape[0])
     env.close()

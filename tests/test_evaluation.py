@@ -131,6 +131,27 @@ def test_evaluate_writes_every_applicable_metric(runs):
     assert v3["options"] == v3b["options"]
 
 
+def test_evaluate_set_steps_the_model_differently_and_keeps_the_runs_own_eval(runs, capsys):
+    sac = runs / "sac"
+    before = (sac / "eval" / "metrics.json").read_bytes()
+    args = ["--episodes", "2", "--max-steps", "40", "--windows", "4", "--horizons", "4", "16",
+            "--drift-steps", "12", "--view-states", "3", "--no-tsne"]
+    assert main(["evaluate", str(sac), *args, "--set", "dreamsac.imag_integrator=euler"]) == 0
+    assert (sac / "eval" / "metrics.json").read_bytes() == before     # the run's own evaluation is kept
+    euler = json.loads((sac / "eval_dreamsac.imag_integrator_euler" / "metrics.json").read_text())
+    leapfrog = json.loads(before)
+    assert euler["options"]["overrides"] == ["dreamsac.imag_integrator=euler"]
+    # the open loop is now Euler's; the Euler-vs-leapfrog energy table names its integrators itself
+    assert euler["prediction"]["curve"] != leapfrog["prediction"]["curve"]
+    assert euler["energy"]["table8"] == leapfrog["energy"]["table8"]
+    # anything that is part of what was trained is refused in one line, naming what may change
+    assert main(["evaluate", str(sac), *args, "--set", "model.deter=8"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "model.deter" in err[0] and "dreamsac.imag_integrator" in err[0]
+    assert main(["evaluate", str(sac), *args, "--name", "../x", "--set", "dreamsac.dt=0.5"]) == 0
+    assert (sac / "eval_x" / "metrics.json").exists() and not (runs / "x").exists()   # a safe folder name
+
+
 def test_report_tables_from_real_runs(runs, tmp_path):
     out = tmp_path / "report"
     assert main(["report", str(runs), "--out", str(out)]) == 0

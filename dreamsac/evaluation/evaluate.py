@@ -32,6 +32,7 @@ from dreamsac.envs import env_kwargs, make_env, variants_for
 from dreamsac.errors import ConfigError
 from dreamsac.evaluation import metrics as M
 from dreamsac.evaluation import plots
+from dreamsac.evaluation.report import safe_name
 from dreamsac.runs import load_run
 
 HORIZONS = {"dmc:humanoid": (5, 10, 16), "dmc": (16, 100), "fetch": (8, 16), "probe": (16, 100)}
@@ -59,7 +60,15 @@ class EvalOptions:
     seed: int = 12345
     strip_windows: int = 2
     context: int = 0                       # extra run conditioned on C real frames; 0 = 5 on probes, else none
+    overrides: tuple[str, ...] = ()        # "key=value", config.EVAL_KEYS only (e.g. dreamsac.imag_integrator=euler)
+    name: str = ""                         # writes RUN/eval_NAME instead of RUN/eval; default from overrides
     notes: list[str] = field(default_factory=list)
+
+    def out_dir(self, run: Path) -> Path:
+        """RUN/eval, or RUN/eval_NAME for a named or overridden evaluation (which then leaves the
+        run's own RUN/eval, the one reports read, as it was)."""
+        name = self.name or "_".join(self.overrides)
+        return run / (f"eval_{safe_name(name)}" if name else "eval")
 
 
 def collect(env, agent, opts: EvalOptions) -> list[dict]:
@@ -383,9 +392,9 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
     if opts.policy not in ("random", "agent"):
         raise ConfigError(f"unknown policy {opts.policy!r}; valid: random, agent")
     run = Path(run)
-    cfg, agent, counters = load_run(run)
+    cfg, agent, counters = load_run(run, overrides=opts.overrides)
     wm = agent.wm
-    out = run / "eval"
+    out = opts.out_dir(run)
     out.mkdir(exist_ok=True)
     horizons = tuple(opts.horizons) or default_horizons(cfg.env.name)
     torch.manual_seed(opts.seed)
