@@ -4,7 +4,7 @@
                         process gets `RunInUse` naming the PID that holds it. The kernel drops
                         the lock when its process dies, so a killed run never blocks the next.
     holds_run(dir)      the files that make DIR a run (a fresh `train` refuses such a DIR)
-    clear_run(dir)      `--overwrite`: remove those files (nothing else in DIR)
+    clear_run(dir)      `--overwrite`: remove those files and folders, eval_*/ included (nothing else in DIR)
     rollback(dir, step) on resume: drop metrics.jsonl rows logged after the checkpoint's step
                         and the `.tmp` leftovers of interrupted writes
     open_run(dir, ...)  both sides of starting in DIR: resume (the newest usable checkpoint,
@@ -73,11 +73,17 @@ class RunLock:
         self.release()
 
 
+def _run_folders(d: Path) -> list[str]:
+    """RUN_FOLDERS and the evaluations of the run stepped differently (`evaluate --set`:
+    eval_<overrides>/)."""
+    return [*RUN_FOLDERS, *sorted(f.name for f in d.glob("eval_*") if f.is_dir())]
+
+
 def holds_run(directory: str | os.PathLike) -> list[str]:
     """The run files and non-empty run folders in `directory` (empty list: a fresh directory)."""
     d = Path(directory)
     found = [f for f in RUN_FILES if (d / f).exists()]
-    found += [f + "/" for f in RUN_FOLDERS if (d / f).is_dir() and any((d / f).iterdir())]
+    found += [f + "/" for f in _run_folders(d) if (d / f).is_dir() and any((d / f).iterdir())]
     return found
 
 
@@ -86,7 +92,7 @@ def clear_run(directory: str | os.PathLike) -> None:
     d = Path(directory)
     for f in RUN_FILES:
         (d / f).unlink(missing_ok=True)
-    for f in RUN_FOLDERS:
+    for f in _run_folders(d):
         if (d / f).is_dir():
             shutil.rmtree(d / f)
     ckpt.remove_leftovers(d)

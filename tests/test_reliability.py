@@ -20,7 +20,7 @@ from dreamsac import checkpoint as ckpt
 from dreamsac.cli import main
 from dreamsac.config import load_config
 from dreamsac.replay import Replay, ReplayError
-from dreamsac.rundir import RunError, RunInUse, RunLock
+from dreamsac.rundir import RunError, RunInUse, RunLock, holds_run
 from dreamsac.rundir import NonFiniteError
 from dreamsac.train import Trainer
 
@@ -224,7 +224,13 @@ def test_a_fresh_run_refuses_an_old_run_directory_unless_overwrite(tmp_path):
     Trainer(cfg("train.steps=45"), tmp_path).run()
     with pytest.raises(RunError, match="already holds a run.*--resume.*--overwrite"):
         Trainer(cfg("train.steps=45", "env.name=probe:spring"), tmp_path)
+    (tmp_path / "eval_dreamsac.dt_0.5").mkdir()                     # an `evaluate --set` of the old run
+    (tmp_path / "eval_dreamsac.dt_0.5" / "metrics.json").write_text("{}")
+    (tmp_path / "notes.txt").write_text("mine")
+    assert "eval_dreamsac.dt_0.5/" in holds_run(tmp_path)
     trainer = Trainer(cfg("train.steps=45", "env.name=probe:spring"), tmp_path, overwrite=True)
+    assert not (tmp_path / "eval_dreamsac.dt_0.5").exists()          # it scored the checkpoint now gone
+    assert (tmp_path / "notes.txt").read_text() == "mine"            # what is not the run's stays
     trainer.run()
     assert ckpt.load_checkpoint(tmp_path / "checkpoint.pt")["config"]["env"]["name"] == "probe:spring"
     assert len(rows(tmp_path)) == len([r for r in rows(tmp_path) if r["step"] <= 45])
