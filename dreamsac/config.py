@@ -251,15 +251,15 @@ RESUME_KEYS = ("train", "replay.batch", "replay.length", "replay.capacity", "thr
 EVAL_KEYS = ("dreamsac.imag_integrator", "dreamsac.train_integrator", "dreamsac.dt")
 
 
-def resume_changes(over: dict, prefix: str = "", allowed: tuple[str, ...] = RESUME_KEYS) -> list[str]:
-    """Dotted keys of the overrides `over` outside `allowed` (by default: what a resume may not
-    change)."""
+def keys_outside(over: dict, allowed: tuple[str, ...], prefix: str = "") -> list[str]:
+    """Dotted keys of the overrides `over` not under any of the `allowed` keys (RESUME_KEYS:
+    what a resume may not change; EVAL_KEYS: what an evaluation may not)."""
     bad = []
     for k, v in over.items():
         key = f"{prefix}{k}"
         if key in allowed:
             continue
-        bad += resume_changes(v, key + ".", allowed) if isinstance(v, dict) else [key]
+        bad += keys_outside(v, allowed, key + ".") if isinstance(v, dict) else [key]
     return bad
 
 
@@ -267,7 +267,7 @@ def eval_config(cfg: Config, overrides: Iterable[str], source: str) -> Config:
     """A saved run's configuration with evaluation-time overrides (EVAL_KEYS) applied; any other
     key is refused, naming it, since it would not match the checkpoint's training."""
     over = parse_overrides(overrides)
-    bad = resume_changes(over, allowed=EVAL_KEYS)
+    bad = keys_outside(over, EVAL_KEYS)
     if bad:
         raise ConfigError(f"evaluate --set cannot change {', '.join(bad)}; it may change only "
                           f"{', '.join(EVAL_KEYS)} (docs/evaluation.md)")
@@ -283,7 +283,7 @@ def resume_config(logdir: str | os.PathLike, overrides: Iterable[str] = ()) -> C
     saved = logdir / "config.yaml"
     cfg = load_saved(saved)
     over = parse_overrides(overrides)
-    bad = resume_changes(over)
+    bad = keys_outside(over, RESUME_KEYS)
     if bad:
         raise ConfigError(f"--resume cannot change {', '.join(bad)} (it is part of the saved state); "
                           f"only {', '.join(RESUME_KEYS)} may change (docs/config.md)")
