@@ -61,12 +61,13 @@ KINDS = ("control", "free1", "hamiltonian2", "free2", "hamiltonian3", "free3", "
 
 
 def true_coordinates(env, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(q, p) of the pendulum's true states (T, 2) for --truth: (T, 1) each, or (T, 2) each."""
-    theta, p = state[:, :1], state[:, 1:]
+    """--truth cartesian: the bob's position and m times its velocity, (T, 2) each, from the
+    pendulum's true states (T, 2) = (theta, p_theta)."""
+    theta, p = state[:, 0], state[:, 1]
     u = env.unwrapped
-    omega = p[:, 0] / (u.m * u.l ** 2)
-    pos = u.l * np.stack([np.sin(theta[:, 0]), -np.cos(theta[:, 0])], -1)
-    vel = u.l * omega[:, None] * np.stack([np.cos(theta[:, 0]), np.sin(theta[:, 0])], -1)
+    omega = p / (u.m * u.l ** 2)
+    pos = u.l * np.stack([np.sin(theta), -np.cos(theta)], -1)
+    vel = u.l * omega[:, None] * np.stack([np.cos(theta), np.sin(theta)], -1)
     return pos, u.m * vel
 
 
@@ -127,8 +128,10 @@ for run in runs:
                                        + control_force(dyn.input_matrix, q[:-1], a)], -1)
             Q.append(q.flatten(1).numpy()); P.append(p.flatten(1).numpy()); A.append(a.numpy())
             PRIOR.append(step)
-            if truth:
+            if truth == "cartesian":
                 Q[-1], P[-1] = true_coordinates(env, ep["state"])
+            elif truth:
+                sys.exit(f"--truth {truth}: the only control is cartesian")
     D = min(8, Q[0].shape[1])
     n_fit, n_val = max(1, 3 * EPISODES // 8), max(1, EPISODES // 8)
     parts = {"train": range(0, n_fit), "val": range(n_fit, n_fit + n_val), "test": range(EPISODES // 2, EPISODES)}
