@@ -71,8 +71,8 @@ defaults:
     h_width: 128
     g_hidden: 128            # input matrix g(q): 3-layer MLP
     dt: 0.1
-    train_integrator: euler  # euler | leapfrog, inside the posterior filter (world-model training)
-    imag_integrator: leapfrog  # euler | leapfrog, in imagination and evaluation
+    train_integrator: euler  # euler | leapfrog | symplectic_euler, inside the posterior filter (world-model training)
+    imag_integrator: leapfrog  # euler | leapfrog | symplectic_euler, in imagination and evaluation
     imag_second_order: true  # the backprop actor's gradient through dH/dq, dH/dp in imagination (exact);
                              # false: dH terms are constants to it, ~2x cheaper imagination (docs/performance.md)
     energy_metrics_every: 10   # log dyn/* energy metrics every N updates (they cost ~4% of an update)
@@ -82,6 +82,9 @@ defaults:
     prior_min_std: 0.01
     prior_from: sample       # the filter's prior step starts from the previous posterior's sample (the
                              # paper's) | mean (not in the paper; docs/dreamsac.md, regression dilution)
+    momentum: free           # free: the encoder gives q_t and p_t (the paper's) | velocity: it gives q_t,
+                             # and p_t = (q_t - q_{t-1}) / dt, the canonical momentum of kinetic: quadratic
+                             # stepped by symplectic_euler (both required; not in the paper; docs/dreamsac.md)
     vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)
     vr_temperature: 0.07     # InfoNCE temperature tau
     vr_dim: 128              # projection-head width of the slot embedding

@@ -223,14 +223,14 @@ def test_imagination_records_no_gradient_for_h_and_g_weights(precision, monkeypa
 
 
 def test_kl_of_diagonal_gaussians_hand_computed():
-    from dreamsac.world_model.hssm import HamiltonianSSM
+    kl = make().wm.dynamics.kl
 
     a = {"mean": torch.zeros(1, 1, 2), "std": torch.ones(1, 1, 2)}
     b = {"mean": torch.tensor([[[1.0, 0.0]]]), "std": torch.tensor([[[1.0, 2.0]]])}
     # KL(N(0,1) || N(1,1)) = 0.5 ; KL(N(0,1) || N(0,4)) = ln 2 + 1/8 - 1/2
     expected = 0.5 + (np.log(2.0) + 1 / 8 - 0.5)
-    assert torch.allclose(HamiltonianSSM.kl(a, b), torch.tensor([expected], dtype=torch.float32))
-    assert HamiltonianSSM.kl(a, a).item() == 0.0
+    assert torch.allclose(kl(a, b), torch.tensor([expected], dtype=torch.float32))
+    assert kl(a, a).item() == 0.0
 
 
 @pytest.mark.parametrize("prior_from", ["sample", "mean"])
@@ -257,6 +257,52 @@ def test_prior_from_picks_where_the_filters_integrator_starts(prior_from):
         make(["dreamsac.prior_from=mode"])
 
 
+VELOCITY = ["dreamsac.kinetic=quadratic", "dreamsac.momentum=velocity", "dreamsac.train_integrator=symplectic_euler",
+            "dreamsac.imag_integrator=symplectic_euler", "dreamsac.dt=0.5"]
+
+
+def test_velocity_momenta_are_the_last_displacement_and_the_kl_scores_q():
+    """`dreamsac.momentum: velocity`: after a first step the filter's p_t is (q_t - q_{t-1}) / dt,
+    for the posterior's mean and sample alike; the prior's p_{t+1} is (q_{t+1} - q_t) / dt, also
+    for its sample; the KL reads q alone; the update trains the encoder and H; and the setting
+    is refused, in one line, with a kinetic energy or integrator for which p would not be
+    canonical."""
+    agent = make(VELOCITY)
+    dyn, wm = agent.wm.dynamics, agent.wm
+    data = agent.to_torch(batch(B=2, T=6))
+    data["is_first"][1, 3] = True                                       # an episode starts inside the window
+    embed = wm.embed(data)
+    post, prior = dyn.observe(embed, data["action"], data["is_first"])
+    h, dt, first = dyn.half, dyn.dt, data["is_first"]
+    for key in ("mean", "stoch"):
+        q, p = post[key].split(h, -1)                                   # (B, T, N, D) each
+        vel = (q[:, 1:] - q[:, :-1]) / dt
+        assert torch.allclose(p[:, 1:][~first[:, 1:]], vel[~first[:, 1:]], atol=1e-5)
+        assert not torch.allclose(p[first], torch.zeros_like(p[first]))  # the encoder's guess there
+    with torch.no_grad():
+        state = {k: v[:, 2] for k, v in post.items()}
+        step = dyn.img_step(state, data["action"][:, 3])               # imagination's step, sampled
+        for key in ("mean", "stoch"):
+            q1, p1 = step[key].split(h, -1)
+            assert torch.allclose(p1, (q1 - state["stoch"][..., :h]) / dt, atol=1e-5)
+    one = {k: v[:, 1] for k, v in post.items()}
+    other = {**one, "mean": torch.cat([one["mean"][..., :h], one["mean"][..., h:] + 3.0], -1)}
+    shifted = {**one, "mean": one["mean"] + 3.0}
+    ref = {k: v[:, 1] for k, v in prior.items()}
+    assert torch.equal(dyn.kl(other, ref), dyn.kl(one, ref))          # p is not scored
+    assert (dyn.kl(shifted, ref) > dyn.kl(one, ref) + 1.0).all()      # q is
+    loss, _, _ = wm.loss(data)
+    loss.backward()
+    for module in (wm.encoder, dyn.hamiltonian):
+        assert sum(w.grad.abs().sum() for w in module.parameters() if w.grad is not None) > 0
+    for bad in (["dreamsac.momentum=velocity"], [*VELOCITY[1:], "dreamsac.kinetic=metric"],
+                [*VELOCITY, "dreamsac.train_integrator=leapfrog"]):
+        with pytest.raises(ValueError, match="dreamsac.momentum=velocity makes p_t the last step's velocity"):
+            make(bad)
+    with pytest.raises(ValueError, match="unknown dreamsac.momentum 'lagrangian'"):
+        make(["dreamsac.momentum=lagrangian"])
+
+
 def test_hold_is_the_no_change_prior_of_both_models():
     """`hold(prev, prior)`, evaluation's "copy" prior: the prior's other fields with prev's
     latent distribution, so that its KL to a posterior that did not change is 0, and it
@@ -264,16 +310,17 @@ def test_hold_is_the_no_change_prior_of_both_models():
     from dreamsac.world_model.hssm import HamiltonianSSM
     from dreamsac.world_model.rssm import RSSM
 
+    kl = make().wm.dynamics.kl
     g = torch.Generator().manual_seed(0)
     prev = {"mean": torch.randn(4, 3, 8, generator=g), "std": torch.rand(4, 3, 8, generator=g) + 0.1}
     prior = {"deter": torch.zeros(4, 5), "mean": torch.randn(4, 3, 8, generator=g), "std": torch.full((4, 3, 8), 0.7)}
     held = HamiltonianSSM.hold(prev, prior)
     assert held["mean"] is prev["mean"] and held["std"] is prior["std"] and held["deter"] is prior["deter"]
     same = {"mean": prev["mean"], "std": prior["std"]}
-    assert torch.allclose(HamiltonianSSM.kl(same, held), torch.zeros(4))
+    assert torch.allclose(kl(same, held), torch.zeros(4))
     moved = {"mean": prev["mean"] + 1.0, "std": prior["std"]}
     # KL of N(m + 1, s) to N(m, s) over 24 dimensions: 24 / (2 s^2)
-    assert torch.allclose(HamiltonianSSM.kl(moved, held), torch.full((4,), 24 / (2 * 0.49)))
+    assert torch.allclose(kl(moved, held), torch.full((4,), 24 / (2 * 0.49)))
     logits = torch.log_softmax(torch.randn(4, 2, 5, generator=g), -1)
     rprior = {"deter": torch.zeros(4, 5), "logits": torch.log_softmax(torch.randn(4, 2, 5, generator=g), -1)}
     rheld = RSSM.hold({"logits": logits}, rprior)
@@ -287,15 +334,16 @@ def test_average_is_the_best_constant_prior_of_both_models():
     from dreamsac.world_model.hssm import HamiltonianSSM
     from dreamsac.world_model.rssm import RSSM
 
+    kl = make().wm.dynamics.kl
     g = torch.Generator().manual_seed(1)
     post = {"mean": torch.randn(6, 3, 8, generator=g), "std": torch.rand(6, 3, 8, generator=g) + 0.1}
     prior = {"deter": torch.zeros(6, 5), "mean": torch.zeros(6, 3, 8), "std": torch.full((6, 3, 8), 0.7)}
     avg = HamiltonianSSM.average(post)
     assert avg["mean"].shape == (1, 3, 8) and torch.allclose(avg["mean"][0], post["mean"].mean(0))
-    best = HamiltonianSSM.kl(post, HamiltonianSSM.hold(avg, prior)).mean()
+    best = kl(post, HamiltonianSSM.hold(avg, prior)).mean()
     for _ in range(5):
         other = {"mean": avg["mean"] + 0.1 * torch.randn(1, 3, 8, generator=g)}
-        assert HamiltonianSSM.kl(post, HamiltonianSSM.hold(other, prior)).mean() > best
+        assert kl(post, HamiltonianSSM.hold(other, prior)).mean() > best
     logits = torch.log_softmax(3 * torch.randn(6, 2, 5, generator=g), -1)
     rprior = {"deter": torch.zeros(6, 5), "logits": torch.zeros(6, 2, 5)}
     ravg = RSSM.average({"logits": logits})

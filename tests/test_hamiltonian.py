@@ -24,6 +24,7 @@ from dreamsac.world_model import (
     log_se3,
     random_se3,
     rollout,
+    symplectic_euler_step,
 )
 from dreamsac.errors import ConfigError
 from dreamsac.world_model.se3 import LOG_KAPPA, canonical_frame
@@ -280,7 +281,7 @@ def test_leapfrog_constant_force_is_exact():
     assert (qe[-1] - qs[-1]).abs().max() > 1e-3
 
 
-@pytest.mark.parametrize("step", [euler_step, leapfrog_step])
+@pytest.mark.parametrize("step", [euler_step, leapfrog_step, symplectic_euler_step])
 def test_discrete_work_identity(step):
     """dH/dt = (dH/dp)^T g(q) a (Supp. B.1): over one small step, Delta H ~ dt (dH/dp)^T g a."""
     torch.manual_seed(1)
@@ -333,6 +334,38 @@ def test_leapfrog_is_symplectic_for_separable_h():
     assert symplectic_defect(leapfrog_step, model, q, p) < 1e-10
 
 
+def test_symplectic_euler_is_symplectic_and_position_verlet():
+    """symplectic_euler_step (dreamsac.momentum: velocity): symplectic for a separable H, not an
+    explicit Euler; with H = |p|^2/2 + V(q) its p_{t+1} is (q_{t+1} - q_t) / dt, and a p_t that
+    is the last displacement over dt gives q_{t+1} - 2 q_t + q_{t-1} = dt^2 (-dV/dq(q_t) + g a)."""
+    def separable(q, p):
+        return 0.5 * p.pow(2).sum(-1) + 0.1 * p.pow(4).sum(-1) + torch.cos(q).sum(-1) + q[..., 0] * q[..., 1]
+
+    q, p = torch.randn(2, 1, 3, dtype=f64, generator=gen(40)).unbind(0)
+    assert symplectic_defect(symplectic_euler_step, separable, q, p) < 1e-12
+    assert symplectic_defect(euler_step, separable, q, p) > 1e-4
+
+    g = gen(41)
+    q_prev, q_now = torch.randn(2, 3, 2, 4, dtype=f64, generator=g).unbind(0)  # (B, N, D)
+    gmat = torch.randn(2, 4, 2, dtype=f64, generator=g)  # (N, D, A)
+    action = torch.randn(3, 2, dtype=f64, generator=g)
+
+    def input_matrix(x):
+        return torch.sin(x)[..., None] * gmat  # depends on q: g(q_t) must be the one used
+
+    def pendulum(q_, p_):
+        return 0.5 * p_.pow(2).flatten(1).sum(-1) - torch.cos(q_).flatten(1).sum(-1)
+
+    dt = 0.3
+    q_next, p_next = symplectic_euler_step(pendulum, input_matrix, q_now, (q_now - q_prev) / dt, action, dt)
+    force = -torch.sin(q_now) + torch.einsum("bnda,ba->bnd", input_matrix(q_now), action)
+    assert torch.allclose(q_next - 2 * q_now + q_prev, dt ** 2 * force, atol=1e-12, rtol=0)
+    assert torch.allclose(p_next, (q_next - q_now) / dt, atol=1e-12, rtol=0)
+    # leapfrog from the same state is a different step: the test can tell them apart
+    q_lf, _ = leapfrog_step(pendulum, input_matrix, q_now, (q_now - q_prev) / dt, action, dt)
+    assert (q_lf - q_next).abs().max() > 1e-3
+
+
 def degenerate_slots(dtype=f64):
     """Batch 0: random. Batch 1: slot 1 = slot 0; slot 2 shares slot 0's frame; slot 3 has a zero
     vector channel; slot 4 has parallel frame vectors; slot 5's frame is slot 0's turned by pi."""
@@ -371,7 +404,7 @@ def test_gradients_finite_on_degenerate_inputs(separable, dtype):
     assert all(torch.isfinite(gr).all() for gr in grads1) and sum(gr.abs().sum() for gr in grads1) > 0
 
 
-@pytest.mark.parametrize("step", [euler_step, leapfrog_step])
+@pytest.mark.parametrize("step", [euler_step, leapfrog_step, symplectic_euler_step])
 def test_integrators_under_no_grad_and_with_create_graph(step):
     torch.manual_seed(4)
     model = InvariantHamiltonian(num_slots=3, layers=1, heads=2, width=32).double()
@@ -398,7 +431,7 @@ def test_integrators_under_no_grad_and_with_create_graph(step):
     assert model.potential.embed.weight.grad.abs().sum() > 0
 
 
-@pytest.mark.parametrize("step", [euler_step, leapfrog_step])
+@pytest.mark.parametrize("step", [euler_step, leapfrog_step, symplectic_euler_step])
 def test_chained_steps_with_create_graph_take_partial_derivatives(step):
     """Chained steps (rollout): p_{t+1} is computed from q_{t+1}, so dH/dq taken w.r.t. q_{t+1}
     itself would also follow the path through p_{t+1} (a total derivative). Values must match

@@ -15,6 +15,7 @@ from dreamsac.world_model.integrators import (
     hamiltonian_grads,
     leapfrog_step,
     rollout,
+    symplectic_euler_step,
 )
 from dreamsac.world_model.model import WorldModel
 from dreamsac.world_model.rssm import RSSM
@@ -55,4 +56,5 @@ __all__ = [
     "log_se3",
     "random_se3",
     "rollout",
+    "symplectic_euler_step",
 ]

@@ -6,6 +6,7 @@
                  leapfrog in imagination (Supp. B.2); Sigma_phi learned, state-independent
     deter        h_{t+1} = GRU(h_t, Z_t, a_t)
     posterior    q(Z_t | x_t, h_t): SAVi slots started from mu_t and corrected by x_t
+                 (`momentum: velocity`, not in the paper: only q_t; p_t = (q_t - q_{t-1}) / dt)
 It implements the state-space-model interface (ssm.py), as `RSSM` does, so the world model,
 imagination and actor-critic are shared between methods.
 State: {"deter": (B, D), "mean": (B, N, Z), "std": (B, N, Z), "stoch": (B, N, Z)}.
@@ -22,11 +23,13 @@ from torch import nn
 from dreamsac.errors import ConfigError
 from dreamsac.nets import mlp
 from dreamsac.world_model.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian
-from dreamsac.world_model.integrators import euler_step, hamiltonian_grads, leapfrog_step
+from dreamsac.world_model.integrators import (euler_step, hamiltonian_grads, leapfrog_step,
+                                                symplectic_euler_step)
 from dreamsac.world_model.rssm import NormGRUCell
 from dreamsac.world_model.ssm import State, StateSpaceModel
 
-INTEGRATORS = {"euler": euler_step, "leapfrog": leapfrog_step}
+INTEGRATORS = {"euler": euler_step, "leapfrog": leapfrog_step, "symplectic_euler": symplectic_euler_step}
+MOMENTA = ("free", "velocity")
 
 
 class MLPDynamics(nn.Module):
@@ -50,7 +53,8 @@ class HamiltonianSSM(StateSpaceModel):
                  separable: bool = False, kinetic: str = "learned", metric_bound: float = 0.5, h_layers: int = 4, h_heads: int = 4, h_width: int = 128,
                  g_hidden: int = 128, dt: float = 0.1, train_integrator: str = "euler",
                  imag_integrator: str = "leapfrog", imag_second_order: bool = True,
-                 prior_init_std: float = 1.0, prior_min_std: float = 0.01, prior_from: str = "sample"):
+                 prior_init_std: float = 1.0, prior_min_std: float = 0.01, prior_from: str = "sample",
+                 momentum: str = "free"):
         super().__init__()
         self.posterior = posterior  # a bound method of the encoder
         self.slots, self.half = slots, coord_dim
@@ -61,6 +65,15 @@ class HamiltonianSSM(StateSpaceModel):
         if prior_from not in ("sample", "mean"):
             raise ConfigError(f"unknown dreamsac.prior_from '{prior_from}'; valid: ['sample', 'mean']")
         self.prior_from = prior_from
+        if momentum not in MOMENTA:
+            raise ConfigError(f"unknown dreamsac.momentum '{momentum}'; valid: {list(MOMENTA)}")
+        if momentum == "velocity" and (dynamics != "hamiltonian" or kinetic != "quadratic"
+                                       or train_integrator != "symplectic_euler"):
+            raise ConfigError("dreamsac.momentum=velocity makes p_t the last step's velocity, the canonical "
+                              "momentum only of H = |p|^2/2 + V(q) stepped momentum first: set "
+                              "dreamsac.kinetic=quadratic and dreamsac.train_integrator=symplectic_euler "
+                              "(and dreamsac.imag_integrator=symplectic_euler; docs/dreamsac.md)")
+        self.momentum = momentum
         for name in (train_integrator, imag_integrator):
             if name not in INTEGRATORS:
                 raise ConfigError(f"unknown integrator '{name}'; valid: {sorted(INTEGRATORS)}")
@@ -177,7 +190,15 @@ class HamiltonianSSM(StateSpaceModel):
         else:
             mean = self.step_mean(z, action, integrator)
         std = self.prior_std().expand_as(mean)
-        stoch = mean if mode else mean + std * torch.randn_like(mean)
+        if self.momentum == "velocity":
+            # p_{t+1} = (q_{t+1} - q_t) / dt also for the sample: q's noise, over dt, in p
+            std_q = std[..., :self.half]
+            std = torch.cat([std_q, std_q / self.dt], -1)
+            noise = std_q * torch.randn_like(std_q)
+            noise = torch.cat([noise, noise / self.dt], -1)
+        else:
+            noise = std * torch.randn_like(mean)
+        stoch = mean if mode else mean + noise
         return {"deter": deter, "mean": mean, "std": std, "stoch": stoch}
 
     def obs_step(self, state: State, action: torch.Tensor, embed: torch.Tensor,
@@ -191,7 +212,30 @@ class HamiltonianSSM(StateSpaceModel):
         prior = self.img_step(state, action, integrator=self.train_integrator, start=start)
         mean, std = self.posterior(embed, prior["mean"], prior["deter"])
         post = {"deter": prior["deter"], "mean": mean, "std": std, "stoch": mean + std * torch.randn_like(std)}
+        if self.momentum == "velocity":
+            post = self.velocity_momenta(state, post, is_first)
         return post, prior
+
+    def velocity_momenta(self, prev: State, post: State, is_first: torch.Tensor) -> State:
+        """`momentum: velocity`: the posterior's p_t is its last displacement over dt,
+        p_t = (q_t - q_{t-1}) / dt, for the mean and the sample alike; the encoder gives only
+        q_t. With H = |p|^2/2 + V(q) that is the canonical momentum (dq/dt = dH/dp = p), so the
+        filter's (q, p) cannot be other coordinates than the prior's, and stepped momentum first
+        (symplectic_euler_step) the prior's p_{t+1} is (q_{t+1} - q_t) / dt as well: the KL on q
+        alone (`kl`) then scores the whole step, q_{t+1} - 2 q_t + q_{t-1} = dt^2 (-dV/dq + g a).
+        At a first step (is_first, no q_{t-1}) p_t is the encoder's guess from one frame.
+        prev: the state before the step (after `reset`), post: the encoder's posterior (B, N, Z)."""
+        h, dt = self.half, self.dt
+        first = is_first.reshape(-1, 1, 1)
+        q_mean, q_std, q_stoch = (post[k][..., :h] for k in ("mean", "std", "stoch"))
+        vel_mean = (q_mean - prev["mean"][..., :h].float()) / dt
+        vel_stoch = (q_stoch - prev["stoch"][..., :h].float()) / dt
+        vel_std = torch.sqrt(q_std ** 2 + prev["std"][..., :h].float() ** 2) / dt
+        pick = lambda vel, own: torch.where(first, own[..., h:], vel)                # (B, N, D)
+        return {"deter": post["deter"],
+                "mean": torch.cat([q_mean, pick(vel_mean, post["mean"])], -1),
+                "std": torch.cat([q_std, pick(vel_std, post["std"])], -1),
+                "stoch": torch.cat([q_stoch, pick(vel_stoch, post["stoch"])], -1)}
 
     @torch.no_grad()
     def energy_metrics(self, start: State, actor, steps: int = 10, n: int = 64) -> dict:
@@ -213,12 +257,12 @@ class HamiltonianSSM(StateSpaceModel):
         return {"dyn/abs_delta_h": (self.energy(z1) - h0).abs().mean(), "dyn/energy_drift": drift,
                 "dyn/energy": h0.mean(), "dyn/prior_std": self.prior_std().mean()}
 
-    @staticmethod
-    def kl(lhs: State, rhs: State) -> torch.Tensor:
-        """KL(lhs || rhs) between diagonal Gaussians, summed over slot dims and slots -> (...)."""
-        m1, s1, m2, s2 = lhs["mean"].float(), lhs["std"].float(), rhs["mean"].float(), rhs["std"].float()
-        kl = torch.log(s2 / s1) + (s1 ** 2 + (m1 - m2) ** 2) / (2 * s2 ** 2) - 0.5
-        return kl.sum((-2, -1))
+    def kl(self, lhs: State, rhs: State) -> torch.Tensor:
+        """KL(lhs || rhs) between diagonal Gaussians, summed over slot dims and slots -> (...).
+        `momentum: velocity`: over q only, since p is a function of the q's (velocity_momenta)."""
+        if self.momentum == "velocity":
+            lhs, rhs = ({k: s[k][..., :self.half] for k in ("mean", "std")} for s in (lhs, rhs))
+        return diagonal_kl(lhs, rhs)
 
     def open_loop_kl(self, post: State, prior: State) -> torch.Tensor:
         """The KL with Sigma_phi held (no gradient): Sigma_phi is the one-step prior's spread,
@@ -240,6 +284,14 @@ class HamiltonianSSM(StateSpaceModel):
     def entropy(state: State) -> torch.Tensor:
         s = state["std"].float()
         return (torch.log(s) + 0.5 * math.log(2 * math.pi * math.e)).sum((-2, -1)).mean()
+
+
+def diagonal_kl(lhs: State, rhs: State) -> torch.Tensor:
+    """KL(lhs || rhs) between diagonal Gaussians {"mean", "std"} (..., N, Z), summed over the
+    last two axes -> (...)."""
+    m1, s1, m2, s2 = lhs["mean"].float(), lhs["std"].float(), rhs["mean"].float(), rhs["std"].float()
+    kl = torch.log(s2 / s1) + (s1 ** 2 + (m1 - m2) ** 2) / (2 * s2 ** 2) - 0.5
+    return kl.sum((-2, -1))
 
 
 def bound_action(action: torch.Tensor) -> torch.Tensor:

@@ -5,6 +5,9 @@
 euler_step: explicit Euler, used while training the world model (Supp. B.2 "Dual Integration").
 leapfrog_step: the paper's explicit leapfrog with the control in both momentum half-steps,
     used in imagination and evaluation; symplectic when H = K(p) + V(q) and a = 0.
+symplectic_euler_step: kick, then drift (not in the paper): the step of `dreamsac.momentum:
+    velocity`, where p_t is the last step's velocity, half a step behind q_t; with
+    H = |p|^2/2 + V(q) it is Stormer-Verlet in position form (docs/dreamsac.md).
 
 Every step has the signature step(hamiltonian, input_matrix, q, p, action, dt, *, create_graph)
 -> (q_next, p_next). Shapes: q, p (B, ...) alike; hamiltonian(q, p) -> (B,); input_matrix(q)
@@ -139,6 +142,31 @@ def leapfrog_step(
     (dh_dq,) = _grads(hamiltonian, q_next, p_half, (0,), create_graph)
     p_next = _kick(p_half, dh_dq, control_force(input_matrix, q_next, action), half)
     return q_next, p_next
+
+
+def symplectic_euler_step(
+    hamiltonian: Hamiltonian,
+    input_matrix: InputMatrixFn | None,
+    q: torch.Tensor,
+    p: torch.Tensor,
+    action: torch.Tensor | None,
+    dt,
+    *,
+    create_graph: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Semi-implicit (symplectic) Euler, the momentum first (not in the paper):
+
+    p_{t+1} = p_t + dt (-dH/dq(q_t, p_t) + g(q_t) a_t),   q_{t+1} = q_t + dt dH/dp(q_t, p_{t+1}).
+
+    Symplectic when H = K(p) + V(q) and a = 0 (for such H, dH/dq(q_t, p_t) does not depend on
+    p_t). With H = |p|^2/2 + V(q), p_{t+1} = (q_{t+1} - q_t) / dt exactly, so a p_t that is the
+    last step's displacement over dt stays one, and the step is Stormer-Verlet in position form:
+    q_{t+1} - 2 q_t + q_{t-1} = dt^2 (-dV/dq(q_t) + g(q_t) a_t). Two gradient evaluations of H.
+    """
+    (dh_dq,) = _grads(hamiltonian, q, p, (0,), create_graph)
+    p_next = _kick(p, dh_dq, control_force(input_matrix, q, action), dt)
+    (dh_dp,) = _grads(hamiltonian, q, p_next, (1,), create_graph)
+    return q + dt * dh_dp, p_next
 
 
 def rollout(
