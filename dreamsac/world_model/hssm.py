@@ -65,6 +65,9 @@ class HamiltonianSSM(StateSpaceModel):
         if prior_from not in ("sample", "mean"):
             raise ConfigError(f"unknown dreamsac.prior_from '{prior_from}'; valid: ['sample', 'mean']")
         self.prior_from = prior_from
+        for name in (train_integrator, imag_integrator):
+            if name not in INTEGRATORS:
+                raise ConfigError(f"unknown integrator '{name}'; valid: {sorted(INTEGRATORS)}")
         if momentum not in MOMENTA:
             raise ConfigError(f"unknown dreamsac.momentum '{momentum}'; valid: {list(MOMENTA)}")
         if momentum == "velocity" and (dynamics != "hamiltonian" or kinetic != "quadratic"
@@ -74,9 +77,6 @@ class HamiltonianSSM(StateSpaceModel):
                               "dreamsac.kinetic=quadratic and dreamsac.train_integrator=symplectic_euler "
                               "(and dreamsac.imag_integrator=symplectic_euler; docs/dreamsac.md)")
         self.momentum = momentum
-        for name in (train_integrator, imag_integrator):
-            if name not in INTEGRATORS:
-                raise ConfigError(f"unknown integrator '{name}'; valid: {sorted(INTEGRATORS)}")
         self.feat_dim = deter + slots * self.zdim
         if dynamics == "hamiltonian":
             if hamiltonian == "lie":

@@ -77,9 +77,10 @@ class StateSpaceModel(nn.Module, abc.ABC):
         -> posterior and prior states, each value (B, T, ...)."""
         return filter_sequence(self, embed, action, is_first, state)
 
-    @staticmethod
     @abc.abstractmethod
-    def kl(lhs: State, rhs: State) -> torch.Tensor:
+    def kl(self, lhs: State, rhs: State) -> torch.Tensor:
+        """KL(lhs || rhs) -> (...); a model may read its own settings (HamiltonianSSM with
+        `momentum: velocity` scores q alone), so call it on the instance."""
         ...
 
     @staticmethod

@@ -32,6 +32,9 @@ from dreamsac.envs import env_kwargs, make_env
 from dreamsac.evaluation.evaluate import EvalOptions, collect, episode_posterior, readout_target
 from dreamsac.runs import load_run
 
+sys.path.insert(0, __file__.rsplit("/", 1)[0])
+from diag_curl import r2  # noqa: E402
+
 torch.set_num_threads(1)
 
 
@@ -44,8 +47,7 @@ def roughness(series: list[np.ndarray]) -> float:
 
 def heldout_r2(x_fit, y_fit, x_test, y_test) -> float:
     pred = Ridge(alpha=1e-3).fit(np.concatenate(x_fit), np.concatenate(y_fit)).predict(np.concatenate(x_test))
-    y = np.concatenate(y_test)
-    return float(1 - ((y - pred) ** 2).sum() / ((y - y.mean(0)) ** 2).sum())
+    return r2(np.concatenate(y_test), pred)
 
 
 if __name__ == "__main__":
