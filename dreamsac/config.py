@@ -229,7 +229,16 @@ def load_saved(path: str | os.PathLike) -> Config:
         raise ConfigError(f"{path} is not valid YAML ({str(err).splitlines()[0]}); restore it or start a new run") from err
     if not isinstance(data, dict):
         raise ConfigError(f"{path} does not hold a configuration (a YAML mapping); restore it or start a new run")
+    for dotted, value in LEGACY.items():  # a setting added later, with a new default
+        section, key = dotted.split(".")
+        if isinstance(data.get(section), dict) and key not in data[section]:
+            data[section][key] = value
     return Config(validate(merge(read_file()["defaults"], data), str(path)))
+
+
+# A saved config without one of these keys comes from before it existed, and ran as its value
+# here, not as today's default (so an old checkpoint loads as the model it trained).
+LEGACY = {"dreamsac.first_prior": "step"}
 
 
 def known_presets(path: str | os.PathLike = CONFIG_FILE) -> list[str]:

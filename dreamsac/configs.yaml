@@ -85,6 +85,9 @@ defaults:
     momentum: free           # free: the encoder gives q_t and p_t (the paper's) | velocity: it gives q_t,
                              # and p_t = (q_t - q_{t-1}) / dt, the canonical momentum of kinetic: quadratic
                              # stepped by symplectic_euler (both required; not in the paper; docs/dreamsac.md)
+    first_prior: initial     # initial: an episode's first slots have the prior N(z_0, Sigma_0), learned | step:
+                             # H integrated from the learned z_0, a transition no data has (runs saved before
+                             # this option; not in the paper; docs/dreamsac.md)
     vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)
     vr_temperature: 0.07     # InfoNCE temperature tau
     vr_dim: 128              # projection-head width of the slot embedding

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from dreamsac.agent import Agent
-from dreamsac.config import load_config
+from dreamsac.config import load_config, load_saved, save_config
 from dreamsac.explore import slots_from_feat
 
 
@@ -448,9 +448,10 @@ def test_view_loss_learns_from_the_pixels(encoder):
     assert np.mean(losses[-5:]) < 0.6 * math.log(2 * 16 - 1), losses[-5:]
 
 
-def test_view_seed_is_the_first_frame_prior():
+@pytest.mark.parametrize("first_prior", ["initial", "step"])
+def test_view_seed_is_the_first_frame_prior(first_prior):
     """L_vr's views start from the same slots as the sequence pass's is_first steps."""
-    agent = make()
+    agent = make([f"dreamsac.first_prior={first_prior}"])
     wm = agent.wm
     d = agent.to_torch(batch(B=3, T=2))
     with torch.no_grad():
@@ -622,3 +623,38 @@ def test_vector_field_is_the_euler_steps_change(kinetic):
     assert torch.allclose(dyn.dt * field, step, atol=1e-6)
     if kinetic == "quadratic":
         assert torch.allclose(field[..., :dyn.half], z[..., dyn.half:])
+
+
+@pytest.mark.parametrize("momentum", [[], VELOCITY])
+def test_first_step_prior_is_the_initial_slots_and_trains_no_dynamics(momentum, tmp_path):
+    """`dreamsac.first_prior: initial` (the default): an episode's first step has the prior
+    N(z_0, Sigma_0), so its KL reaches the initial slots and Sigma_0 but not H or g(q), while the
+    steps after it still train them; `step` (runs saved before the option) integrates H from
+    z_0 there, so the first step's KL trains H. A saved config without the key loads as `step`."""
+    for first_prior in ("initial", "step"):
+        agent = make([*momentum, f"dreamsac.first_prior={first_prior}"])
+        dyn, wm = agent.wm.dynamics, agent.wm
+        data = agent.to_torch(batch(B=2, T=6))
+        post, prior = dyn.observe(wm.embed(data), data["action"], data["is_first"])
+        kl = dyn.kl({k: v.detach() for k, v in post.items()}, prior)           # (B, T)
+        dynamics = [*dyn.hamiltonian.parameters(), *dyn.input_matrix.parameters()]
+        grad = lambda loss, params: [g for g in torch.autograd.grad(loss, params, retain_graph=True,
+                                                                    allow_unused=True) if g is not None]
+        first = grad(kl[:, 0].sum(), dynamics)
+        later = grad(kl[:, 1:].sum(), dynamics)
+        assert sum(float(g.abs().sum()) for g in later) > 0
+        if first_prior == "initial":
+            assert sum(float(g.abs().sum()) for g in first) == 0
+            assert torch.allclose(prior["mean"][:, 0], dyn.initial_z.expand_as(prior["mean"][:, 0]))
+            assert all(float(g.abs().sum()) > 0 for g in grad(kl[:, 0].sum(), [dyn.initial_z, dyn.first_std_raw]))
+        else:
+            assert sum(float(g.abs().sum()) for g in first) > 0
+            assert not hasattr(dyn, "first_std_raw")
+    with pytest.raises(ValueError, match="unknown dreamsac.first_prior 'zero'"):
+        make(["dreamsac.first_prior=zero"])
+    saved = tmp_path / "config.yaml"
+    save_config(agent.cfg, saved)
+    text = saved.read_text().replace("  first_prior: step\n", "")
+    assert "first_prior" not in text
+    saved.write_text(text)
+    assert load_saved(saved).dreamsac.first_prior == "step"

@@ -30,6 +30,7 @@ from dreamsac.world_model.ssm import State, StateSpaceModel
 
 INTEGRATORS = {"euler": euler_step, "leapfrog": leapfrog_step, "symplectic_euler": symplectic_euler_step}
 MOMENTA = ("free", "velocity")
+FIRST_PRIORS = ("initial", "step")
 
 
 class MLPDynamics(nn.Module):
@@ -54,7 +55,7 @@ class HamiltonianSSM(StateSpaceModel):
                  g_hidden: int = 128, dt: float = 0.1, train_integrator: str = "euler",
                  imag_integrator: str = "leapfrog", imag_second_order: bool = True,
                  prior_init_std: float = 1.0, prior_min_std: float = 0.01, prior_from: str = "sample",
-                 momentum: str = "free"):
+                 momentum: str = "free", first_prior: str = "initial"):
         super().__init__()
         self.posterior = posterior  # a bound method of the encoder
         self.slots, self.half = slots, coord_dim
@@ -77,6 +78,9 @@ class HamiltonianSSM(StateSpaceModel):
                               "dreamsac.kinetic=quadratic and dreamsac.train_integrator=symplectic_euler "
                               "(and dreamsac.imag_integrator=symplectic_euler; docs/dreamsac.md)")
         self.momentum = momentum
+        if first_prior not in FIRST_PRIORS:
+            raise ConfigError(f"unknown dreamsac.first_prior '{first_prior}'; valid: {list(FIRST_PRIORS)}")
+        self.first_prior = first_prior
         self.feat_dim = deter + slots * self.zdim
         if dynamics == "hamiltonian":
             if hamiltonian == "lie":
@@ -97,6 +101,8 @@ class HamiltonianSSM(StateSpaceModel):
         # Sigma_phi: one learned diagonal shared by all slots and states (Eq. 3)
         self.prior_std_raw = nn.Parameter(torch.full((self.zdim,), _softplus_inv(prior_init_std)))
         self.prior_min_std = prior_min_std
+        if first_prior == "initial":  # the spread of an episode's first slots, Sigma_0 (docs/dreamsac.md)
+            self.first_std_raw = nn.Parameter(torch.full((self.zdim,), _softplus_inv(1.0)))
         self.gru_in = nn.Sequential(nn.Linear(slots * self.zdim + action, hidden, bias=False),
                                     nn.LayerNorm(hidden), nn.SiLU())
         self.gru = NormGRUCell(hidden, deter)
@@ -120,7 +126,7 @@ class HamiltonianSSM(StateSpaceModel):
         the prior's own parameters are Sigma_phi and the initial slots. (The posterior is the
         slot encoder, a sibling of this module in the world model.)"""
         return {"encoder": (), "dynamics": ("hamiltonian.", "input_matrix.", "mlp_dynamics."),
-                "deter": ("gru", "initial_deter"), "prior": ("prior_std_raw", "initial_z")}
+                "deter": ("gru", "initial_deter"), "prior": ("prior_std_raw", "initial_z", "first_std_raw")}
 
     def neutral_extensions(self) -> tuple[str, ...]:
         """`kinetic: metric`'s mass factor starts at zero (L = I): with it, H is the quadratic
@@ -210,11 +216,25 @@ class HamiltonianSSM(StateSpaceModel):
         state, action = self.reset(state, action, is_first)
         start = state["mean"] if self.prior_from == "mean" else None
         prior = self.img_step(state, action, integrator=self.train_integrator, start=start)
+        if self.first_prior == "initial":
+            prior = self.first_step_prior(prior, is_first)
         mean, std = self.posterior(embed, prior["mean"], prior["deter"])
         post = {"deter": prior["deter"], "mean": mean, "std": std, "stoch": mean + std * torch.randn_like(std)}
         if self.momentum == "velocity":
             post = self.velocity_momenta(state, post, is_first)
         return post, prior
+
+    def first_step_prior(self, prior: State, is_first: torch.Tensor) -> State:
+        """`first_prior: initial`: an episode's first slots have the prior N(z_0, Sigma_0), the
+        learned initial slots and spread, instead of H integrated from z_0 (`step`). No transition
+        leads to a first frame, and `step` made the KL of every first step (one per replay chunk)
+        train H_phi and g(q) to carry the fixed z_0 to wherever episodes start: with Sigma_phi
+        0.1 that fictitious step gave 0.9 of their gradient (docs/dreamsac.md). prior (B, N, Z)."""
+        first = is_first.reshape(-1, 1, 1)
+        mean = torch.where(first, self.initial_z.to(prior["mean"].dtype), prior["mean"])
+        std = torch.where(first, F.softplus(self.first_std_raw) + self.prior_min_std, prior["std"])
+        stoch = torch.where(first, mean + std * torch.randn_like(std), prior["stoch"])
+        return {**prior, "mean": mean, "std": std, "stoch": stoch}
 
     def velocity_momenta(self, prev: State, post: State, is_first: torch.Tensor) -> State:
         """`momentum: velocity`: the posterior's p_t is its last displacement over dt,

@@ -22,7 +22,7 @@ METHODS = ("dreamerv3", "dreamsac")
 HSSM_KEYS = ("slots", "coord_dim", "dynamics", "hamiltonian", "separable", "kinetic", "metric_bound",
              "h_layers", "h_heads", "h_width",
              "g_hidden", "dt", "train_integrator", "imag_integrator", "imag_second_order", "prior_init_std",
-             "prior_min_std", "prior_from", "momentum")
+             "prior_min_std", "prior_from", "momentum", "first_prior")
 
 
 class WorldModel(nn.Module):
@@ -139,7 +139,19 @@ class WorldModel(nn.Module):
         is_first (B, T), is_terminal (B, T), and any vector observation (B, T, n).
         Returns the scalar loss, the posterior states (B, T, ...) and metrics.
         """
-        m, scales = self.cfg, self.cfg.loss_scales
+        scales = self.cfg.loss_scales
+        losses, post, prior, dyn = self.loss_terms(batch)
+        total = sum(scales[k] * v.mean() for k, v in losses.items() if not (k == "reward" and self.reward_free))
+        metrics = {f"wm/{k}_loss": v.mean().detach() for k, v in losses.items()}
+        metrics.update({"wm/kl": dyn.mean().detach(), "wm/loss": total.detach(),
+                        "wm/prior_entropy": self.dynamics.entropy(prior).detach(),
+                        "wm/post_entropy": self.dynamics.entropy(post).detach()})
+        return total, post, metrics
+
+    def loss_terms(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], State, State, torch.Tensor]:
+        """The unscaled terms of `loss`, each (B, T) but vr and the overshoot terms, the
+        posterior and prior states, and the KL before its free bits (B, T)."""
+        m = self.cfg
         B, T = batch["action"].shape[:2]
         assert batch["action"].shape == (B, T, self.action_dim), batch["action"].shape
         for key in ("image", "reward", "is_first", "is_terminal", *self.vector_keys):
@@ -177,12 +189,7 @@ class WorldModel(nn.Module):
 
         assert all(v.shape == (B, T) for k, v in losses.items() if k not in ("vr", "overshoot", "latent_overshoot")), \
             {k: tuple(v.shape) for k, v in losses.items()}
-        total = sum(scales[k] * v.mean() for k, v in losses.items() if not (k == "reward" and self.reward_free))
-        metrics = {f"wm/{k}_loss": v.mean().detach() for k, v in losses.items()}
-        metrics.update({"wm/kl": dyn.mean().detach(), "wm/loss": total.detach(),
-                        "wm/prior_entropy": self.dynamics.entropy(prior).detach(),
-                        "wm/post_entropy": self.dynamics.entropy(post).detach()})
-        return total, post, metrics
+        return losses, post, prior, dyn
 
     def overshoot_windows(self, post: State, batch: dict[str, torch.Tensor], K: int):
         """K-step open-loop windows of the overshooting losses (K at most T - 1): one start s_t
@@ -265,12 +272,15 @@ class WorldModel(nn.Module):
 
     def view_seed(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The frame-independent start of L_vr's views: prior mean (n, N, Z) and h (n, D) of a
-        first frame, i.e. one training-integrator step from the learned initial state with no
-        action (exactly what `obs_step` seeds the posterior with where is_first is set)."""
+        first frame: with `first_prior: step` one training-integrator step from the learned initial
+        state with no action, with `initial` the initial slots (exactly what `obs_step` seeds the
+        posterior with where is_first is set)."""
         d = self.dynamics
         device = d.initial_deter.device
         prior = d.img_step(d.initial(1), torch.zeros(1, self.action_dim, device=device), mode=True,
                            integrator=d.train_integrator)
+        if d.first_prior == "initial":  # the learned initial slots themselves (HamiltonianSSM.first_step_prior)
+            prior = d.first_step_prior(prior, torch.ones(1, dtype=torch.bool, device=device))
         return prior["mean"].expand(n, -1, -1), prior["deter"].expand(n, -1)
 
     # ------------------------------------------------------------------ open-loop prediction
