@@ -229,7 +229,7 @@ class HamiltonianSSM(StateSpaceModel):
         learned initial slots and spread, instead of H integrated from z_0 (`step`). No transition
         leads to a first frame, and `step` made the KL of every first step (one per replay chunk)
         train H_phi and g(q) to carry the fixed z_0 to wherever episodes start: with Sigma_phi
-        0.1 that one step's gradient on them was 5.5x the other 31 steps' together
+        0.1 that one step's gradient on them was 5.5x that of the 30 steps from t = 2 on together
         (docs/dreamsac.md). prior (B, N, Z)."""
         first = is_first.reshape(-1, 1, 1)
         mean = torch.where(first, self.initial_z.to(prior["mean"].dtype), prior["mean"])
