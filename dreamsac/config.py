@@ -159,7 +159,7 @@ RANGES: dict[str, str] = {
                                           "post_min_std", "h_layers", "h_heads", "h_width", "g_hidden", "dt",
                                           "prior_init_std", "prior_min_std", "vr_temperature", "vr_dim")},
     "dreamsac.energy_metrics_every": "nonneg", "dreamsac.vr_frames": "pos", "dreamsac.prior_std_lr": "nonneg",
-    "dreamsac.dynamics_lr": "nonneg",
+    "dreamsac.dynamics_lr": "nonneg", "dreamsac.prior_noise": "nonneg",
     "explore.t_anneal": "nonneg", "explore.smooth": "nonneg", "explore.target_ema": "prob",
     **{f"explore.{k}": "pos" for k in ("rnd_feat", "rnd_width", "rnd_frames", "members", "lr")},
     "adapt.hamiltonian_lr": "pos",

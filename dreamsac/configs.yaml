@@ -88,6 +88,9 @@ defaults:
     first_prior: initial     # initial: an episode's first slots have the prior N(z_0, Sigma_0), learned | step:
                              # H integrated from the learned z_0, a transition no data has (runs saved before
                              # this option; not in the paper; docs/dreamsac.md)
+    prior_noise: 0.0         # sigma: in training, the KLs' prior is stepped from the previous posterior with
+                             # its positions moved by sigma noise, toward the clean posterior (a learned
+                             # simulator's noise injection; not in the paper; 0 = off; docs/dreamsac.md)
     vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)
     vr_temperature: 0.07     # InfoNCE temperature tau
     vr_dim: 128              # projection-head width of the slot embedding

@@ -658,3 +658,42 @@ def test_first_step_prior_is_the_initial_slots_and_trains_no_dynamics(momentum, 
     assert "first_prior" not in text
     saved.write_text(text)
     assert load_saved(saved).dreamsac.first_prior == "step"
+
+
+@pytest.mark.parametrize("momentum", [[], VELOCITY])
+def test_prior_noise_steps_the_kl_prior_from_moved_positions(momentum):
+    """`dreamsac.prior_noise` sigma: in training the KLs' prior at every step after an episode's
+    first is the training integrator from the previous posterior mean with q moved by sigma noise
+    and p held; the filter's own prior (the corrector's input) is unchanged, in evaluation mode and
+    at sigma 0 the KL prior is the filter's prior, and the moved start trains H and g."""
+    agent = make([*momentum, "dreamsac.prior_from=mean", "dreamsac.prior_noise=0.3"])
+    dyn, wm = agent.wm.dynamics, agent.wm
+    data = batch(B=2, T=6)
+    data["is_first"][1, 3] = True                                                # an episode starts inside a row
+    d = agent.to_torch(data)
+    post, prior = dyn.observe(wm.embed(d), d["action"], d["is_first"])
+    wm.eval()
+    assert dyn.kl_prior(post, prior, d["action"], d["is_first"]) is prior
+    wm.train()
+    torch.manual_seed(1)
+    moved = dyn.kl_prior(post, prior, d["action"], d["is_first"])
+    torch.manual_seed(1)
+    q, p = post["mean"][:, :-1].float().split(dyn.half, -1)
+    start = torch.cat([q + 0.3 * torch.randn_like(q), p], -1).flatten(0, 1)
+    want = dyn.step_mean(start, d["action"][:, 1:].flatten(0, 1).clamp(-1, 1), dyn.train_integrator)
+    want = want.reshape(2, 5, *want.shape[1:])
+    kept = d["is_first"].clone()
+    kept[:, 0] = True
+    assert torch.equal(moved["mean"][kept], prior["mean"][kept])                # first steps: the filter's
+    assert torch.allclose(moved["mean"][:, 1:][~kept[:, 1:]], want[~kept[:, 1:]], atol=1e-5)
+    assert (moved["mean"][~kept] - prior["mean"][~kept]).abs().amax() > 1e-3
+    assert torch.equal(moved["std"], prior["std"])
+    kl = dyn.kl({k: v.detach() for k, v in post.items()}, moved)
+    params = [*dyn.hamiltonian.parameters(), *dyn.input_matrix.parameters()]
+    grads = torch.autograd.grad(kl.sum(), params, allow_unused=True)
+    assert sum(float(g.abs().sum()) for g in grads if g is not None) > 0
+    off = make([*momentum, "dreamsac.prior_from=mean"])
+    off.wm.train()
+    assert off.wm.dynamics.kl_prior(post, prior, d["action"], d["is_first"]) is prior
+    with pytest.raises(ValueError, match="prior_noise"):
+        make(["dreamsac.prior_noise=-0.1"])

@@ -55,7 +55,7 @@ class HamiltonianSSM(StateSpaceModel):
                  g_hidden: int = 128, dt: float = 0.1, train_integrator: str = "euler",
                  imag_integrator: str = "leapfrog", imag_second_order: bool = True,
                  prior_init_std: float = 1.0, prior_min_std: float = 0.01, prior_from: str = "sample",
-                 momentum: str = "free", first_prior: str = "initial"):
+                 momentum: str = "free", first_prior: str = "initial", prior_noise: float = 0.0):
         super().__init__()
         self.posterior = posterior  # a bound method of the encoder
         self.slots, self.half = slots, coord_dim
@@ -81,6 +81,7 @@ class HamiltonianSSM(StateSpaceModel):
         if first_prior not in FIRST_PRIORS:
             raise ConfigError(f"unknown dreamsac.first_prior '{first_prior}'; valid: {list(FIRST_PRIORS)}")
         self.first_prior = first_prior
+        self.prior_noise = prior_noise
         self.feat_dim = deter + slots * self.zdim
         if dynamics == "hamiltonian":
             if hamiltonian == "lie":
@@ -236,6 +237,34 @@ class HamiltonianSSM(StateSpaceModel):
         std = torch.where(first, F.softplus(self.first_std_raw) + self.prior_min_std, prior["std"])
         stoch = torch.where(first, mean + std * torch.randn_like(std), prior["stoch"])
         return {**prior, "mean": mean, "std": std, "stoch": stoch}
+
+    def kl_prior(self, post: State, prior: State, action: torch.Tensor, is_first: torch.Tensor) -> State:
+        """`prior_noise` sigma > 0, in training (not in the paper; docs/dreamsac.md): the prior
+        that the KLs score at every step t >= 1 that is not an episode's first is stepped from the
+        previous posterior with its positions moved,
+
+            mu_t = integrator(q_{t-1} + sigma eps, p_{t-1}, a_{t-1}),   eps ~ N(0, I),
+
+        and scored against the clean posterior at t, so the dynamics learns to carry a state a
+        little off the filter's back toward it (the noise injection of learned simulators,
+        Sanchez-Gonzalez et al. 2020). p is held: the whole past is moved by sigma eps, so with
+        `momentum: velocity` p_{t-1} is still the last displacement. The one-step prior only ever
+        starts from filtered states, where an open loop leaves within a few steps and nothing
+        shapes the dynamics (results/README.md 7o). The posterior itself is filtered from the
+        clean prior; this is one batched integrator step over (B (T - 1)) after the filter.
+        post, prior (B, T, N, Z); action (B, T, A) = a_{t-1}; is_first (B, T)."""
+        B, T = action.shape[:2]
+        if not (self.training and self.prior_noise > 0 and T > 1):
+            return prior
+        start = (post["mean"] if self.prior_from == "mean" else post["stoch"])[:, :-1].float()
+        q, p = start.split(self.half, -1)                                      # (B, T-1, N, D) each
+        q = q + self.prior_noise * torch.randn_like(q)
+        z = torch.cat([q, p], -1).flatten(0, 1)                                # (B (T-1), N, Z)
+        a = bound_action(action[:, 1:]).flatten(0, 1)                          # (B (T-1), A)
+        mean = self.step_mean(z, a, self.train_integrator).reshape(start.shape)
+        keep = is_first[:, 1:].reshape(B, T - 1, 1, 1)
+        mean = torch.where(keep, prior["mean"][:, 1:].float(), mean).to(prior["mean"].dtype)
+        return {**prior, "mean": torch.cat([prior["mean"][:, :1], mean], 1)}
 
     def velocity_momenta(self, prev: State, post: State, is_first: torch.Tensor) -> State:
         """`momentum: velocity`: the posterior's p_t is its last displacement over dt,

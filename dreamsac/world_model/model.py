@@ -22,7 +22,7 @@ METHODS = ("dreamerv3", "dreamsac")
 HSSM_KEYS = ("slots", "coord_dim", "dynamics", "hamiltonian", "separable", "kinetic", "metric_bound",
              "h_layers", "h_heads", "h_width",
              "g_hidden", "dt", "train_integrator", "imag_integrator", "imag_second_order", "prior_init_std",
-             "prior_min_std", "prior_from", "momentum", "first_prior")
+             "prior_min_std", "prior_from", "momentum", "first_prior", "prior_noise")
 
 
 class WorldModel(nn.Module):
@@ -158,6 +158,7 @@ class WorldModel(nn.Module):
             assert batch[key].shape[:2] == (B, T), f"batch[{key!r}] is {tuple(batch[key].shape)}, not (B, T) = {(B, T)}"
         embed = self.embed(batch)                                      # (B, T, E)
         post, prior = self.dynamics.observe(embed, batch["action"], batch["is_first"])
+        prior = self.dynamics.kl_prior(post, prior, batch["action"], batch["is_first"])
         feat = self.dynamics.feat(post)                                    # (B, T, F)
         assert feat.shape == (B, T, self.dynamics.feat_dim), feat.shape
 

@@ -101,6 +101,12 @@ class StateSpaceModel(nn.Module, abc.ABC):
         """Adaptation group -> prefixes of this module's parameter names (only the groups
         'encoder', 'dynamics', 'deter', 'prior' live in the dynamics)."""
 
+    def kl_prior(self, post: State, prior: State, action: torch.Tensor, is_first: torch.Tensor) -> State:
+        """The prior that the world model's dynamics and representation KLs score `post`
+        against, (B, T, ...): the filter's own `prior`, unless a model trains its dynamics on
+        other starts (HamiltonianSSM's `prior_noise`). action (B, T, A) = a_{t-1}, is_first (B, T)."""
+        return prior
+
     def energy_metrics(self, start: State, actor) -> dict:
         """dyn/* metrics of the prior's Hamiltonian along imagined steps; {} without one."""
         return {}

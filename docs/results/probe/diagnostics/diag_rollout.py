@@ -1,0 +1,141 @@
+"""Why does a one-step-good prior run off when iterated? (results/README.md 7o; a one-off
+diagnostic, not part of the package)
+
+    python docs/results/probe/diagnostics/diag_rollout.py RUN [--episodes 8] [--horizon 16]
+
+For a `momentum: velocity` fit the prior mean is the Stoermer-Verlet map
+    q_{t+1} = 2 q_t - q_{t-1} + dt^2 (-dV/dq(q_t) + g(q_t) a_t),
+whose linearisation at q has the one-step matrix [[2I - dt^2 K, -I], [I, 0]], K = d^2V/dq^2.
+It is stable along an eigenvector of K only for 0 <= dt^2 k <= 4: above 4 the step overshoots
+and the error grows by a factor |1 - dt^2 k/2 - sqrt(...)| > 1 every step; below 0 (a hill of V)
+it grows as exp(sqrt(-k) dt t). Along fresh random-action episodes (seed 0) of the filter:
+
+  1. the spectrum of K at the filter's positions: how often dt^2 k leaves [0, 4];
+  2. the open loop of the prior mean from each filtered (q_t0, p_t0) with the recorded actions,
+     against the filter's own q_{t0+k}, as a share of q's variance (1 = as far as a random
+     filtered state), next to three rules of the trivial kind:
+        copy      q held at q_t0
+        free      V = 0, g = 0: q moves on with the filter's last velocity p_t0
+        own       the run's V and g (what `dreamsac evaluate` decodes)
+        own, p=0  the run's V and g from rest (p_t0 = 0)
+  3. how far each open loop is from the data: the distance of its q to the nearest filtered q of
+     the other episodes, over the same distance for the filter's own q (1 = on the data).
+"""
+import argparse
+
+import numpy as np
+import torch
+
+from dreamsac.envs import env_kwargs, make_env
+from dreamsac.evaluation.evaluate import EvalOptions, collect, episode_posterior
+from dreamsac.runs import load_run
+from dreamsac.world_model.hssm import bound_action
+from dreamsac.world_model.integrators import control_force
+
+torch.set_num_threads(1)
+
+
+def accel(dyn, q, a):
+    """-dV/dq(q) + g(q) a: (n, N, D), no graph."""
+    q = q.detach().requires_grad_(True)
+    with torch.enable_grad():
+        dv = torch.autograd.grad(dyn.hamiltonian.potential_energy(q).sum(), q)[0]
+    return control_force(dyn.input_matrix, q, a).detach() - dv
+
+
+def hessian_spectrum(dyn, q):
+    """Eigenvalues (n, N D) of d^2V/dq^2 at each q (n, N, D)."""
+    flat = q.flatten(1)
+    shape = q.shape[1:]
+    V = lambda x: dyn.hamiltonian.potential_energy(x.reshape(1, *shape)).sum()
+    hs = [torch.autograd.functional.hessian(V, x) for x in flat]
+    return torch.linalg.eigvalsh(torch.stack(hs))
+
+
+def open_loop(dyn, q0, p0, actions, rule):
+    """q over K steps (K, n, N, D) from (q0, p0) (n, N, D) with actions (K, n, A)."""
+    dt, q, p, out = dyn.dt, q0, p0, []
+    if rule == "own, p=0":
+        p = torch.zeros_like(p0)
+    for a in actions:
+        if rule == "copy":
+            pass
+        elif rule == "free":
+            q = q + dt * p
+        else:
+            p = p + dt * accel(dyn, q, a)
+            q = q + dt * p
+        out.append(q)
+    return torch.stack(out)
+
+
+def nn_dist(x, bank):
+    """Distance of each row of x (m, F) to its nearest row of bank (M, F)."""
+    return torch.cdist(x, bank).min(1).values
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run")
+    ap.add_argument("--episodes", type=int, default=8)
+    ap.add_argument("--horizon", type=int, default=16)
+    ap.add_argument("--context", type=int, default=5)
+    ap.add_argument("--hessians", type=int, default=200)
+    args = ap.parse_args()
+    cfg, agent, _ = load_run(args.run)
+    dyn = agent.wm.dynamics
+    if cfg.dreamsac.momentum != "velocity":
+        raise SystemExit(f"{args.run}: diag_rollout needs a dreamsac.momentum=velocity fit (its prior is the Verlet map)")
+    env = make_env(cfg.env.name, seed=0, **env_kwargs(cfg))
+    eps = collect(env, agent, EvalOptions(episodes=args.episodes, seed=0))
+    qs, acts = [], []
+    with torch.no_grad():
+        for ep in eps:
+            z = episode_posterior(agent.wm, ep)["mean"].float()                          # (T, N, Z)
+            qs.append(z)
+            acts.append(bound_action(torch.as_tensor(ep["action"][:len(ep["image"]) - 1]).float()))
+    h, dt, K, C = dyn.half, dyn.dt, args.horizon, args.context
+    allq = torch.cat([z[:, :, :h] for z in qs])                                          # (M, N, D)
+    var = float(((allq - allq.mean(0)) ** 2).sum((1, 2)).mean())
+
+    gen = torch.Generator().manual_seed(0)
+    pick = allq[torch.randperm(len(allq), generator=gen)[:args.hessians]]
+    eig = hessian_spectrum(dyn, pick) * dt ** 2                                          # (n, N D)
+    top, low = eig.max(1).values, eig.min(1).values
+    print(f"{args.run}: {len(eps)} episodes, {len(allq)} filtered steps, q variance {var:.3g}, dt {dt}")
+    print(f"  dt^2 d2V/dq2 at {len(pick)} filtered q: largest eigenvalue median {top.median():.3g} "
+          f"(q10 {top.quantile(.1):.3g}, q90 {top.quantile(.9):.3g}); smallest median {low.median():.3g}")
+    print(f"  share of states with an eigenvalue above 4 (the step overshoots): {(top > 4).float().mean():.2f}; "
+          f"below -0.1 (a hill): {(low < -0.1).float().mean():.2f}; "
+          f"eigenvalues above 4: {(eig > 4).float().mean():.3f}, below -0.1: {(eig < -0.1).float().mean():.3f} of all")
+
+    rules = ("copy", "free", "own", "own, p=0")
+    err = {r: np.zeros(K) for r in rules}
+    off = {r: np.zeros(K) for r in rules}
+    count = 0
+    for i, (z, a) in enumerate(zip(qs, acts)):
+        bank = torch.cat([w[:, :, :h] for j, w in enumerate(qs) if j != i]).flatten(1)  # other episodes
+        T = len(z)
+        starts = torch.arange(C - 1, T - K, 4)
+        if len(starts) == 0:
+            continue
+        q0, p0 = z[starts, :, :h], z[starts, :, h:]                                      # (n, N, D)
+        steps = starts[:, None] + torch.arange(1, K + 1)                                 # (n, K)
+        truth = z[steps, :, :h].transpose(0, 1)                                          # (K, n, N, D)
+        actions = a[steps - 1].transpose(0, 1)                                           # (K, n, A)
+        base = nn_dist(truth.flatten(2).flatten(0, 1), bank).mean()
+        for r in rules:
+            pred = open_loop(dyn, q0, p0, actions, r)
+            err[r] += (((pred - truth) ** 2).sum((2, 3)).mean(1) / var).numpy()
+            off[r] += (nn_dist(pred.flatten(2).flatten(0, 1), bank).reshape(K, -1).mean(1) / base).numpy()
+        count += 1
+    ks = [k for k in (1, 2, 4, 8, 16, 32, 64) if k <= K]
+    print(f"  open loop from t0 = {C - 1}, every 4th step; the error is |q - q_filter|^2 over q's variance:")
+    print("    " + f"{'k':<10}" + "".join(f"{k:>9}" for k in ks))
+    for r in rules:
+        print(f"    {r:<10}" + "".join(f"{err[r][k - 1] / count:9.3g}" for k in ks) + "   error")
+        print(f"    {'':<10}" + "".join(f"{off[r][k - 1] / count:9.3g}" for k in ks) + "   distance to the data")
+
+
+if __name__ == "__main__":
+    main()
