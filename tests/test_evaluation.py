@@ -94,6 +94,10 @@ def test_evaluate_writes_every_applicable_metric(runs):
     copy = pred["references"]["copy"]
     assert copy["position_error"]["4"] < pred["references"]["mean_frame"]["position_error"]["4"]
     assert copy["position_lost"]["16"] == 0                       # a real frame always shows the bob
+    held = pred["references"]["mean_position"]                    # the bob held at its mean position
+    assert set(held) == {"position_error", "position_lost", "curves"} and held["position_lost"]["16"] == 0
+    assert 0 < held["position_error"]["16"] < pred["references"]["mean_frame"]["position_error"]["16"]
+    assert copy["position_error"]["4"] < held["position_error"]["4"]
     for res in (sac, json.loads((runs / "v3_0" / "eval" / "metrics.json").read_text())):
         ro = res["state_readout"]                                 # both methods: a linear probe of (pos, p)
         assert set(ro) >= {"model", "copy", "mean"} and all(v["16"] >= 0 for v in (ro["model"], ro["copy"], ro["mean"]))

@@ -128,7 +128,10 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
                     the true ones (world units; a body that cannot be found counts as the
                     image width `2 * half_width`), and the share of bodies lost
     references      the same scores for "copy" (the observed frame held still) and
-                    "mean_frame" (the mean of the evaluation frames: the best constant under MSE)
+                    "mean_frame" (the mean of the evaluation frames: the best constant under MSE),
+                    and on probes "mean_position": every body held at its mean position over
+                    the windows' true states, scored by position alone (a blob at the
+                    average position, which neither frame reference draws)
     Each score at horizon h is the mean over the first h predicted steps; `curves` per step.
     use_context: condition on the window's C context frames (files get a `context_` prefix).
     """
@@ -159,13 +162,20 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
 
     model = score(pred)
     ref_scores = {k: score(v) for k, v in refs.items()}
+    if probe:
+        held = np.broadcast_to(true_pos.reshape(-1, *true_pos.shape[-2:]).mean(0), true_pos.shape)
+        pos = M.position_error(held, true_pos, 2 * env.unwrapped.half_width)
+        ref_scores["mean_position"] = {
+            **{name: {str(h): float(np.mean(c[:h])) for h in horizons} for name, c in
+               (("position_error", pos["error"]), ("position_lost", pos["lost"]))},
+            "curves": {"position_error": pos["error"].tolist(), "position_lost": pos["lost"].tolist()}}
     strip_h = min(16, H)
     shown_truth = np.concatenate([win["obs0"]["image"][:strips, None], win["truth"][:strips, :strip_h]], 1)
     shown = torch.cat([first[:strips, None], pred[:strips, :strip_h]], 1).numpy()
     plots.prediction_strip_png(out / f"{tag}prediction.png", shown_truth, shown)
     plots.curve_png(out / f"{tag}mse_curve.png", {"model": np.asarray(model["curves"]["foreground_mse"]),
                                             **{f"{k} (reference)": np.asarray(v["curves"]["foreground_mse"])
-                                               for k, v in ref_scores.items()}},
+                                               for k, v in ref_scores.items() if "foreground_mse" in v["curves"]}},
                     "prediction step", "foreground MSE per pixel")
     return {"horizons": model["mse"], "curve": model["curves"]["mse"], **{k: v for k, v in model.items() if k != "mse"},
             "references": ref_scores, "windows": int(K)}

@@ -10,7 +10,7 @@ reference that beats every model shows; the references are the same data for eve
 task, so they have no spread):
     per probe   foreground MSE, position error, share of bodies lost, state read-out RMSE at
                 each horizon, conditioned on C = 5 real frames and on 1, beside "copy" and
-                "mean frame"
+                "mean frame" (and, for positions, "mean position": the bodies held at their mean)
     one step    the learned prior's one-step KL against the "copy" prior, and the held-out R^2
                 of the filtered latent and of h for positions and momenta
     energy      Pearson(H_phi, true energy) and sigma_H with Euler vs leapfrog
@@ -36,7 +36,7 @@ from dreamsac.evaluation.plots import bands_png
 from dreamsac.evaluation.report import CSS, Cell, Run, Table, _img, _label_order, load_runs, md_escape, safe_name
 
 SCORES = (("foreground_mse", "fg MSE"), ("position_error", "position error"), ("position_lost", "bodies lost"))
-REFS = (("copy", "copy (ref.)"), ("mean_frame", "mean frame (ref.)"))
+REFS = (("copy", "copy (ref.)"), ("mean_frame", "mean frame (ref.)"), ("mean_position", "mean position (ref.)"))
 
 
 def _fits(runs: list[Run]) -> list[Run]:
@@ -74,7 +74,8 @@ def prediction_table(runs: list[Run], task: str, key: str) -> Table | None:
         for h in hs:
             cells = [Cell([r.eval[key][score][h] for r in sel if r.label == lab and score in r.eval[key]])
                      for lab in labels]
-            cells += [Cell([sel[0].eval[key]["references"][ref][score][h]]) for ref, _ in REFS]
+            refs = sel[0].eval[key]["references"]   # mean_position: position scores only, from runs since session 18
+            cells += [Cell([refs[ref][score][h]] if score in refs.get(ref, {}) else []) for ref, _ in REFS]
             rows.append(([name, h], cells))
     ro = [r for r in sel if "state_readout" in r.eval]
     if ro and key == "prediction":  # the read-out's rollout starts from one frame
@@ -250,6 +251,8 @@ def check_targets(runs: list[Run], reach: dict, key: str = "prediction_context")
                     best_ref = min(refs["copy"][score]["16"], refs["mean_frame"][score]["16"])
                     ok &= m < best_ref
                     parts.append(f"{score} {m:.3f} vs best reference {best_ref:.3f}")
+                    if score in refs.get("mean_position", {}):  # not in the target; shown beside it
+                        parts.append(f"(mean position {refs['mean_position'][score]['16']:.3f})")
                 out.append({"target": name, "met": bool(ok), "detail": "; ".join(parts)})
         for h in ("100", "200"):
             parts, ok, have = [], True, True

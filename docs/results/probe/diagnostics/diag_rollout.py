@@ -10,7 +10,9 @@ It is stable along an eigenvector of K only for 0 <= dt^2 k <= 4: above 4 the st
 and the error grows by a factor |1 - dt^2 k/2 - sqrt(...)| > 1 every step; below 0 (a hill of V)
 it grows as exp(sqrt(-k) dt t). Along fresh random-action episodes (seed 0) of the filter:
 
-  1. the spectrum of K at the filter's positions: how often dt^2 k leaves [0, 4];
+  1. the spectrum of K at the filter's positions: how often dt^2 k leaves [0, 4], and how much of
+     the data's variance lies along the eigenvectors of each kind (a hill the data never moves
+     along is one that nothing in the one-step loss shaped);
   2. the open loop of the prior mean from each filtered (q_t0, p_t0) with the recorded actions,
      against the filter's own q_{t0+k}, as a share of q's variance (1 = as far as a random
      filtered state), next to three rules of the trivial kind:
@@ -44,12 +46,12 @@ def accel(dyn, q, a):
 
 
 def hessian_spectrum(dyn, q):
-    """Eigenvalues (n, N D) of d^2V/dq^2 at each q (n, N, D)."""
+    """Eigenvalues (n, N D) and eigenvectors (n, N D, N D) of d^2V/dq^2 at each q (n, N, D)."""
     flat = q.flatten(1)
     shape = q.shape[1:]
     V = lambda x: dyn.hamiltonian.potential_energy(x.reshape(1, *shape)).sum()
     hs = [torch.autograd.functional.hessian(V, x) for x in flat]
-    return torch.linalg.eigvalsh(torch.stack(hs))
+    return torch.linalg.eigh(torch.stack(hs))
 
 
 def open_loop(dyn, q0, p0, actions, rule):
@@ -100,7 +102,10 @@ def main():
 
     gen = torch.Generator().manual_seed(0)
     pick = allq[torch.randperm(len(allq), generator=gen)[:args.hessians]]
-    eig = hessian_spectrum(dyn, pick) * dt ** 2                                          # (n, N D)
+    eig, vec = hessian_spectrum(dyn, pick)
+    eig = eig * dt ** 2                                                                  # (n, N D)
+    cov = torch.cov(allq.flatten(1).T)                                                   # (N D, N D)
+    along = torch.einsum("nfi,fg,ngi->ni", vec, cov, vec) / (torch.trace(cov) / cov.shape[0])   # (n, N D)
     top, low = eig.max(1).values, eig.min(1).values
     print(f"{args.run}: {len(eps)} episodes, {len(allq)} filtered steps, q variance {var:.3g}, dt {dt}")
     print(f"  dt^2 d2V/dq2 at {len(pick)} filtered q: largest eigenvalue median {top.median():.3g} "
@@ -108,6 +113,11 @@ def main():
     print(f"  share of states with an eigenvalue above 4 (the step overshoots): {(top > 4).float().mean():.2f}; "
           f"below -0.1 (a hill): {(low < -0.1).float().mean():.2f}; "
           f"eigenvalues above 4: {(eig > 4).float().mean():.3f}, below -0.1: {(eig < -0.1).float().mean():.3f} of all")
+
+    hill, bowl = eig < -0.1, eig > 0.1
+    print(f"  the data's variance along V's eigenvectors, over the mean per direction (1 = as much as an average "
+          f"direction): hills (< -0.1) {along[hill].mean():.3g}, bowls (> 0.1) {along[bowl].mean():.3g}, "
+          f"flat {along[~hill & ~bowl].mean():.3g}")
 
     rules = ("copy", "free", "own", "own, p=0")
     err = {r: np.zeros(K) for r in rules}
