@@ -12,7 +12,9 @@ it grows as exp(sqrt(-k) dt t). Along fresh random-action episodes (seed 0) of t
 
   1. the spectrum of K at the filter's positions: how often dt^2 k leaves [0, 4], and how much of
      the data's variance lies along the eigenvectors of each kind (a hill the data never moves
-     along is one that nothing in the one-step loss shaped);
+     along is one that nothing in the one-step loss shaped), globally and along each state's own
+     velocity (the data's local tangent: the global spread also covers directions normal to a
+     curved trajectory);
   2. the open loop of the prior mean from each filtered (q_t0, p_t0) with the recorded actions,
      against the filter's own q_{t0+k}, as a share of q's variance (1 = as far as a random
      filtered state), next to three rules of the trivial kind:
@@ -101,7 +103,9 @@ def main():
     var = float(((allq - allq.mean(0)) ** 2).sum((1, 2)).mean())
 
     gen = torch.Generator().manual_seed(0)
-    pick = allq[torch.randperm(len(allq), generator=gen)[:args.hessians]]
+    allz = torch.cat(qs)                                                                 # (M, N, Z)
+    idx = torch.randperm(len(allq), generator=gen)[:args.hessians]
+    pick, vel = allq[idx], allz[idx][:, :, h:].flatten(1)                               # (n, N, D), (n, N D)
     eig, vec = hessian_spectrum(dyn, pick)
     eig = eig * dt ** 2                                                                  # (n, N D)
     cov = torch.cov(allq.flatten(1).T)                                                   # (N D, N D)
@@ -118,6 +122,10 @@ def main():
     print(f"  the data's variance along V's eigenvectors, over the mean per direction (1 = as much as an average "
           f"direction): hills (< -0.1) {along[hill].mean():.3g}, bowls (> 0.1) {along[bowl].mean():.3g}, "
           f"flat {along[~hill & ~bowl].mean():.3g}")
+    # the local direction of motion: the filter's own velocity p at that state (the data's tangent there)
+    tangent = (torch.einsum("nfi,nf->ni", vec, vel / vel.norm(dim=1, keepdim=True)) ** 2) * vec.shape[1]
+    print(f"  alignment with the state's own velocity p, (v . p/|p|)^2 times N D (1 = a random direction): "
+          f"hills {tangent[hill].mean():.3g}, bowls {tangent[bowl].mean():.3g}, flat {tangent[~hill & ~bowl].mean():.3g}")
 
     rules = ("copy", "free", "own", "own, p=0")
     err = {r: np.zeros(K) for r in rules}
