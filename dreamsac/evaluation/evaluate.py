@@ -151,24 +151,25 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
     probe = env is not None and hasattr(env.unwrapped, "locate")
     true_pos = true_positions(env, win["states"]) if probe else None         # (K, H, bodies, 2)
 
+    def positions(found: np.ndarray) -> dict:
+        pos = M.position_error(found, true_pos, 2 * env.unwrapped.half_width)
+        return {"position_error": pos["error"], "position_lost": pos["lost"]}
+
+    def summary(curves: dict) -> dict:
+        at = {name: {str(h): float(np.mean(c[:h])) for h in horizons} for name, c in curves.items()}
+        return {**at, "curves": {name: c.tolist() for name, c in curves.items()}}
+
     def score(frames_pred: torch.Tensor) -> dict:
         curves = {"mse": M.prediction_mse(frames_pred, truth)[0], "foreground_mse": M.foreground_mse(frames_pred, truth, bg)}
         if probe:
-            found = env.unwrapped.locate(frames_pred.numpy())
-            pos = M.position_error(found, true_pos, 2 * env.unwrapped.half_width)
-            curves.update({"position_error": pos["error"], "position_lost": pos["lost"]})
-        at = {name: {str(h): float(np.mean(c[:h])) for h in horizons} for name, c in curves.items()}
-        return {**at, "curves": {name: c.tolist() for name, c in curves.items()}}
+            curves.update(positions(env.unwrapped.locate(frames_pred.numpy())))
+        return summary(curves)
 
     model = score(pred)
     ref_scores = {k: score(v) for k, v in refs.items()}
     if probe:
         held = np.broadcast_to(true_pos.reshape(-1, *true_pos.shape[-2:]).mean(0), true_pos.shape)
-        pos = M.position_error(held, true_pos, 2 * env.unwrapped.half_width)
-        ref_scores["mean_position"] = {
-            **{name: {str(h): float(np.mean(c[:h])) for h in horizons} for name, c in
-               (("position_error", pos["error"]), ("position_lost", pos["lost"]))},
-            "curves": {"position_error": pos["error"].tolist(), "position_lost": pos["lost"].tolist()}}
+        ref_scores["mean_position"] = summary(positions(held))
     strip_h = min(16, H)
     shown_truth = np.concatenate([win["obs0"]["image"][:strips, None], win["truth"][:strips, :strip_h]], 1)
     shown = torch.cat([first[:strips, None], pred[:strips, :strip_h]], 1).numpy()

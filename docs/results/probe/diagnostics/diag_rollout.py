@@ -34,17 +34,8 @@ from dreamsac.envs import env_kwargs, make_env
 from dreamsac.evaluation.evaluate import EvalOptions, collect, episode_posterior
 from dreamsac.runs import load_run
 from dreamsac.world_model.hssm import bound_action
-from dreamsac.world_model.integrators import control_force
 
 torch.set_num_threads(1)
-
-
-def accel(dyn, q, a):
-    """-dV/dq(q) + g(q) a: (n, N, D), no graph."""
-    q = q.detach().requires_grad_(True)
-    with torch.enable_grad():
-        dv = torch.autograd.grad(dyn.hamiltonian.potential_energy(q).sum(), q)[0]
-    return control_force(dyn.input_matrix, q, a).detach() - dv
 
 
 def hessian_spectrum(dyn, q):
@@ -56,6 +47,7 @@ def hessian_spectrum(dyn, q):
     return torch.linalg.eigh(torch.stack(hs))
 
 
+@torch.no_grad()
 def open_loop(dyn, q0, p0, actions, rule):
     """q over K steps (K, n, N, D) from (q0, p0) (n, N, D) with actions (K, n, A)."""
     dt, q, p, out = dyn.dt, q0, p0, []
@@ -66,9 +58,8 @@ def open_loop(dyn, q0, p0, actions, rule):
             pass
         elif rule == "free":
             q = q + dt * p
-        else:
-            p = p + dt * accel(dyn, q, a)
-            q = q + dt * p
+        else:  # the prior mean that `dreamsac evaluate` decodes
+            q, p = dyn.flow(torch.cat([q, p], -1), a).split(dyn.half, -1)
         out.append(q)
     return torch.stack(out)
 
@@ -88,8 +79,9 @@ def main():
     args = ap.parse_args()
     cfg, agent, _ = load_run(args.run)
     dyn = agent.wm.dynamics
-    if cfg.dreamsac.momentum != "velocity":
-        raise SystemExit(f"{args.run}: diag_rollout needs a dreamsac.momentum=velocity fit (its prior is the Verlet map)")
+    if cfg.dreamsac.momentum != "velocity" or dyn.imag_integrator != "symplectic_euler":
+        raise SystemExit(f"{args.run}: diag_rollout needs a dreamsac.momentum=velocity fit that imagines with "
+                         "symplectic_euler (its prior is then the Verlet map)")
     env = make_env(cfg.env.name, seed=0, **env_kwargs(cfg))
     eps = collect(env, agent, EvalOptions(episodes=args.episodes, seed=0))
     qs, acts = [], []
