@@ -91,6 +91,8 @@ defaults:
     prior_noise: 0.0         # sigma: in training, the KLs' prior is stepped from the previous posterior with
                              # its positions moved by sigma noise, toward the clean posterior (a learned
                              # simulator's noise injection; not in the paper; 0 = off; docs/dreamsac.md)
+    prior_noise_dirs: all    # all: prior_noise moves q in every direction | across: only across each state's
+                             # velocity p (needs kinetic: quadratic; not in the paper; docs/dreamsac.md)
     vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)
     vr_temperature: 0.07     # InfoNCE temperature tau
     vr_dim: 128              # projection-head width of the slot embedding

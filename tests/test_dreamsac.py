@@ -697,3 +697,30 @@ def test_prior_noise_steps_the_kl_prior_from_moved_positions(momentum):
     assert off.wm.dynamics.kl_prior(post, prior, d["action"], d["is_first"]) is prior
     with pytest.raises(ValueError, match="prior_noise"):
         make(["dreamsac.prior_noise=-0.1"])
+
+
+def test_prior_noise_across_moves_q_only_across_each_states_velocity():
+    """`dreamsac.prior_noise_dirs: across`: the KL prior's start is q + sigma eps with eps's
+    component along the state's velocity p (over all slots together) removed, and the rest of
+    the step as with `all`; it needs a quadratic kinetic energy, where p is the velocity."""
+    agent = make([*VELOCITY, "dreamsac.prior_from=mean", "dreamsac.prior_noise=0.3",
+                  "dreamsac.prior_noise_dirs=across"])
+    dyn, wm = agent.wm.dynamics, agent.wm
+    d = agent.to_torch(batch(B=2, T=6))
+    post, prior = dyn.observe(wm.embed(d), d["action"], d["is_first"])
+    wm.train()
+    torch.manual_seed(1)
+    moved = dyn.kl_prior(post, prior, d["action"], d["is_first"])
+    torch.manual_seed(1)
+    q, p = post["mean"][:, :-1].float().split(dyn.half, -1)                      # (B, T-1, N, D)
+    eps = torch.randn_like(q)
+    v = p.flatten(-2) / p.flatten(-2).norm(dim=-1, keepdim=True)
+    cut = eps.flatten(-2) - (eps.flatten(-2) * v).sum(-1, keepdim=True) * v
+    assert (cut * v).sum(-1).abs().max() < 1e-4 and (cut - eps.flatten(-2)).abs().max() > 1e-3
+    start = torch.cat([q + 0.3 * cut.reshape(q.shape), p], -1).flatten(0, 1)
+    want = dyn.step_mean(start, d["action"][:, 1:].flatten(0, 1).clamp(-1, 1), dyn.train_integrator)
+    assert torch.allclose(moved["mean"][:, 1:], want.reshape(moved["mean"][:, 1:].shape), atol=1e-5)
+    with pytest.raises(ValueError, match="unknown dreamsac.prior_noise_dirs 'along'"):
+        make(["dreamsac.prior_noise_dirs=along"])
+    with pytest.raises(ValueError, match="prior_noise_dirs=across.*kinetic=quadratic"):
+        make(["dreamsac.prior_noise_dirs=across"])

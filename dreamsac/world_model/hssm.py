@@ -31,6 +31,7 @@ from dreamsac.world_model.ssm import State, StateSpaceModel
 INTEGRATORS = {"euler": euler_step, "leapfrog": leapfrog_step, "symplectic_euler": symplectic_euler_step}
 MOMENTA = ("free", "velocity")
 FIRST_PRIORS = ("initial", "step")
+NOISE_DIRS = ("all", "across")
 
 
 class MLPDynamics(nn.Module):
@@ -55,7 +56,8 @@ class HamiltonianSSM(StateSpaceModel):
                  g_hidden: int = 128, dt: float = 0.1, train_integrator: str = "euler",
                  imag_integrator: str = "leapfrog", imag_second_order: bool = True,
                  prior_init_std: float = 1.0, prior_min_std: float = 0.01, prior_from: str = "sample",
-                 momentum: str = "free", first_prior: str = "initial", prior_noise: float = 0.0):
+                 momentum: str = "free", first_prior: str = "initial", prior_noise: float = 0.0,
+                 prior_noise_dirs: str = "all"):
         super().__init__()
         self.posterior = posterior  # a bound method of the encoder
         self.slots, self.half = slots, coord_dim
@@ -82,6 +84,12 @@ class HamiltonianSSM(StateSpaceModel):
             raise ConfigError(f"unknown dreamsac.first_prior '{first_prior}'; valid: {list(FIRST_PRIORS)}")
         self.first_prior = first_prior
         self.prior_noise = prior_noise
+        if prior_noise_dirs not in NOISE_DIRS:
+            raise ConfigError(f"unknown dreamsac.prior_noise_dirs '{prior_noise_dirs}'; valid: {list(NOISE_DIRS)}")
+        if prior_noise_dirs == "across" and (dynamics != "hamiltonian" or kinetic != "quadratic"):
+            raise ConfigError("dreamsac.prior_noise_dirs=across moves q across its velocity dq/dt = p, which is "
+                              "p only with H = |p|^2/2 + V(q): set dreamsac.kinetic=quadratic (docs/dreamsac.md)")
+        self.prior_noise_dirs = prior_noise_dirs
         self.feat_dim = deter + slots * self.zdim
         if dynamics == "hamiltonian":
             if hamiltonian == "lie":
@@ -250,7 +258,10 @@ class HamiltonianSSM(StateSpaceModel):
         Sanchez-Gonzalez et al. 2020). p is held: the whole past is moved by sigma eps, so with
         `momentum: velocity` p_{t-1} is still the last displacement. The one-step prior only ever
         starts from filtered states, where an open loop leaves within a few steps and nothing
-        shapes the dynamics (results/README.md 7o). The posterior itself is filtered from the
+        shapes the dynamics (results/README.md 7o). With `prior_noise_dirs: across`, eps is drawn
+        only across each state's motion (`across`): the component along its velocity dq/dt = p,
+        over all slots' coordinates together, is removed, so V is shaped off the trajectory and
+        left to the data along it (7p). The posterior itself is filtered from the
         clean prior; this is one batched integrator step over (B (T - 1)) after the filter.
         post, prior (B, T, N, Z); action (B, T, A) = a_{t-1}; is_first (B, T)."""
         B, T = action.shape[:2]
@@ -258,7 +269,10 @@ class HamiltonianSSM(StateSpaceModel):
             return prior
         start = (post["mean"] if self.prior_from == "mean" else post["stoch"])[:, :-1].float()
         q, p = start.split(self.half, -1)                                      # (B, T-1, N, D) each
-        q = q + self.prior_noise * torch.randn_like(q)
+        eps = torch.randn_like(q)
+        if self.prior_noise_dirs == "across":
+            eps = across(eps, p)
+        q = q + self.prior_noise * eps
         z = torch.cat([q, p], -1).flatten(0, 1)                                # (B (T-1), N, Z)
         a = bound_action(action[:, 1:]).flatten(0, 1)                          # (B (T-1), A)
         mean = self.step_mean(z, a, self.train_integrator).reshape(start.shape)
@@ -347,6 +361,15 @@ def diagonal_kl(lhs: State, rhs: State) -> torch.Tensor:
 def bound_action(action: torch.Tensor) -> torch.Tensor:
     """Scale actions outside [-1, 1] back to the box (a sampled Gaussian action can leave it)."""
     return action / action.abs().clamp(min=1.0).detach()
+
+
+def across(eps: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
+    """eps with its component along velocity removed, over all slots' coordinates together:
+    eps - (eps . v^) v^ with v^ = v / |v| (v = 0 leaves eps whole). (..., N, D) each."""
+    v = velocity.flatten(-2)
+    v = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    flat = eps.flatten(-2)
+    return (flat - (flat * v).sum(-1, keepdim=True) * v).reshape(eps.shape)
 
 
 def _softplus_inv(x: float) -> float:

@@ -22,7 +22,8 @@ METHODS = ("dreamerv3", "dreamsac")
 HSSM_KEYS = ("slots", "coord_dim", "dynamics", "hamiltonian", "separable", "kinetic", "metric_bound",
              "h_layers", "h_heads", "h_width",
              "g_hidden", "dt", "train_integrator", "imag_integrator", "imag_second_order", "prior_init_std",
-             "prior_min_std", "prior_from", "momentum", "first_prior", "prior_noise")
+             "prior_min_std", "prior_from", "momentum", "first_prior", "prior_noise",
+             "prior_noise_dirs")
 
 
 class WorldModel(nn.Module):

@@ -1,7 +1,7 @@
 """Why does a one-step-good prior run off when iterated? (results/README.md 7o; a one-off
 diagnostic, not part of the package)
 
-    python docs/results/probe/diagnostics/diag_rollout.py RUN [--episodes 8] [--horizon 16]
+    python docs/results/probe/diagnostics/diag_rollout.py RUN [--episodes 8] [--horizon 16] [--fresh-v]
 
 For a `momentum: velocity` fit the prior mean is the Stoermer-Verlet map
     q_{t+1} = 2 q_t - q_{t-1} + dt^2 (-dV/dq(q_t) + g(q_t) a_t),
@@ -24,6 +24,8 @@ it grows as exp(sqrt(-k) dt t). Along fresh random-action episodes (seed 0) of t
         own, p=0  the run's V and g from rest (p_t0 = 0)
   3. how far each open loop is from the data: the distance of its q to the nearest filtered q of
      the other episodes, over the same distance for the filter's own q (1 = on the data).
+With --fresh-v, V is the run's H_phi at its initialisation (the run's seed) on the trained filter's
+states: how many hills a V that no data shaped has there (7p).
 """
 import argparse
 
@@ -76,9 +78,14 @@ def main():
     ap.add_argument("--horizon", type=int, default=16)
     ap.add_argument("--context", type=int, default=5)
     ap.add_argument("--hessians", type=int, default=200)
+    ap.add_argument("--fresh-v", action="store_true",
+                    help="replace H_phi by its initialisation (the run's seed), keeping the trained encoder, g "
+                         "and filter: the trivial reference for the share of hills")
     args = ap.parse_args()
     cfg, agent, _ = load_run(args.run)
     dyn = agent.wm.dynamics
+    if args.fresh_v:
+        dyn.hamiltonian.load_state_dict(load_run(args.run, fresh=True)[1].wm.dynamics.hamiltonian.state_dict())
     if cfg.dreamsac.momentum != "velocity" or dyn.imag_integrator != "symplectic_euler":
         raise SystemExit(f"{args.run}: diag_rollout needs a dreamsac.momentum=velocity fit that imagines with "
                          "symplectic_euler (its prior is then the Verlet map)")
