@@ -154,7 +154,7 @@ RANGES: dict[str, str] = {
     "model.latent_overshoot": "nonneg",
     "model.unimix": "prob",
     **{f"model.loss_scales.{k}": "nonneg" for k in ("image", "vector", "reward", "cont", "dyn", "rep", "vr",
-                                                     "overshoot", "latent_overshoot")},
+                                                     "overshoot", "latent_overshoot", "hill")},
     **{f"dreamsac.{k}": "pos" for k in ("slots", "coord_dim", "slot_dim", "slot_iters", "backbone_width",
                                           "post_min_std", "h_layers", "h_heads", "h_width", "g_hidden", "dt",
                                           "prior_init_std", "prior_min_std", "vr_temperature", "vr_dim")},

@@ -34,8 +34,10 @@ defaults:
     bins: 255                # twohot bins for reward and critic
     kl_free: 1.0             # free bits (nats), per time step after summing over latents
     loss_scales: {image: 1.0, vector: 1.0, reward: 1.0, cont: 1.0, dyn: 0.5, rep: 0.1,
-                  vr: 1.0, overshoot: 1.0, latent_overshoot: 0.5}   # vr = gamma of L_vr (dreamsac only; 0 = "w/o L_vr");
-                             # latent_overshoot is dyn's 0.5: at K = 1 it is the dynamics KL again
+                  vr: 1.0, overshoot: 1.0, latent_overshoot: 0.5, hill: 0.0}   # vr = gamma of L_vr (dreamsac
+                             # only; 0 = "w/o L_vr"); latent_overshoot is dyn's 0.5: at K = 1 it is the
+                             # dynamics KL again; hill: the penalty on V's hills across the motion (dreamsac,
+                             # kinetic: quadratic; not in the paper; 0 = off; docs/dreamsac.md)
     overshoot: 0             # K: an open-loop image loss over K prior steps (not in the paper; 0 = off;
                              # docs/dreamsac.md)
     latent_overshoot: 0      # K: the open-loop prior's KL to the posterior over K steps (PlaNet's latent
@@ -93,6 +95,8 @@ defaults:
                              # simulator's noise injection; not in the paper; 0 = off; docs/dreamsac.md)
     prior_noise_dirs: all    # all: prior_noise moves q in every direction | across: only across each state's
                              # velocity p (needs kinetic: quadratic; not in the paper; docs/dreamsac.md)
+    hill_margin: 0.0         # m of model.loss_scales.hill: V is penalised where dt^2 u^T (d2V/dq2) u < m across
+                             # the motion (0: hills only; not in the paper; docs/dreamsac.md)
     vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)
     vr_temperature: 0.07     # InfoNCE temperature tau
     vr_dim: 128              # projection-head width of the slot embedding

@@ -724,3 +724,43 @@ def test_prior_noise_across_moves_q_only_across_each_states_velocity():
         make(["dreamsac.prior_noise_dirs=along"])
     with pytest.raises(ValueError, match="prior_noise_dirs=across.*kinetic=quadratic"):
         make(["dreamsac.prior_noise_dirs=across"])
+
+
+def test_hill_loss_hinges_the_eigenvalues_of_vs_hessian_across_the_motion():
+    """`model.loss_scales.hill` > 0: L_hill is the mean over sampled filtered states of
+    sum_i relu(m - k_i), k_i the eigenvalues of dt^2 d2V/dq2 projected across the state's
+    velocity p (p's own direction excluded); it trains H_phi and not the encoder, it is part of
+    the world-model loss, and it needs the quadratic kinetic energy of DreamSAC."""
+    agent = make([*VELOCITY, "model.loss_scales.hill=2", "dreamsac.hill_margin=0.05"])
+    dyn, wm = agent.wm.dynamics, agent.wm
+    d = agent.to_torch(batch(B=2, T=6))
+    post, _ = dyn.observe(wm.embed(d), d["action"], d["is_first"])
+    torch.manual_seed(3)
+    loss = dyn.hill_loss(post, n=5)
+    torch.manual_seed(3)
+    z = post["mean"].detach().flatten(0, 1)
+    z = z[torch.randperm(len(z))[:5]]
+    want = []
+    for zt in z:
+        q, p = zt[:, :dyn.half], zt[:, dyn.half:]
+        V = lambda x: dyn.hamiltonian.potential_energy(x.reshape(1, *q.shape)).sum()
+        hess = dyn.dt ** 2 * torch.autograd.functional.hessian(V, q.flatten())         # (f, f)
+        v = p.flatten() / p.flatten().norm()
+        basis = torch.linalg.svd(torch.eye(len(v)) - torch.outer(v, v))[0][:, :-1]   # (f, f-1): across v
+        eig = torch.linalg.eigvalsh(basis.T @ hess @ basis)
+        want.append(torch.relu(0.05 - eig).sum())
+    assert float(torch.stack(want).mean()) > 0
+    assert torch.allclose(loss, torch.stack(want).mean(), rtol=1e-4, atol=1e-5)
+    grads = torch.autograd.grad(loss, [*dyn.hamiltonian.parameters(), *wm.encoder.parameters()], allow_unused=True)
+    n_h = len(list(dyn.hamiltonian.parameters()))
+    assert sum(float(g.abs().sum()) for g in grads[:n_h] if g is not None) > 0
+    assert all(g is None for g in grads[n_h:])
+    dyn.hill_margin = -1e6
+    assert float(dyn.hill_loss(post, n=5).detach()) == 0
+    dyn.hill_margin = 0.05
+    total, _, metrics = wm.loss(d)
+    assert "wm/hill_loss" in metrics and float(metrics["wm/hill_loss"]) > 0
+    assert "wm/hill_loss" not in make(VELOCITY).wm.loss(d)[2]
+    for bad in (["model.loss_scales.hill=1"], ["method=dreamerv3", "model.loss_scales.hill=1"]):
+        with pytest.raises(ValueError, match="loss_scales.hill"):
+            make(bad)

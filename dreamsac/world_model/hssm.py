@@ -57,7 +57,7 @@ class HamiltonianSSM(StateSpaceModel):
                  imag_integrator: str = "leapfrog", imag_second_order: bool = True,
                  prior_init_std: float = 1.0, prior_min_std: float = 0.01, prior_from: str = "sample",
                  momentum: str = "free", first_prior: str = "initial", prior_noise: float = 0.0,
-                 prior_noise_dirs: str = "all"):
+                 prior_noise_dirs: str = "all", hill_margin: float = 0.0):
         super().__init__()
         self.posterior = posterior  # a bound method of the encoder
         self.slots, self.half = slots, coord_dim
@@ -90,6 +90,7 @@ class HamiltonianSSM(StateSpaceModel):
             raise ConfigError("dreamsac.prior_noise_dirs=across moves q across its velocity dq/dt = p, which is "
                               "p only with H = |p|^2/2 + V(q): set dreamsac.kinetic=quadratic (docs/dreamsac.md)")
         self.prior_noise_dirs = prior_noise_dirs
+        self.hill_margin = hill_margin
         self.feat_dim = deter + slots * self.zdim
         if dynamics == "hamiltonian":
             if hamiltonian == "lie":
@@ -279,6 +280,38 @@ class HamiltonianSSM(StateSpaceModel):
         keep = is_first[:, 1:].reshape(B, T - 1, 1, 1)
         mean = torch.where(keep, prior["mean"][:, 1:].float(), mean).to(prior["mean"].dtype)
         return {**prior, "mean": torch.cat([prior["mean"][:, :1], mean], 1)}
+
+    def hill_loss(self, post: State, n: int = 32) -> torch.Tensor:
+        """The penalty on V's hills across the motion (`model.loss_scales.hill` > 0, with
+        `hill_margin` m; not in the paper; docs/dreamsac.md), at n filtered states of the batch:
+
+            L_hill = mean_t sum_i relu(m - k_i(t)),   k_i(t): eigenvalues of dt^2 P_t (d^2V/dq^2)(q_t) P_t
+
+        with P_t = I - v v^T the projection across the state's velocity v = p_t / |p_t| (over all
+        slots' coordinates together; v itself is left out). Along an eigenvector with k < 0, a
+        hill, the Stoermer-Verlet step grows an error exponentially; the one-step KL never shapes V
+        across the trajectory, and the velocity fits grow hills there at 98-100% of the filtered
+        states (results/README.md 7o). The hinge leaves V alone along the motion, where its force
+        is the data's, and wherever it already curves up by m. The states are detached: only H_phi
+        is shaped, not the encoder. The Hessian is N D Hessian-vector products per state (double
+        backward through V, batched over n N D copies of q). post (B, T, N, Z)."""
+        z = post["mean"].detach().float().flatten(0, 1)                        # (B T, N, Z)
+        z = z[torch.randperm(len(z), device=z.device)[:n]]                     # (n, N, Z)
+        q, p = z.split(self.half, -1)                                          # (n, N, D)
+        n, f = len(q), q[0].numel()
+        basis = torch.eye(f, device=q.device).repeat_interleave(n, 0).reshape(f * n, *q.shape[1:])
+        with torch.enable_grad():
+            copies = q.repeat(f, 1, 1).requires_grad_(True)                    # (f n, N, D): copy j*n+t is q_t
+            force, = torch.autograd.grad(self.hamiltonian.potential_energy(copies).sum(), copies,
+                                         create_graph=True)
+            rows, = torch.autograd.grad((force * basis).sum(), copies, create_graph=True)
+        hess = rows.reshape(f, n, f).transpose(0, 1)                           # (n, f, f) with f = N D: row j = K e_j
+        hess = self.dt ** 2 * 0.5 * (hess + hess.transpose(1, 2))
+        v = p.flatten(1)
+        v = v / v.norm(dim=1, keepdim=True).clamp_min(1e-8)                    # (n, f)
+        proj = torch.eye(f, device=q.device) - v[:, :, None] * v[:, None, :]   # (n, f, f)
+        across_motion = proj @ hess @ proj + 1e3 * v[:, :, None] * v[:, None, :]   # v's eigenvalue: 1e3, no hinge
+        return F.relu(self.hill_margin - torch.linalg.eigvalsh(across_motion)).sum(1).mean()
 
     def velocity_momenta(self, prev: State, post: State, is_first: torch.Tensor) -> State:
         """`momentum: velocity`: the posterior's p_t is its last displacement over dt,

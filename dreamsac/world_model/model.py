@@ -23,7 +23,7 @@ HSSM_KEYS = ("slots", "coord_dim", "dynamics", "hamiltonian", "separable", "kine
              "h_layers", "h_heads", "h_width",
              "g_hidden", "dt", "train_integrator", "imag_integrator", "imag_second_order", "prior_init_std",
              "prior_min_std", "prior_from", "momentum", "first_prior", "prior_noise",
-             "prior_noise_dirs")
+             "prior_noise_dirs", "hill_margin")
 
 
 class WorldModel(nn.Module):
@@ -43,6 +43,7 @@ class WorldModel(nn.Module):
         self.vr_head = None          # L_vr's projection head (dreamsac with loss_scales.vr > 0)
         self.overshoot = m.overshoot  # K open-loop steps of the overshooting image loss (0 = off)
         self.latent_overshoot = m.latent_overshoot  # K open-loop steps of latent overshooting (0 = off)
+        self.hill = m.loss_scales.hill > 0   # the penalty on V's hills across the motion (dreamsac only)
         # reward-free pretraining (paper §3.3): no task reward reaches any parameter, so the
         # reward head is not trained (its loss is still logged); `explore.train_task_actor`
         # asks for the task reward and so keeps it
@@ -80,6 +81,11 @@ class WorldModel(nn.Module):
                 self.augment = ViewAugment(size)
                 self.vr_head = SlotProjection(zdim, d.vr_dim)
                 self.vr_frames, self.vr_temperature = d.vr_frames, d.vr_temperature
+        if self.hill and (cfg.method != "dreamsac" or cfg.dreamsac.dynamics != "hamiltonian"
+                          or cfg.dreamsac.kinetic != "quadratic"):
+            raise ConfigError("model.loss_scales.hill > 0 penalises the curvature of V(q) across the velocity "
+                              "dq/dt = p, which needs H = |p|^2/2 + V(q): use method=dreamsac with "
+                              "dreamsac.dynamics=hamiltonian and dreamsac.kinetic=quadratic (docs/dreamsac.md)")
         feat = self.dynamics.feat_dim
         dec_in = self.dynamics.slots * self.dynamics.zdim if self.decoder_input == "slots" else feat
         self.decoder = ConvDecoder(dec_in, m.depth, size, act=act)
@@ -150,7 +156,7 @@ class WorldModel(nn.Module):
         return total, post, metrics
 
     def loss_terms(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], State, State, torch.Tensor]:
-        """The unscaled terms of `loss`, each (B, T) but vr and the overshoot terms, the
+        """The unscaled terms of `loss`, each (B, T) but vr, the overshoot and hill terms, the
         posterior and prior states, and the KL before its free bits (B, T)."""
         m = self.cfg
         B, T = batch["action"].shape[:2]
@@ -182,6 +188,8 @@ class WorldModel(nn.Module):
             losses["overshoot"] = self.overshoot_loss(post, batch)
         if self.latent_overshoot:
             losses["latent_overshoot"] = self.latent_overshoot_loss(post, batch)
+        if self.hill:
+            losses["hill"] = self.dynamics.hill_loss(post)
 
         # L_dyn = max(1, KL[sg(q) || p]),  L_rep = max(1, KL[q || sg(p)])   (free bits)
         dyn = self.dynamics.kl(_sg(post), prior)
@@ -189,7 +197,7 @@ class WorldModel(nn.Module):
         losses["dyn"] = dyn.clamp(min=m.kl_free)
         losses["rep"] = rep.clamp(min=m.kl_free)
 
-        assert all(v.shape == (B, T) for k, v in losses.items() if k not in ("vr", "overshoot", "latent_overshoot")), \
+        assert all(v.shape == (B, T) for k, v in losses.items() if k not in ("vr", "overshoot", "latent_overshoot", "hill")), \
             {k: tuple(v.shape) for k, v in losses.items()}
         return losses, post, prior, dyn
 
