@@ -15,14 +15,20 @@ it grows as exp(sqrt(-k) dt t). Along fresh random-action episodes (seed 0) of t
      along is one that nothing in the one-step loss shaped), globally and along each state's own
      velocity (the data's local tangent: the global spread also covers directions normal to a
      curved trajectory);
-  2. the open loop of the prior mean from each filtered (q_t0, p_t0) with the recorded actions,
+  2. the filter's kick p_{t+1} - p_t split along each state's velocity and across it (a curved
+     path's centripetal acceleration is across its velocity): each part's share, and the prior's R^2 on it;
+  3. the open loop of the prior mean from each filtered (q_t0, p_t0) with the recorded actions,
      against the filter's own q_{t0+k}, as a share of q's variance (1 = as far as a random
      filtered state), next to three rules of the trivial kind:
         copy      q held at q_t0
         free      V = 0, g = 0: q moves on with the filter's last velocity p_t0
         own       the run's V and g (what `dreamsac evaluate` decodes)
         own, p=0  the run's V and g from rest (p_t0 = 0)
-  3. how far each open loop is from the data: the distance of its q to the nearest filtered q of
+  4. the tangent map of K prior steps along the filter's own trajectory (each step's Jacobian
+     taken at the filtered state): its largest singular value says how much the prior's own
+     dynamics amplifies an error while the state is still on the data (a free particle's grows
+     as K dt; per-state hills of V need not mean growth, since V also turns the motion);
+  5. how far each open loop is from the data: the distance of its q to the nearest filtered q of
      the other episodes, over the same distance for the filter's own q (1 = on the data).
 With --fresh-v, V is the run's H_phi at its initialisation (the run's seed) on the trained filter's
 states: how many hills a V that no data shaped has there (7p).
@@ -66,6 +72,60 @@ def open_loop(dyn, q0, p0, actions, rule):
     return torch.stack(out)
 
 
+@torch.no_grad()
+def kick_split(dyn, qs, acts):
+    """The filter's kick p_{t+1} - p_t and the prior's (the flow's p minus p_t), split along the
+    state's velocity v = p_t / |p_t| (over all slots together) and across it, for t >= 1 (p_t a
+    displacement): each part's share of the filter's kick (sum of squares) and the prior's R^2
+    on it, 1 - |filter - prior|^2 / |filter - its mean|^2 pooled over steps and coordinates."""
+    h, parts = dyn.half, {"along": [[], []], "across": [[], []]}
+    for z, a in zip(qs, acts):
+        cur, nxt = z[1:-1], z[2:]                                                        # (T-2, N, Z)
+        p = cur[:, :, h:].flatten(1)
+        v = p / p.norm(dim=1, keepdim=True).clamp_min(1e-8)                              # (T-2, N D)
+        seen = (nxt[:, :, h:] - cur[:, :, h:]).flatten(1)
+        pred = (dyn.flow(cur, a[1:])[:, :, h:] - cur[:, :, h:]).flatten(1)
+        for k, x in (("along", 0), ("across", 1)):
+            for i, kick in enumerate((seen, pred)):
+                along = (kick * v).sum(1, keepdim=True) * v
+                parts[k][i].append(along if x == 0 else kick - along)
+    total = sum(float((torch.cat(parts[k][0]) ** 2).sum()) for k in parts)
+    out = {}
+    for k, (seen, pred) in parts.items():
+        seen, pred = torch.cat(seen), torch.cat(pred)
+        r2 = 1 - float(((seen - pred) ** 2).sum() / ((seen - seen.mean(0)) ** 2).sum())
+        out[k] = (float((seen ** 2).sum()) / total, r2)
+    return out
+
+
+def tangent_growth(dyn, z, a, K, rule):
+    """Largest singular value of the K-step tangent map along the filter's own trajectory,
+    J_{t+K-1} ... J_t with J_t = d flow(z_t, a_t) / d z_t taken at the filter's states, not the
+    open loop's: how much the prior's own dynamics amplifies an error while the state is still on
+    the data. z (T, N, Z), a (T-1, A); one value per start t (every 4th step, from t = 1)."""
+    shape = z.shape[1:]
+    if rule == "free":  # V = 0, g = 0: J = [[I, dt I], [0, I]] on each slot's (q, p)
+        d = dyn.half
+        one = torch.eye(2 * d)
+        one[:d, d:] = dyn.dt * torch.eye(d)
+        J = torch.block_diag(*[one] * shape[0]).expand(len(z) - 1, -1, -1)
+    else:  # one backward pass over f copies of every state, copy j asking for row j of J
+        T, f = len(z) - 1, shape.numel()
+        with torch.enable_grad():
+            x = z[:-1].repeat(f, 1, 1).requires_grad_(True)                               # (f T, N, Z)
+            y = dyn.flow(x, a.repeat(f, 1)).flatten(1)                                    # (f T, f)
+            rows = torch.eye(f).repeat_interleave(T, 0)                                   # (f T, f)
+            grad, = torch.autograd.grad((y * rows).sum(), x)
+        J = grad.reshape(f, T, f).transpose(0, 1)                                         # (T, f, f): J[t, j] = row j
+    out = []
+    for t in range(1, len(z) - K, 4):
+        M = torch.eye(J.shape[1])
+        for k in range(K):
+            M = J[t + k] @ M
+        out.append(float(torch.linalg.matrix_norm(M, 2)))
+    return out
+
+
 def nn_dist(x, bank):
     """Distance of each row of x (m, F) to its nearest row of bank (M, F)."""
     return torch.cdist(x, bank).min(1).values
@@ -78,6 +138,7 @@ def main():
     ap.add_argument("--horizon", type=int, default=16)
     ap.add_argument("--context", type=int, default=5)
     ap.add_argument("--hessians", type=int, default=200)
+    ap.add_argument("--tangent-episodes", type=int, default=2)
     ap.add_argument("--fresh-v", action="store_true",
                     help="replace H_phi by its initialisation (the run's seed), keeping the trained encoder, g "
                          "and filter: the trivial reference for the share of hills")
@@ -125,6 +186,20 @@ def main():
     tangent = (torch.einsum("nfi,nf->ni", vec, vel / vel.norm(dim=1, keepdim=True)) ** 2) * vec.shape[1]
     print(f"  alignment with the state's own velocity p, (v . p/|p|)^2 times N D (1 = a random direction): "
           f"hills {tangent[hill].mean():.3g}, bowls {tangent[bowl].mean():.3g}, flat {tangent[~hill & ~bowl].mean():.3g}")
+
+    split = kick_split(dyn, qs, acts)
+    print("  the filter's kick p_{t+1} - p_t along the state's velocity p_t and across it: share of its sum of "
+          "squares, and the prior's R^2 on it: " + "; ".join(f"{k} {share:.2f}, R^2 {r2:.2f}"
+                                                             for k, (share, r2) in split.items()))
+
+    growth = {r: {k: [] for k in (1, 4, 16)} for r in ("free", "own")}
+    for z, a in list(zip(qs, acts))[:args.tangent_episodes]:
+        for r in growth:
+            for k in growth[r]:
+                growth[r][k] += tangent_growth(dyn, z, a, k, r)
+    print(f"  the K-step tangent map along the filter's trajectory ({args.tangent_episodes} episodes), median largest "
+          "singular value (copy: 1): " + "; ".join(f"{r}: " + ", ".join(f"K={k} {np.median(v):.3g}" for k, v in g.items())
+                                                  for r, g in growth.items()))
 
     rules = ("copy", "free", "own", "own, p=0")
     err = {r: np.zeros(K) for r in rules}
