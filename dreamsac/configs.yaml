@@ -95,8 +95,8 @@ defaults:
                              # simulator's noise injection; not in the paper; 0 = off; docs/dreamsac.md)
     prior_noise_dirs: all    # all: prior_noise moves q in every direction | across: only across each state's
                              # velocity p (needs kinetic: quadratic; not in the paper; docs/dreamsac.md)
-    hill_margin: 0.0         # m of model.loss_scales.hill: V is penalised where dt^2 u^T (d2V/dq2) u < m across
-                             # the motion (0: hills only; not in the paper; docs/dreamsac.md)
+    hill_margin: 0.0         # m of model.loss_scales.hill: every eigenvalue of dt^2 d2V/dq2 across the motion
+                             # below m is hinged (0: hills only; not in the paper; docs/dreamsac.md)
     vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)
     vr_temperature: 0.07     # InfoNCE temperature tau
     vr_dim: 128              # projection-head width of the slot embedding
