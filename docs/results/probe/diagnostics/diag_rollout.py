@@ -98,27 +98,32 @@ def kick_split(dyn, qs, acts):
     return out
 
 
-def tangent_growth(dyn, z, a, K, rule):
-    """Largest singular value of the K-step tangent map along the filter's own trajectory,
-    J_{t+K-1} ... J_t with J_t = d flow(z_t, a_t) / d z_t taken at the filter's states, not the
-    open loop's: how much the prior's own dynamics amplifies an error while the state is still on
-    the data. z (T, N, Z), a (T-1, A); one value per start t (every 4th step, from t = 1)."""
+def tangent_maps(dyn, z, a, rule):
+    """The one-step Jacobians J_t = d flow(z_t, a_t) / d z_t at the filter's own states (T-1, f, f),
+    f = N Z; for rule "free" (V = 0, g = 0) J = [[I, dt I], [0, I]] on each slot's (q, p)."""
     shape = z.shape[1:]
-    if rule == "free":  # V = 0, g = 0: J = [[I, dt I], [0, I]] on each slot's (q, p)
+    if rule == "free":
         d = dyn.half
         one = torch.eye(2 * d)
         one[:d, d:] = dyn.dt * torch.eye(d)
-        J = torch.block_diag(*[one] * shape[0]).expand(len(z) - 1, -1, -1)
-    else:  # one backward pass over f copies of every state, copy j asking for row j of J
-        T, f = len(z) - 1, shape.numel()
-        with torch.enable_grad():
-            x = z[:-1].repeat(f, 1, 1).requires_grad_(True)                               # (f T, N, Z)
-            y = dyn.flow(x, a.repeat(f, 1)).flatten(1)                                    # (f T, f)
-            rows = torch.eye(f).repeat_interleave(T, 0)                                   # (f T, f)
-            grad, = torch.autograd.grad((y * rows).sum(), x)
-        J = grad.reshape(f, T, f).transpose(0, 1)                                         # (T, f, f): J[t, j] = row j
+        return torch.block_diag(*[one] * shape[0]).expand(len(z) - 1, -1, -1)
+    # one backward pass over f copies of every state, copy j asking for row j of J
+    T, f = len(z) - 1, shape.numel()
+    with torch.enable_grad():
+        x = z[:-1].repeat(f, 1, 1).requires_grad_(True)                                   # (f T, N, Z)
+        y = dyn.flow(x, a.repeat(f, 1)).flatten(1)                                        # (f T, f)
+        rows = torch.eye(f).repeat_interleave(T, 0)                                       # (f T, f)
+        grad, = torch.autograd.grad((y * rows).sum(), x)
+    return grad.reshape(f, T, f).transpose(0, 1)                                          # (T, f, f): J[t, j] = row j
+
+
+def tangent_growth(J, K):
+    """Largest singular value of the K-step tangent map J_{t+K-1} ... J_t along the filter's own
+    trajectory (J from `tangent_maps`, taken at the filter's states, not the open loop's): how much
+    the prior's own dynamics amplifies an error while the state is still on the data. One value per
+    start t (every 4th step, from t = 1)."""
     out = []
-    for t in range(1, len(z) - K, 4):
+    for t in range(1, len(J) + 1 - K, 4):
         M = torch.eye(J.shape[1])
         for k in range(K):
             M = J[t + k] @ M
@@ -195,8 +200,9 @@ def main():
     growth = {r: {k: [] for k in (1, 4, 16)} for r in ("free", "own")}
     for z, a in list(zip(qs, acts))[:args.tangent_episodes]:
         for r in growth:
+            J = tangent_maps(dyn, z, a, r)                                               # once per episode
             for k in growth[r]:
-                growth[r][k] += tangent_growth(dyn, z, a, k, r)
+                growth[r][k] += tangent_growth(J, k)
     print(f"  the K-step tangent map along the filter's trajectory ({args.tangent_episodes} episodes), median largest "
           "singular value (copy: 1): " + "; ".join(f"{r}: " + ", ".join(f"K={k} {np.median(v):.3g}" for k, v in g.items())
                                                   for r, g in growth.items()))
