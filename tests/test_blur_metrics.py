@@ -52,6 +52,31 @@ def test_position_error_ranks_a_slightly_wrong_angle_above_a_blur():
     assert e_true["error"].mean() < e_sharp["error"].mean() < e_blur["error"].mean()
 
 
+def test_found_error_separates_a_faint_right_prediction_from_a_sharp_wrong_one():
+    """A bob drawn in the right place but too faint to be found (half the steps) is lost there, so
+    its penalised error is large, while its found bodies' error stays that of the truth; a sharp
+    bob 30 degrees off is found everywhere and its found error is the chord. A blur finds nothing."""
+    rng = np.random.default_rng(2)
+    angles = rng.uniform(-np.pi, np.pi, 100)
+    env, frames = pendulum_frames(angles)
+    bg = background(frames)
+    truth_pos = np.stack([env.body_positions(np.array([a])) for a in angles[:16]])[None]    # (1, H, 1, 2)
+    right = frames[:16].astype(np.float32) / 255.0
+    faint = right.copy()
+    faint[::2] = 0.35 * right[::2] + 0.65 * bg                            # every other step: a faded bob
+    wrong = pendulum_frames(angles[:16] + np.deg2rad(30))[1].astype(np.float32) / 255.0
+    blur = np.broadcast_to(frames.mean(0) / 255.0, (16, 64, 64, 3))
+    penalty = 2 * env.half_width
+    e = {k: position_error(env.locate(v[None]), truth_pos, penalty) for k, v in
+         (("faint", faint), ("wrong", wrong), ("blur", blur))}
+    assert e["faint"]["lost"][::2].min() == 1 and e["faint"]["lost"][1::2].max() == 0
+    chord = 2 * env.l * np.sin(np.deg2rad(15))                            # 30 degrees on a rod of length l
+    assert np.nanmean(e["faint"]["found_error"]) < 0.02
+    assert abs(np.nanmean(e["wrong"]["found_error"]) - chord) < 0.05 and e["wrong"]["lost"].max() == 0
+    assert e["faint"]["error"].mean() > e["wrong"]["error"].mean()        # the penalised error ranks them the other way
+    assert np.isnan(e["blur"]["found_error"]).all() and e["blur"]["lost"].min() == 1
+
+
 def test_locate_reads_positions_through_a_rotated_camera():
     env = Spring(0)
     env.set_view(40.0, 1.3)

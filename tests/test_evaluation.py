@@ -2,6 +2,7 @@
 runs (opened in a headless browser), and the sweep runner on a two-job grid."""
 
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -95,7 +96,12 @@ def test_evaluate_writes_every_applicable_metric(runs):
     assert copy["position_error"]["4"] < pred["references"]["mean_frame"]["position_error"]["4"]
     assert copy["position_lost"]["16"] == 0                       # a real frame always shows the bob
     held = pred["references"]["mean_position"]                    # the bob held at its mean position
-    assert set(held) == {"position_error", "position_lost", "curves"} and held["position_lost"]["16"] == 0
+    assert set(held) == {"position_error", "position_lost", "position_error_found", "curves"}
+    assert held["position_lost"]["16"] == 0
+    # with nothing lost, the found bodies' error is the error; the mean frame loses every bob
+    assert held["position_error_found"]["16"] == pytest.approx(held["position_error"]["16"])
+    assert copy["position_error_found"]["16"] == pytest.approx(copy["position_error"]["16"])
+    assert math.isnan(pred["references"]["mean_frame"]["position_error_found"]["16"])
     assert 0 < held["position_error"]["16"] < pred["references"]["mean_frame"]["position_error"]["16"]
     assert copy["position_error"]["4"] < held["position_error"]["4"]
     for res in (sac, json.loads((runs / "v3_0" / "eval" / "metrics.json").read_text())):

@@ -118,6 +118,13 @@ def _torch(d: dict) -> dict:
     return {k: torch.as_tensor(v) for k, v in d.items()}
 
 
+def _mean_found(curve: np.ndarray) -> float:
+    """The mean of a found-bodies curve over the steps where any body was found (NaN if none)."""
+    curve = np.asarray(curve, float)
+    ok = ~np.isnan(curve)
+    return float(curve[ok].mean()) if ok.any() else float("nan")
+
+
 def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames: np.ndarray, env=None,
                         use_context: bool = False) -> dict:
     """Open-loop prediction scored three ways, with two references every model must beat.
@@ -126,7 +133,9 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
     foreground_mse  MSE on the pixels where truth or prediction leave the background
     position        probes only: the bodies' positions read from the predicted frames against
                     the true ones (world units; a body that cannot be found counts as the
-                    image width `2 * half_width`), and the share of bodies lost
+                    image width `2 * half_width`), the share of bodies lost, and the error over
+                    the bodies found alone (`position_error_found`: a faint body in the right
+                    place is lost but not wrong; NaN where every body is lost)
     references      the same scores for "copy" (the observed frame held still) and
                     "mean_frame" (the mean of the evaluation frames: the best constant under MSE),
                     and on probes "mean_position": every body held at its mean position over
@@ -153,10 +162,11 @@ def evaluate_prediction(wm, win: dict, horizons, out: Path, strips: int, frames:
 
     def positions(found: np.ndarray) -> dict:
         pos = M.position_error(found, true_pos, 2 * env.unwrapped.half_width)
-        return {"position_error": pos["error"], "position_lost": pos["lost"]}
+        return {"position_error": pos["error"], "position_lost": pos["lost"], "position_error_found": pos["found_error"]}
 
     def summary(curves: dict) -> dict:
-        at = {name: {str(h): float(np.mean(c[:h])) for h in horizons} for name, c in curves.items()}
+        at = {name: {str(h): _mean_found(c[:h]) if name == "position_error_found" else float(np.mean(c[:h]))
+                     for h in horizons} for name, c in curves.items()}
         return {**at, "curves": {name: c.tolist() for name, c in curves.items()}}
 
     def score(frames_pred: torch.Tensor) -> dict:

@@ -89,10 +89,17 @@ def foreground_mse(pred: torch.Tensor, truth: torch.Tensor, bg: np.ndarray, tol:
 def position_error(found: np.ndarray, true: np.ndarray, lost_penalty: float) -> dict:
     """Known-answer position error of predicted frames. found (B, H, K, 2) positions read from
     the predictions (NaN: lost), true (B, H, K, 2) -> per-step curves (H,): `error` (world
-    units, a lost body counts as `lost_penalty`) and `lost` (fraction of bodies not found)."""
+    units, a lost body counts as `lost_penalty`), `lost` (fraction of bodies not found) and
+    `found_error` (the mean distance over the bodies found, NaN at a step where none is).
+    `found_error` with `lost` separates a body drawn too faintly to be found but in the right
+    place (small found_error, lost > 0) from one drawn sharp in the wrong place; it alone ranks
+    nothing, since a prediction that loses every hard body scores only its easy ones."""
     dist = np.linalg.norm(found - true, axis=-1)                                     # (B, H, K)
     lost = np.isnan(dist)
-    return {"error": np.where(lost, lost_penalty, dist).mean((0, 2)), "lost": lost.mean((0, 2))}
+    n_found = (~lost).sum((0, 2))                                                    # (H,)
+    found_error = np.where(lost, 0.0, dist).sum((0, 2)) / np.maximum(n_found, 1)
+    return {"error": np.where(lost, lost_penalty, dist).mean((0, 2)), "lost": lost.mean((0, 2)),
+            "found_error": np.where(n_found > 0, found_error, np.nan)}
 
 
 def ridge_fit(x: np.ndarray, y: np.ndarray, alpha: float = 1e-2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -35,7 +35,8 @@ from dreamsac.checkpoint import atomic_write_text
 from dreamsac.evaluation.plots import bands_png
 from dreamsac.evaluation.report import CSS, Cell, Run, Table, _img, _label_order, load_runs, md_escape, safe_name
 
-SCORES = (("foreground_mse", "fg MSE"), ("position_error", "position error"), ("position_lost", "bodies lost"))
+SCORES = (("foreground_mse", "fg MSE"), ("position_error", "position error"), ("position_lost", "bodies lost"),
+          ("position_error_found", "position error, found bodies"))
 REFS = (("copy", "copy (ref.)"), ("mean_frame", "mean frame (ref.)"), ("mean_position", "mean position (ref.)"))
 
 
@@ -86,7 +87,8 @@ def prediction_table(runs: list[Run], task: str, key: str) -> Table | None:
     ctx = sel[0].eval[key].get("context", 1)
     title = f"{task}: open-loop prediction from {ctx} real frame{'s' if ctx > 1 else ''} (lower is better)"
     note = ("fg MSE: squared error on the pixels where truth or prediction leave the background, per true "
-            "foreground pixel; position error: world units, a lost body counts as the image width; state "
+            "foreground pixel; position error: world units, a lost body counts as the image width (of found bodies: "
+            "the distance over the bodies found alone, blank where every body is lost); state "
             "RMSE: a ridge read-out from the latent to body positions and momenta, fit on half of the "
             "evaluation episodes, scored on the other half (its references: the first frame's read-out "
             "held still, and the mean target). Mean ± std over seeds; each score is the mean over the "
