@@ -38,24 +38,32 @@ def fit(x, y):
     return MLPRegressor(hidden_layer_sizes=(128, 128), max_iter=2000, random_state=0, early_stopping=True).fit(x, y)
 
 
+def filtered_episodes(run, script, episodes=16):
+    """A `momentum: velocity` fit's filter on fresh random-action episodes (env seed 0): the run's
+    cfg and agent, the env, the episodes (`collect`), and per episode the posterior means'
+    q (T, N D), p (T, N D) and the actions a (T-1, A), a_t leading from frame t to t+1."""
+    cfg, agent, _ = load_run(run)
+    if cfg.dreamsac.momentum != "velocity":
+        raise SystemExit(f"{run}: {script} needs a dreamsac.momentum=velocity fit")
+    env = make_env(cfg.env.name, seed=0, **env_kwargs(cfg))
+    eps = collect(env, agent, EvalOptions(episodes=episodes, seed=0))
+    h = agent.wm.dynamics.half
+    qpa = []
+    with torch.no_grad():
+        for ep in eps:
+            z = episode_posterior(agent.wm, ep)["mean"].float()                        # (T, N, Z)
+            a = np.asarray(ep["action"][:len(ep["image"]) - 1], np.float32)            # (T-1, A): a_t
+            qpa.append((z[:, :, :h].flatten(1).numpy(), z[:, :, h:].flatten(1).numpy(), a))
+    return cfg, agent, env, eps, qpa
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("run")
     ap.add_argument("--sigma", type=float, default=0.0)
     args = ap.parse_args()
-    cfg, agent, _ = load_run(args.run)
-    dyn = agent.wm.dynamics
-    if cfg.dreamsac.momentum != "velocity":
-        raise SystemExit(f"{args.run}: diag_kick_fit needs a dreamsac.momentum=velocity fit")
-    env = make_env(cfg.env.name, seed=0, **env_kwargs(cfg))
-    eps = collect(env, agent, EvalOptions(episodes=16, seed=0))
-    h, dt = dyn.half, dyn.dt
-    eps_qpa = []
-    with torch.no_grad():
-        for ep in eps:
-            z = episode_posterior(agent.wm, ep)["mean"].float()                        # (T, N, Z)
-            a = np.asarray(ep["action"][:len(ep["image"]) - 1], np.float32)            # (T-1, A): a_t
-            eps_qpa.append((z[:, :, :h].flatten(1).numpy(), z[:, :, h:].flatten(1).numpy(), a))
+    cfg, agent, env, eps, eps_qpa = filtered_episodes(args.run, "diag_kick_fit")
+    dt = agent.wm.dynamics.dt
     train, test = eps_qpa[:8], eps_qpa[8:]
     stack = lambda part, f: np.concatenate([f(*e) for e in part])
     q_of, p_of = (lambda q, p, a: q[1:-1]), (lambda q, p, a: p[1:-1])

@@ -44,13 +44,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from dreamsac.envs import env_kwargs, make_env
 from dreamsac.evaluation import metrics as M
 from dreamsac.evaluation import plots
-from dreamsac.evaluation.evaluate import EvalOptions, collect, episode_posterior, true_positions
-from dreamsac.runs import load_run
+from dreamsac.evaluation.evaluate import true_positions
 from dreamsac.world_model.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian
 from dreamsac.world_model.hssm import bound_action
+from diag_kick_fit import filtered_episodes  # this folder's sibling script (on sys.path when run as a script)
 
 torch.set_num_threads(1)
 KS = (1, 2, 4, 8, 16, 32, 64)
@@ -236,26 +235,15 @@ def main():
     ap.add_argument("--decode", action="store_true",
                     help="also decode each 16-step open loop and score it as `dreamsac evaluate` does at H = 16")
     args = ap.parse_args()
-    cfg, agent, _ = load_run(args.run)
-    dyn = agent.wm.dynamics
     if args.true_state and ({"H", "H0", "Hmlp"} & set(args.models) or args.decode):
         raise SystemExit("diag_unroll_fit: --true-state fits only --models kick kickp gradV, without --decode")
-    if cfg.dreamsac.momentum != "velocity":
-        raise SystemExit(f"{args.run}: diag_unroll_fit needs a dreamsac.momentum=velocity fit")
-    env = make_env(cfg.env.name, seed=0, **env_kwargs(cfg))
-    eps = collect(env, agent, EvalOptions(episodes=16, seed=0))
-    h, dt = dyn.half, dyn.dt
-    data = []
-    with torch.no_grad():
-        for ep in eps:
-            z = episode_posterior(agent.wm, ep)["mean"].float()                        # (T, N, Z)
-            a = np.asarray(ep["action"][:len(ep["image"]) - 1], np.float32)            # (T-1, A): a_t
-            if args.true_state:  # the bodies' true world positions, with displacement momenta
-                q = true_positions(env, ep["state"]).reshape(len(ep["state"]), -1).astype(np.float32)
-                p = np.concatenate([np.zeros_like(q[:1]), np.diff(q, axis=0) / dt])
-                data.append((q, p, a))
-            else:
-                data.append((z[:, :, :h].flatten(1).numpy(), z[:, :, h:].flatten(1).numpy(), a))
+    cfg, agent, env, eps, data = filtered_episodes(args.run, "diag_unroll_fit")
+    dyn = agent.wm.dynamics
+    dt = dyn.dt
+    if args.true_state:  # the bodies' true world positions, with displacement momenta
+        for e, ep in enumerate(eps):
+            q = true_positions(env, ep["state"]).reshape(len(ep["state"]), -1).astype(np.float32)
+            data[e] = (q, np.concatenate([np.zeros_like(q[:1]), np.diff(q, axis=0) / dt]), data[e][2])
     train, test = data[:8], data[8:]
     X = np.concatenate([q for q, _, _ in train])
     mu = X.mean(0)
