@@ -2,7 +2,7 @@
 several steps instead of one? (results/README.md 7q; a one-off diagnostic, not part of the package)
 
     python docs/results/probe/diagnostics/diag_unroll_fit.py RUN [--models kick kickp gradV H H0 Hmlp]
-        [--unroll 1 16] [--updates 2000] [--h-width W --h-layers L] [--true-state] [--decode [--strips DIR]]
+        [--unroll 1 16] [--updates 2000] [--h-width W --h-layers L --h-lr 3e-4] [--true-state] [--decode [--strips DIR]]
 
 diag_kick_fit showed that a one-step fit of the filter's kick, unconstrained, runs off when
 iterated (34 times q's variance at 16 steps). This asks whether that is the latent space or the
@@ -26,7 +26,7 @@ filtered (q_t, p_t) with the recorded actions and scores mean_k |q_hat_{t+k} - q
 variance (PlaNet-style overshooting, in this latent space, with the filter's states as targets).
 With --true-state the same fits are made to the bodies' true world positions (the known-answer
 reference: what this procedure gives where the coordinates are the physics' own).
-Every fit: Adam 1e-3 (3e-4 for H), 2000 updates of 256 windows, gradient norm clipped at 10.
+Every fit: Adam 1e-3 (--h-lr, 3e-4, for H), 2000 updates of 256 windows, gradient norm clipped at 10.
 Scored as diag_kick_fit: the open loop from every 4th filtered state of the held-out episodes,
 |q - q_filter|^2 over q's variance at k = 1..64, beside copy and a free particle. With --decode,
 each 16-step open loop is also decoded by the run's decoder and scored in pixels as `dreamsac
@@ -226,6 +226,7 @@ def main():
                     choices=["kick", "kickp", "gradV", "H", "H0", "Hmlp"])
     ap.add_argument("--unroll", nargs="+", type=int, default=[1, 16])
     ap.add_argument("--updates", type=int, default=2000)
+    ap.add_argument("--h-lr", type=float, default=3e-4, help="H, H0, Hmlp: Adam's learning rate")
     ap.add_argument("--h-width", type=int, help="H0 / Hmlp: width of H (default the run's dreamsac.h_width)")
     ap.add_argument("--h-layers", type=int, help="H0 / Hmlp: depth of H (default the run's dreamsac.h_layers)")
     ap.add_argument("--strips", metavar="DIR", help="with --decode: a prediction strip per rule into DIR "
@@ -285,7 +286,7 @@ def main():
                 for m in d.fp32_modules():
                     for w in m.parameters():
                         w.requires_grad_(True)
-                model, lr = HStep(d), 3e-4
+                model, lr = HStep(d), args.h_lr
             t0 = time.time()
             loss = fit(model, train, K, var, dt, lr, args.updates) if args.updates else float("nan")
             errs = score(model, test, var, dt)
