@@ -86,7 +86,8 @@ defaults:
                              # paper's) | mean (not in the paper; docs/dreamsac.md, regression dilution)
     momentum: free           # free: the encoder gives q_t and p_t (the paper's) | velocity: it gives q_t,
                              # and p_t = (q_t - q_{t-1}) / dt, the canonical momentum of kinetic: quadratic
-                             # stepped by symplectic_euler (both required; not in the paper; docs/dreamsac.md)
+                             # stepped by symplectic_euler (both required; not in the paper; docs/dreamsac.md);
+                             # with dynamics: mlp the black box gives the kick p_{t+1} - p_t from (q, p, a)
     first_prior: initial     # initial: an episode's first slots have the prior N(z_0, Sigma_0), learned | step:
                              # H integrated from the learned z_0, a transition no data has (runs saved before
                              # this option; not in the paper; docs/dreamsac.md)

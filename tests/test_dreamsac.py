@@ -303,6 +303,30 @@ def test_velocity_momenta_are_the_last_displacement_and_the_kl_scores_q():
         make(["dreamsac.momentum=lagrangian"])
 
 
+def test_velocity_momenta_with_the_black_box_step_q_by_a_kick_that_may_depend_on_p():
+    """`dynamics: mlp` with `momentum: velocity` (results/README.md 7q): the MLP gives the kick,
+    p_{t+1} = p_t + dp(q_t, p_t, a_t), and q_{t+1} = q_t + dt p_{t+1}, so the prior's p is again its
+    displacement; unlike H = |p|^2/2 + V(q), the kick depends on the velocity; the update trains it."""
+    agent = make(["dreamsac.dynamics=mlp", "dreamsac.momentum=velocity", "dreamsac.dt=0.5"])
+    dyn, wm = agent.wm.dynamics, agent.wm
+    h, dt = dyn.half, dyn.dt
+    z = torch.randn(3, dyn.initial_z.shape[0], dyn.zdim, requires_grad=True)
+    a = torch.rand(3, wm.action_dim) * 2 - 1
+    out = dyn.step_mean(z, a, dyn.train_integrator)
+    q1, p1 = out.split(h, -1)
+    assert torch.allclose(q1, z[..., :h] + dt * p1, atol=1e-6)
+    kick = p1 - z[..., h:]
+    grad_p = torch.autograd.grad(kick.sum(), z)[0][..., h:]
+    assert grad_p.abs().sum() > 0                                      # a force that reads the velocity
+    data = agent.to_torch(batch(B=2, T=6))
+    post, _ = dyn.observe(wm.embed(data), data["action"], data["is_first"])
+    q, p = post["mean"].split(h, -1)
+    assert torch.allclose(p[:, 1:], (q[:, 1:] - q[:, :-1]) / dt, atol=1e-5)
+    loss, _, _ = wm.loss(data)
+    loss.backward()
+    assert sum(w.grad.abs().sum() for w in dyn.mlp_dynamics.parameters() if w.grad is not None) > 0
+
+
 def test_hold_is_the_no_change_prior_of_both_models():
     """`hold(prev, prior)`, evaluation's "copy" prior: the prior's other fields with prev's
     latent distribution, so that its KL to a posterior that did not change is 0, and it

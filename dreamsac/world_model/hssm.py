@@ -73,8 +73,8 @@ class HamiltonianSSM(StateSpaceModel):
                 raise ConfigError(f"unknown integrator '{name}'; valid: {sorted(INTEGRATORS)}")
         if momentum not in MOMENTA:
             raise ConfigError(f"unknown dreamsac.momentum '{momentum}'; valid: {list(MOMENTA)}")
-        if momentum == "velocity" and (dynamics != "hamiltonian" or kinetic != "quadratic"
-                                       or train_integrator != "symplectic_euler"):
+        if momentum == "velocity" and dynamics == "hamiltonian" and (kinetic != "quadratic"
+                                                                     or train_integrator != "symplectic_euler"):
             raise ConfigError("dreamsac.momentum=velocity makes p_t the last step's velocity, the canonical "
                               "momentum only of H = |p|^2/2 + V(q) stepped momentum first: set "
                               "dreamsac.kinetic=quadratic and dreamsac.train_integrator=symplectic_euler "
@@ -169,7 +169,10 @@ class HamiltonianSSM(StateSpaceModel):
         are constants to the backward pass, so a gradient reaches Z_t only through the explicit
         q, p and g(q) a terms; no graph of the H gradients is built (docs/performance.md)."""
         if self.mlp_dynamics is not None:
-            return self.mlp_dynamics(z, action)
+            out = self.mlp_dynamics(z, action)
+            if self.momentum == "velocity":  # the black box gives the kick: p' = p + dp(q, p, a), q' = q + dt p'
+                return torch.cat([z[..., :self.half].float() + self.dt * out[..., self.half:], out[..., self.half:]], -1)
+            return out
         q, p = z.float().split(self.half, -1)                              # (B, N, 64) each
         # the world-model loss, and the backprop actor, differentiate through the dH terms
         create_graph = torch.is_grad_enabled() and second_order
