@@ -36,7 +36,6 @@ frame held still), the free particle, and the filter's own states decoded (the d
 """
 import argparse
 import copy
-import re
 import time
 from pathlib import Path
 
@@ -47,6 +46,7 @@ from torch import nn
 from dreamsac.evaluation import metrics as M
 from dreamsac.evaluation import plots
 from dreamsac.evaluation.evaluate import true_positions
+from dreamsac.evaluation.report import safe_name
 from dreamsac.world_model.hamiltonian import InputMatrix, InvariantHamiltonian, MLPHamiltonian
 from dreamsac.world_model.hssm import bound_action
 from diag_kick_fit import filtered_episodes  # this folder's sibling script (on sys.path when run as a script)
@@ -157,14 +157,19 @@ def fit(model, train, K, var, dt, lr, updates=2000, batch=256):
     return loss.item()
 
 
+def open_loop_q(rule, Q, P, A, dt, K):
+    """q over K steps (list of (n, ND), no graph) from (Q, P) with actions A: "copy" holds q, "free"
+    moves it on with the last velocity (V = 0, g = 0), a model steps it as `rollout`."""
+    if rule == "copy":
+        return [Q] * K
+    if rule == "free":
+        return [Q + (k + 1) * dt * P for k in range(K)]
+    return [q.detach() for q in rollout(rule, Q, P, A, dt, K)]
+
+
 def score(model, test, var, dt):
     Q, P, A, Y = windows(test, max(KS), every=4)
-    if model == "copy":
-        qs = [Q] * max(KS)
-    elif model == "free":
-        qs = [Q + (k + 1) * dt * P for k in range(max(KS))]
-    else:
-        qs = [q.detach() for q in rollout(model, Q, P, A, dt, max(KS))]
+    qs = open_loop_q(model, Q, P, A, dt, max(KS))
     return [float(((qs[k - 1] - Y[:, k - 1]) ** 2).sum(1).mean() / var) for k in KS]
 
 
@@ -195,11 +200,9 @@ def pixel_scores(model, wm, env, eps, test, dt, bg, var, H=16, strip=None):
                     r = float(model.split()[-1])
                     g = torch.Generator().manual_seed(0)
                     qs = [x + (r * var / x.shape[-1]) ** 0.5 * torch.randn(x.shape, generator=g) for x in qs]
-            elif ref == "free":
-                qs = [Q + (k + 1) * dt * P for k in range(H)]
             else:
-                qs = rollout(model, Q, P, A, dt, H)
-            qs = torch.stack([x.detach() for x in qs], 1)                                    # (n, H, ND)
+                qs = open_loop_q(model, Q, P, A, dt, H)
+            qs = torch.stack(qs, 1)                                                          # (n, H, ND)
             prev = torch.cat([Q[:, None], qs[:, :-1]], 1)
             ps = (qs - prev) / dt
             if ref == "filter, p = 0":  # how much the decoder reads the momenta
@@ -262,7 +265,7 @@ def main():
         strip = None
         if args.strips:
             Path(args.strips).mkdir(parents=True, exist_ok=True)
-            strip = Path(args.strips) / (re.sub(r"[^a-zA-Z0-9.]+", "_", name or str(m)).strip("_") + ".png")
+            strip = Path(args.strips) / (safe_name(name or m) + ".png")
         e, lost, found, f = pixel_scores(m, agent.wm, env, eps[8:], test, dt, bg, var, strip=strip)
         return f"   H=16 position {e:.3g} (lost {100 * lost:.0f}%, found {found:.3g}), fg MSE {f:.3g}"
 
