@@ -33,20 +33,28 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def cpu_has_fast_bf16() -> bool:
+    """True on a CPU with native bf16 matmuls: AMX tiles, or AVX-512 BF16 (VDPBF16PS). Without
+    either, oneDNN emulates bf16 and autocast is several times slower than fp32 (docs/performance.md,
+    sessions 12 and 21). torch's checks are private, hence the fallbacks."""
+    return any(getattr(torch.cpu, name, lambda: False)()
+               for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+
+
 def resolve_precision(name: str, device: torch.device) -> str:
     """`precision` -> float32 | bfloat16. "auto" is bfloat16 where its matmuls are fast: a CUDA
-    GPU with bf16 support, or a CPU with AMX tiles (docs/performance.md: 2.1x faster than fp32
-    at the dreamerv3-torch size, but slower at the tiny preset, whose ops are too small)."""
-    amx = getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)  # private, hence the fallback
+    GPU with bf16 support, or a CPU with AMX or AVX-512 BF16 (`cpu_has_fast_bf16`;
+    docs/performance.md: 2.1x faster than fp32 at the dreamerv3-torch size on AMX, 1.2–1.8x at
+    the probe preset on AVX-512 BF16, but slower at the tiny preset on AMX, whose ops are too small)."""
     if name != "auto":
-        if name == "bfloat16" and device.type == "cpu" and not amx():
-            warnings.warn("precision=bfloat16 on a CPU without AMX emulates bf16, several times slower than "
-                          "float32 (docs/performance.md, session 12); set precision=auto to pick the fast one",
-                          stacklevel=2)
+        if name == "bfloat16" and device.type == "cpu" and not cpu_has_fast_bf16():
+            warnings.warn("precision=bfloat16 on a CPU without AMX or AVX-512 BF16 emulates bf16, several times "
+                          "slower than float32 (docs/performance.md, session 12); set precision=auto to pick "
+                          "the fast one", stacklevel=2)
         return name
     if device.type == "cuda":  # native bf16 from Ampere (compute capability 8) on; older cards emulate it
         return "bfloat16" if torch.cuda.get_device_properties(device).major >= 8 else "float32"
-    return "bfloat16" if device.type == "cpu" and amx() else "float32"
+    return "bfloat16" if device.type == "cpu" and cpu_has_fast_bf16() else "float32"
 
 
 class Agent(nn.Module):

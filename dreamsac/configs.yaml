@@ -7,7 +7,7 @@ defaults:
   method: dreamerv3          # dreamerv3 (the baseline) | dreamsac (Hamiltonian slot world model)
   seed: 0
   device: auto               # auto | cpu | cuda | cuda:N
-  precision: float32         # float32 | bfloat16 (autocast) | auto (bfloat16 on bf16 GPUs and AMX CPUs); docs/performance.md
+  precision: float32         # float32 | bfloat16 (autocast) | auto (bfloat16 on bf16 GPUs and AMX or AVX-512 BF16 CPUs); docs/performance.md
   threads: 0                 # torch intra-op threads on CPU; 0 = leave torch's default
 
   env:
@@ -202,7 +202,7 @@ presets:
     replay: {batch: 16, length: 32}
     train: {steps: 600, log_every: 100, save_every: 200, eval_every: 0}
     env: {shadows: false}
-    precision: auto           # bf16 where it is fast (an AMX CPU, a bf16 GPU), else fp32
+    precision: auto           # bf16 where it is fast (AMX or AVX-512 BF16 CPU, bf16 GPU), else fp32
     threads: 1
 
   # DreamerV3 12M-parameter model with the paper's batch; for a GPU.
@@ -221,7 +221,7 @@ presets:
     train: {steps: 50000, prefill: 2500, train_ratio: 64, log_every: 1000, eval_every: 5000,
             eval_episodes: 5, save_every: 5000}
     env: {shadows: false, num_envs: 1}
-    precision: auto           # bf16 where it is fast (an AMX CPU, a bf16 GPU), else fp32
+    precision: auto           # bf16 where it is fast (AMX or AVX-512 BF16 CPU, bf16 GPU), else fp32
     threads: 1
 
   # The same model with larger learning rates, a shorter discount and one update per 2 agent
@@ -236,5 +236,5 @@ presets:
     train: {steps: 20000, prefill: 2500, train_ratio: 256, log_every: 500, eval_every: 2500,
             eval_episodes: 3, save_every: 2500}
     env: {shadows: false, num_envs: 1}
-    precision: auto           # bf16 where it is fast (an AMX CPU, a bf16 GPU), else fp32
+    precision: auto           # bf16 where it is fast (AMX or AVX-512 BF16 CPU, bf16 GPU), else fp32
     threads: 1

@@ -67,17 +67,20 @@ def test_precision_is_checked_and_auto_follows_the_hardware(monkeypatch):
         load_config([], ["precision=bf16"])
     assert load_config([], ["precision=auto"]).precision == "auto"
     cpu = torch.device("cpu")
-    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # bf16 where it is fast: nothing to say
-        assert resolve_precision("float32", cpu) == "float32" and resolve_precision("bfloat16", cpu) == "bfloat16"
-        assert resolve_precision("auto", cpu) == "bfloat16"
+    for amx, avx512_bf16 in ((True, False), (False, True), (True, True)):  # either native bf16 path
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v, raising=False)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx512_bf16: v, raising=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # bf16 where it is fast: nothing to say
+            assert resolve_precision("float32", cpu) == "float32" and resolve_precision("bfloat16", cpu) == "bfloat16"
+            assert resolve_precision("auto", cpu) == "bfloat16"
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert resolve_precision("auto", cpu) == "float32"
     # asked for by name on a CPU that emulates it: honoured, with one line that says what to set
-    with pytest.warns(UserWarning, match="without AMX.*precision=auto"):
+    with pytest.warns(UserWarning, match="without AMX or AVX-512 BF16.*precision=auto"):
         assert resolve_precision("bfloat16", cpu) == "bfloat16"
     # the CPU presets ask for auto, so that they never pick the slow path
     for preset in ("probe", "cpu_learn", "cpu_learn_fast"):
