@@ -151,7 +151,7 @@ RANGES: dict[str, str] = {
     **{f"model.{k}": "pos" for k in ("deter", "hidden", "stoch", "classes", "depth", "units", "bins",
                                        "lr", "eps", "clip")},
     "model.layers": "nonneg", "model.kl_free": "nonneg", "model.weight_decay": "nonneg", "model.overshoot": "nonneg",
-    "model.latent_overshoot": "nonneg",
+    "model.latent_overshoot": "nonneg", "model.overshoot_starts": "nonneg",
     "model.unimix": "prob",
     **{f"model.loss_scales.{k}": "nonneg" for k in ("image", "vector", "reward", "cont", "dyn", "rep", "vr",
                                                      "overshoot", "latent_overshoot", "hill")},

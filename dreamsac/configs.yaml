@@ -42,6 +42,8 @@ defaults:
                              # docs/dreamsac.md)
     latent_overshoot: 0      # K: the open-loop prior's KL to the posterior over K steps (PlaNet's latent
                              # overshooting; not in the paper; 0 = off; docs/dreamsac.md)
+    overshoot_starts: 1      # S: windows per sequence of both overshootings, starts drawn without
+                             # replacement (0 = every start in [0, T - K)); image overshooting decodes S K frames
     lr: 1.0e-4
     eps: 1.0e-8
     clip: 1000.0             # global grad-norm clip of the world model

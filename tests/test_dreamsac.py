@@ -8,6 +8,7 @@ import torch
 
 from dreamsac.agent import Agent
 from dreamsac.config import load_config, load_saved, save_config
+from dreamsac.errors import ConfigError
 from dreamsac.explore import slots_from_feat
 
 
@@ -631,6 +632,33 @@ def test_latent_overshooting_scores_the_window_it_rolls(method):
     noisy = {k: v + 0.1 * torch.randn_like(v) if v.requires_grad else v for k, v in leaves.items()}
     loss(noisy, d).backward()
     assert all(v.grad is None for v in leaves.values())
+
+
+@pytest.mark.parametrize("starts", [0, 1, 3])
+def test_overshoot_windows_draw_the_starts_asked_for(starts):
+    """model.overshoot_starts = S: S distinct starts per sequence in [0, T - K) (0 = every one),
+    each window's steps are its start + 1..K, and its rolled states begin one prior step after
+    the start's posterior (so the loss's rows, steps and states line up)."""
+    B, T, K = 3, 8, 4
+    agent = make(["dreamsac.dt=1.0", "dreamsac.kinetic=quadratic", f"model.overshoot_starts={starts}"])
+    d = agent.to_torch(batch(B=B, T=T))
+    dyn = agent.wm.dynamics
+    with torch.no_grad():
+        post, _ = dyn.observe(agent.wm.embed(d), d["action"], d["is_first"])
+        states, rows, steps, valid = agent.wm.overshoot_windows(post, d, K)
+    S = starts or T - K
+    assert len(states) == K and rows.shape == (B * S,) and steps.shape == valid.shape == (B * S, K)
+    assert torch.equal(rows, torch.arange(B).repeat_interleave(S))
+    t0 = steps[:, 0] - 1
+    assert torch.equal(steps, t0[:, None] + torch.arange(1, K + 1))
+    for b in range(B):  # distinct starts, all of them when S = 0
+        mine = t0[rows == b]
+        assert len(set(mine.tolist())) == S and mine.min() >= 0 and mine.max() < T - K
+    with torch.no_grad():
+        first = dyn.rollout({k: v[rows, t0] for k, v in post.items()}, d["action"][rows[:, None], steps[:, :1]])[0]
+    assert torch.allclose(first["mean"], states[0]["mean"])
+    with pytest.raises(ConfigError, match="model.overshoot_starts"):
+        load_config(["tiny"], ["model.overshoot_starts=-1"])
 
 
 @pytest.mark.parametrize("kinetic", ["learned", "quadratic"])

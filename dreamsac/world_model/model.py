@@ -43,6 +43,7 @@ class WorldModel(nn.Module):
         self.vr_head = None          # L_vr's projection head (dreamsac with loss_scales.vr > 0)
         self.overshoot = m.overshoot  # K open-loop steps of the overshooting image loss (0 = off)
         self.latent_overshoot = m.latent_overshoot  # K open-loop steps of latent overshooting (0 = off)
+        self.overshoot_starts = m.overshoot_starts  # windows per sequence of both overshootings (0 = all)
         self.hill = m.loss_scales.hill > 0   # the penalty on V's hills across the motion (dreamsac only)
         # reward-free pretraining (paper §3.3): no task reward reaches any parameter, so the
         # reward head is not trained (its loss is still logged); `explore.train_task_actor`
@@ -202,25 +203,30 @@ class WorldModel(nn.Module):
         return losses, post, prior, dyn
 
     def overshoot_windows(self, post: State, batch: dict[str, torch.Tensor], K: int):
-        """K-step open-loop windows of the overshooting losses (K at most T - 1): one start s_t
-        per sequence, t drawn uniformly from [0, T - K). Returns the K prior states rolled from s_t with the
-        recorded actions (mode transitions with the imagination step, as in `predict_video`;
-        K x (B, ...)), their steps t+1..t+K (B, K) with the rows (B,) to index the batch, and
-        valid (B, K): 0 at and after an is_first inside the window."""
+        """K-step open-loop windows of the overshooting losses (K at most T - 1): S starts s_t
+        per sequence (S = model.overshoot_starts, 0 = every start), t drawn uniformly without
+        replacement from [0, T - K); W = B S windows. Returns the K prior states rolled from the
+        starts with the recorded actions (mode transitions with the imagination step, as in
+        `predict_video`; K x (W, ...)), their steps t+1..t+K (W, K) with the rows (W,) to index
+        the batch, and valid (W, K): 0 at and after an is_first inside the window."""
         B, T = batch["action"].shape[:2]
         K = min(K, T - 1)
+        S = min(self.overshoot_starts or T - K, T - K)
         device = batch["action"].device
-        t0 = torch.randint(0, T - K, (B,), device=device)                      # (B,)
-        rows = torch.arange(B, device=device)
-        state = {k: v[rows, t0] for k, v in post.items()}                      # (B, ...)
-        steps = t0[:, None] + torch.arange(1, K + 1, device=device)            # (B, K)
-        valid = torch.cumprod((~batch["is_first"][rows[:, None], steps]).float(), 1)   # (B, K)
-        states = self.dynamics.rollout(state, batch["action"][rows[:, None], steps])    # K x (B, ...)
+        if S == 1:  # one start per sequence (the draw of runs before overshoot_starts)
+            t0 = torch.randint(0, T - K, (B,), device=device)                   # (W,) = (B,)
+        else:
+            t0 = torch.rand(B, T - K, device=device).argsort(-1)[:, :S].reshape(-1)  # (W,)
+        rows = torch.arange(B, device=device).repeat_interleave(S)                   # (W,)
+        state = {k: v[rows, t0] for k, v in post.items()}                      # (W, ...)
+        steps = t0[:, None] + torch.arange(1, K + 1, device=device)            # (W, K)
+        valid = torch.cumprod((~batch["is_first"][rows[:, None], steps]).float(), 1)   # (W, K)
+        states = self.dynamics.rollout(state, batch["action"][rows[:, None], steps])    # K x (W, ...)
         return states, rows, steps, valid
 
     def overshoot_loss(self, post: State, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Open-loop image loss over K = model.overshoot steps (not in the paper; off by
-        default; docs/dreamsac.md). Over the windows of `overshoot_windows`, the rolled prior
+        default; docs/dreamsac.md). Over the windows of `overshoot_windows` (W K frames decoded), the rolled prior
         means are decoded against the frames that follow:
 
             L_os = mean over valid (b, k) of || decode(s^prior_{t+k}) - x_{t+k} ||^2,  k = 1..K

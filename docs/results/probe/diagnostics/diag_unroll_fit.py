@@ -1,7 +1,7 @@
 """Can any force field fitted in this filter's latent space be iterated, if it is fitted over
 several steps instead of one? (results/README.md 7q; a one-off diagnostic, not part of the package)
 
-    python docs/results/probe/diagnostics/diag_unroll_fit.py RUN [--models kick kickp gradV H H0 Hmlp]
+    python docs/results/probe/diagnostics/diag_unroll_fit.py RUN [--models kick kickp gradV gradVB gradVR gradVM H H0 Hmlp]
         [--unroll 1 16] [--updates 2000] [--h-width W --h-layers L --h-lr 3e-4] [--true-state] [--decode [--strips DIR]]
 
 diag_kick_fit showed that a one-step fit of the filter's kick, unconstrained, runs off when
@@ -16,6 +16,13 @@ models (q enters the MLPs through its first 16 principal components, centred):
     kick   an unconstrained MLP (2 x 128) of (q, a): what no gradient constraint limits
     kickp  the same of (q, p, a): a force that may also depend on the velocity
     gradV  kick = -dt^2 dV/dq + B a, V an MLP (2 x 128) of q: a potential force, as H_phi's
+    gradVB gradV + dt U^T (W(q) - W(q)^T) U p: plus a gyroscopic (magnetic-like) force, linear in the
+           velocity and doing no work, so E = |p|^2/2 + V is still conserved and q' = q + dt p' still
+           holds: the one velocity-dependent force a conservative system with q_dot = p can have
+    gradVR gradV - dt U^T L(q) L(q)^T U p: plus a dissipative (friction-like) force, which does negative work
+    gradVM gradV + dt U^T M(q) U p, M unconstrained: any force linear in the velocity (both of the above)
+           (W, L, M: 16 x 16 matrices from an MLP (2 x 128) of q, acting on p's first 16 principal
+           components of q, U)
     H      the run's own H_phi and g(q) (its `step_mean`, train integrator), from its trained weights
     H0     the same architecture from its initialisation (the run's seed)
     Hmlp   the "w/o H_phi" MLP H (`dreamsac.hamiltonian: mlp`, the run's kinetic) from its initialisation
@@ -73,6 +80,18 @@ class Kick(nn.Module):
         else:
             self.net = mlp(n, 1)
             self.B = nn.Linear(act_dim, U.shape[1], bias=False)
+            if kind != "gradV":  # a velocity-linear force: W, L or M (n_pc x n_pc) from q
+                self.M = mlp(n, n * n)
+
+    def velocity_force(self, q, p):
+        """gradVB / gradVR / gradVM's force linear in p, in p's principal components (n, ND)."""
+        x = (q - self.mu) @ self.U.T                                          # (n, n_pc)
+        M = self.M(x).unflatten(-1, (x.shape[-1], x.shape[-1]))               # (n, n_pc, n_pc)
+        if self.kind == "gradVB":
+            M = M - M.transpose(-1, -2)                                       # antisymmetric: no work
+        elif self.kind == "gradVR":
+            M = -M @ M.transpose(-1, -2)                                      # negative semidefinite
+        return (M @ (p @ self.U.T)[..., None])[..., 0] @ self.U               # (n, ND)
 
     def forward(self, q, p, a):
         if self.kind == "kick":
@@ -83,7 +102,8 @@ class Kick(nn.Module):
             q = q if q.requires_grad else q.requires_grad_(True)
             V = self.net((q - self.mu) @ self.U.T).sum()
             dV = torch.autograd.grad(V, q, create_graph=torch.is_grad_enabled())[0]
-        return -self.dt ** 2 * dV + self.B(a)
+        kick = -self.dt ** 2 * dV + self.B(a)
+        return kick if self.kind == "gradV" else kick + self.dt * self.velocity_force(q, p)
 
 
 class HStep(nn.Module):
@@ -226,7 +246,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("run")
     ap.add_argument("--models", nargs="+", default=["kick", "gradV", "H", "H0"],
-                    choices=["kick", "kickp", "gradV", "H", "H0", "Hmlp"])
+                    choices=["kick", "kickp", "gradV", "gradVB", "gradVR", "gradVM", "H", "H0", "Hmlp"])
     ap.add_argument("--unroll", nargs="+", type=int, default=[1, 16])
     ap.add_argument("--updates", type=int, default=2000)
     ap.add_argument("--h-lr", type=float, default=3e-4, help="H, H0, Hmlp: Adam's learning rate")
@@ -235,12 +255,12 @@ def main():
     ap.add_argument("--strips", metavar="DIR", help="with --decode: a prediction strip per rule into DIR "
                     "(4 windows of the first held-out episode; top truth, bottom the decoded open loop)")
     ap.add_argument("--true-state", action="store_true",
-                    help="fit the bodies' true positions instead of the filter's q (kick, kickp and gradV only)")
+                    help="fit the bodies' true positions instead of the filter's q (the force models only)")
     ap.add_argument("--decode", action="store_true",
                     help="also decode each 16-step open loop and score it as `dreamsac evaluate` does at H = 16")
     args = ap.parse_args()
     if args.true_state and ({"H", "H0", "Hmlp"} & set(args.models) or args.decode):
-        raise SystemExit("diag_unroll_fit: --true-state fits only --models kick kickp gradV, without --decode")
+        raise SystemExit("diag_unroll_fit: --true-state fits only the force models (kick, kickp, gradV*), without --decode")
     cfg, agent, env, eps, data = filtered_episodes(args.run, "diag_unroll_fit")
     dyn = agent.wm.dynamics
     dt = dyn.dt
@@ -278,7 +298,7 @@ def main():
     for name in args.models:
         for K in args.unroll:
             torch.manual_seed(cfg.seed)
-            if name in ("kick", "kickp", "gradV"):
+            if name in ("kick", "kickp") or name.startswith("gradV"):
                 model, lr = Kick(name, torch.as_tensor(mu), torch.as_tensor(U), act_dim, dt), 1e-3
             else:
                 d = copy.deepcopy(dyn)
