@@ -1,8 +1,8 @@
 """Can any force field fitted in this filter's latent space be iterated, if it is fitted over
 several steps instead of one? (results/README.md 7q; a one-off diagnostic, not part of the package)
 
-    python docs/results/probe/diagnostics/diag_unroll_fit.py RUN [--models kick kickp gradV gradVB gradVR gradVM H H0 Hmlp]
-        [--unroll 1 16] [--updates 2000] [--h-width W --h-layers L --h-lr 3e-4] [--true-state] [--decode [--strips DIR]]
+    python docs/results/probe/diagnostics/diag_unroll_fit.py RUN [--models kick kickp gradV gradVB gradVR gradVM gradVQ H H0 Hmlp]
+        [--unroll 1 16] [--updates 2000] [--lr 1e-3] [--h-width W --h-layers L --h-lr 3e-4] [--true-state] [--decode [--strips DIR]]
 
 diag_kick_fit showed that a one-step fit of the filter's kick, unconstrained, runs off when
 iterated (34 times q's variance at 16 steps). This asks whether that is the latent space or the
@@ -21,8 +21,12 @@ models (q enters the MLPs through its first 16 principal components, centred):
            holds: the one velocity-dependent force a conservative system with q_dot = p can have
     gradVR gradV - dt U^T L(q) L(q)^T U p: plus a dissipative (friction-like) force, which does negative work
     gradVM gradV + dt U^T M(q) U p, M unconstrained: any force linear in the velocity (both of the above)
-           (W, L, M: 16 x 16 matrices from an MLP (2 x 128) of q, acting on p's first 16 principal
-           components of q, U)
+    gradVQ gradV + dt U^T Q(q)[U p, U p], Q (16 x 16 x 16): a force quadratic in the velocity, the form
+           of a centripetal or constraint force (a pendulum's rod tension in the bob's x, y is m |v|^2 / l
+           along the rod) and of the Christoffel terms of a position-dependent mass in velocity form
+           (W, L, M: 16 x 16 matrices from an MLP (2 x 128) of q, entries tanh(.) / 16 so that each has
+           spectral norm <= 1 (unbounded, gradVB's fit overflowed to NaN), acting on p's first 16
+           principal components of q, U)
     H      the run's own H_phi and g(q) (its `step_mean`, train integrator), from its trained weights
     H0     the same architecture from its initialisation (the run's seed)
     Hmlp   the "w/o H_phi" MLP H (`dreamsac.hamiltonian: mlp`, the run's kinetic) from its initialisation
@@ -33,7 +37,7 @@ filtered (q_t, p_t) with the recorded actions and scores mean_k |q_hat_{t+k} - q
 variance (PlaNet-style overshooting, in this latent space, with the filter's states as targets).
 With --true-state the same fits are made to the bodies' true world positions (the known-answer
 reference: what this procedure gives where the coordinates are the physics' own).
-Every fit: Adam 1e-3 (--h-lr, 3e-4, for H), 2000 updates of 256 windows, gradient norm clipped at 10.
+Every fit: Adam 1e-3 (--lr; --h-lr, 3e-4, for H), 2000 updates of 256 windows, gradient norm clipped at 10.
 Scored as diag_kick_fit: the open loop from every 4th filtered state of the held-out episodes,
 |q - q_filter|^2 over q's variance at k = 1..64, beside copy and a free particle. With --decode,
 each 16-step open loop is also decoded by the run's decoder and scored in pixels as `dreamsac
@@ -80,13 +84,18 @@ class Kick(nn.Module):
         else:
             self.net = mlp(n, 1)
             self.B = nn.Linear(act_dim, U.shape[1], bias=False)
-            if kind != "gradV":  # a velocity-linear force: W, L or M (n_pc x n_pc) from q
-                self.M = mlp(n, n * n)
+            if kind != "gradV":  # a velocity-linear force: W, L or M (n_pc x n_pc) from q; or quadratic, Q
+                self.M = mlp(n, n ** 3 if kind == "gradVQ" else n * n)
 
     def velocity_force(self, q, p):
-        """gradVB / gradVR / gradVM's force linear in p, in p's principal components (n, ND)."""
+        """gradVB / gradVR / gradVM's force linear in p (gradVQ's quadratic), in p's principal components (n, ND)."""
         x = (q - self.mu) @ self.U.T                                          # (n, n_pc)
-        M = self.M(x).unflatten(-1, (x.shape[-1], x.shape[-1]))               # (n, n_pc, n_pc)
+        n_pc = x.shape[-1]
+        if self.kind == "gradVQ":  # Q[i] (v, v) for each output i, entries tanh(.) / n_pc
+            Q = torch.tanh(self.M(x)).unflatten(-1, (n_pc, n_pc, n_pc)) / n_pc   # (n, n_pc, n_pc, n_pc)
+            v = p @ self.U.T                                                      # (n, n_pc)
+            return torch.einsum("nijk,nj,nk->ni", Q, v, v) @ self.U               # (n, ND)
+        M = torch.tanh(self.M(x)).unflatten(-1, (n_pc, n_pc)) / n_pc           # (n, n_pc, n_pc), |M|_2 <= 1
         if self.kind == "gradVB":
             M = M - M.transpose(-1, -2)                                       # antisymmetric: no work
         elif self.kind == "gradVR":
@@ -246,9 +255,10 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("run")
     ap.add_argument("--models", nargs="+", default=["kick", "gradV", "H", "H0"],
-                    choices=["kick", "kickp", "gradV", "gradVB", "gradVR", "gradVM", "H", "H0", "Hmlp"])
+                    choices=["kick", "kickp", "gradV", "gradVB", "gradVR", "gradVM", "gradVQ", "H", "H0", "Hmlp"])
     ap.add_argument("--unroll", nargs="+", type=int, default=[1, 16])
     ap.add_argument("--updates", type=int, default=2000)
+    ap.add_argument("--lr", type=float, default=1e-3, help="the force models (kick, kickp, gradV*): Adam's learning rate")
     ap.add_argument("--h-lr", type=float, default=3e-4, help="H, H0, Hmlp: Adam's learning rate")
     ap.add_argument("--h-width", type=int, help="H0 / Hmlp: width of H (default the run's dreamsac.h_width)")
     ap.add_argument("--h-layers", type=int, help="H0 / Hmlp: depth of H (default the run's dreamsac.h_layers)")
@@ -299,7 +309,7 @@ def main():
         for K in args.unroll:
             torch.manual_seed(cfg.seed)
             if name in ("kick", "kickp") or name.startswith("gradV"):
-                model, lr = Kick(name, torch.as_tensor(mu), torch.as_tensor(U), act_dim, dt), 1e-3
+                model, lr = Kick(name, torch.as_tensor(mu), torch.as_tensor(U), act_dim, dt), args.lr
             else:
                 d = copy.deepcopy(dyn)
                 if name in ("H0", "Hmlp"):
