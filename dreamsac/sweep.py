@@ -61,7 +61,8 @@ GRID_KEYS = {"name", "root", "preset", "set", "tasks", "variants", "seeds", "pha
 PHASES = ("pretrain", "finetune", "train", "evaluate", "collect", "fit", "adapt")
 ONLINE = PHASES[:4]  # a grid's phases when it names none
 OFFLINE = {"collect", "fit", "adapt"}  # the offline world-model study (`dreamsac sweep probe`)
-METHOD_KEYS = {"method", "explore", "set", "mode", "share"}
+METHOD_KEYS = {"method", "explore", "set", "mode", "share", "stages"}
+STAGE_KEYS = {"mode", "set"}
 OWN_TRAIN_SPLIT = {"view", "goal", "objects", "dist"}   # variants whose train split is not the plain task
 GRID_DIR = Path(__file__).parent / "grids"
 
@@ -117,6 +118,13 @@ def load_grid(path: Path) -> dict:
     for label, m in grid["methods"].items():
         if set(m) - METHOD_KEYS or "method" not in m:
             raise ConfigError(f"method {label!r}: keys {sorted(m)}; needs 'method', may have {sorted(METHOD_KEYS)}")
+        for i, st in enumerate(m.get("stages") or []):
+            if not isinstance(st, dict) or set(st) - STAGE_KEYS or st.get("mode") not in ("finetune", "finetune-h"):
+                raise ConfigError(f"method {label!r}: stages[{i}] is {st!r}; each stage is "
+                                  "{mode: finetune | finetune-h, set: [...]}")
+        if m.get("stages") and not phases & OFFLINE:
+            raise ConfigError(f"method {label!r}: 'stages' are for offline grids (phases collect / fit / evaluate / "
+                              "adapt)")
     return grid
 
 
@@ -210,6 +218,19 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
         adapt:   {tasks: [probe:pendulum], variant: gravity,
                   methods: {DreamSAC: [finetune, finetune-h], DreamerV3: [finetune]},
                   set: [train.steps=400, train.curve_every=50]}
+
+    A method may be fitted in `stages` (docs/results/README.md 7r's recipe): its `fit` job is
+    followed by `fit --from PREV --mode MODE` on the same dataset, one per stage, with the
+    method's and the stage's overrides; the last stage is the method's fit (evaluated, adapted,
+    reported), the earlier ones are phase "stage" and left out of the report:
+
+        methods:
+          DreamSAC black box, staged:
+            method: dreamsac
+            set: [dreamsac.dynamics=mlp, train.steps=1000]
+            stages:
+              - {mode: finetune-h, set: [train.steps=600, model.latent_overshoot=16]}
+              - {mode: finetune, set: [train.steps=200, model.overshoot=16]}
     """
     phases = set(grid.get("phases", ONLINE))
     common = [*(["--preset", *grid["preset"]] if grid.get("preset") else [])]
@@ -238,10 +259,23 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
             for seed in grid["seeds"]:
                 fid = f"{_slug(task)}/{_slug(label)}/seed{seed}/fit"
                 meta = {"label": label, "task": task, "seed": int(seed), "variant": "", "phase": "train"}
+                stages = m.get("stages") or []
                 fit = Job(fid, ["fit", "--data", str(data.run), "--env", task, "--method", m["method"],
                                 "--seed", str(seed), "--logdir", str(root / fid), *common,
                                 "--set", *base_set, *mset, *stage("fit")],
-                          root / fid, deps=[data.id] if data.id in jobs else [], meta=meta)
+                          root / fid, deps=[data.id] if data.id in jobs else [],
+                          meta={**meta, "phase": "stage"} if stages else meta)
+                # a staged method: each stage adapts the previous one's world model on the same data
+                # (`fit --from PREV --mode M`); the last stage is the method's fit, evaluated and adapted
+                for k, st in enumerate(stages, 1):
+                    if "fit" in phases:
+                        add(fit)
+                    sid = f"{_slug(task)}/{_slug(label)}/seed{seed}/fit_stage{k}"
+                    fit = Job(sid, ["fit", "--data", str(data.run), "--env", task, "--from", str(fit.run),
+                                    "--mode", st["mode"], "--seed", str(seed), "--logdir", str(root / sid), *common,
+                                    "--set", *base_set, *mset, *[str(x) for x in st.get("set", [])]],
+                              root / sid, deps=[fit.id] if "fit" in phases else [],
+                              meta={**meta, "phase": "train" if k == len(stages) else "stage", "stage": k})
                 if "fit" in phases:
                     fit = add(fit)
                     if "evaluate" in phases:

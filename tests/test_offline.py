@@ -2,10 +2,12 @@
 
 import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from dreamsac import checkpoint as ckpt
 from dreamsac.cli import main
@@ -135,6 +137,64 @@ def test_offline_sweep_collects_fits_evaluates_adapts_and_reports(tmp_path):
     e = json.loads((root / "probe_pendulum" / "DreamSAC" / "seed0" / "fit" / "eval" / "metrics.json").read_text())
     t8 = e["energy"]["table8"]
     assert sigma["met"] == (t8["leapfrog"]["sigma_h"] < t8["euler"]["sigma_h"])
+
+
+STAGED_GRID = """
+name: tiny_staged
+preset: [tiny]
+set: [threads=1, train.progress=false, train.log_every=2]
+tasks: [probe:pendulum]
+seeds: [0]
+phases: [collect, fit, evaluate]
+collect: {episodes: 2, seed: 3, size: 64, steps: 40}
+methods:
+  DreamSAC staged:
+    method: dreamsac
+    set: [dreamsac.dynamics=mlp, train.steps=3]
+    stages:
+      - {mode: finetune-h, set: [train.steps=2, model.latent_overshoot=4, model.overshoot_starts=0]}
+      - {mode: finetune, set: [train.steps=2, model.overshoot=4]}
+evaluate: {args: [--episodes, 1, --max-steps, 30, --horizons, 4, --windows, 1, --no-tsne]}
+"""
+
+
+def test_offline_sweep_fits_a_method_in_stages(tmp_path):
+    """A staged method (7r's recipe): each stage is `fit --from` the previous stage on the same
+    dataset with its own mode and overrides; only the last stage is the method's fit, evaluated
+    and reported, and a stage that is not a mapping with a valid mode is refused in one line."""
+    from dreamsac.errors import ConfigError
+    from dreamsac.evaluation.probe_report import build_probe_report
+    from dreamsac.sweep import expand, load_grid, run_sweep
+
+    grid = tmp_path / "g.yaml"
+    grid.write_text(STAGED_GRID)
+    root = tmp_path / "sweep"
+    jobs = {j.id: j for j in expand(load_grid(grid), root)}
+    base = "probe_pendulum/DreamSAC_staged/seed0/"
+    assert sorted(jobs) == ["data/probe_pendulum", base + "fit", base + "fit_stage1", base + "fit_stage2",
+                            base + "fit_stage2/eval"]
+    s1, s2 = jobs[base + "fit_stage1"], jobs[base + "fit_stage2"]
+    assert s1.deps == [base + "fit"] and s2.deps == [base + "fit_stage1"]
+    assert s2.argv[s2.argv.index("--from") + 1] == str(root / base / "fit_stage1")
+    assert s2.argv[s2.argv.index("--data") + 1] == str(root / "data" / "probe_pendulum")
+    res = run_sweep(grid, root, local=True, echo=(lines := []).append)
+    assert res["offline"] and not res["failed"] and res["ran"] == len(jobs), "\n".join(lines)
+    for k, (mode, source) in enumerate([("finetune-h", "fit"), ("finetune", "fit_stage1")], 1):
+        run = root / base / f"fit_stage{k}"
+        assert ckpt.load_checkpoint(run / "checkpoint.pt")["counters"]["updates"] == 2
+        plan = json.loads((run / "adaptation.json").read_text())
+        assert plan["mode"] == mode and Path(plan["source"]).parent == root / base / source
+        cfg = yaml.safe_load((run / "config.yaml").read_text())
+        assert cfg["dreamsac"]["dynamics"] == "mlp" and cfg["model"]["latent_overshoot"] == 4
+    assert cfg["model"]["overshoot"] == 4                       # the last stage's own override
+    assert not (root / base / "fit" / "eval").exists() and not (root / base / "fit_stage1" / "eval").exists()
+    summary = build_probe_report([root], tmp_path / "report")
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "DreamSAC staged" in text and summary is not None
+    for bad in ("[finetune]", "{mode: train}", "{mode: finetune, lr: 1}"):
+        grid.write_text(STAGED_GRID.replace("{mode: finetune, set: [train.steps=2, model.overshoot=4]}", bad))
+        with pytest.raises(ConfigError, match="stages\\[1\\]"):
+            load_grid(grid)
 
 
 def test_collect_leaves_no_partial_dataset(tmp_path, monkeypatch):
