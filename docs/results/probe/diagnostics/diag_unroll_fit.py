@@ -24,6 +24,7 @@ models (q enters the MLPs through its first 16 principal components, centred):
     gradVQ gradV + dt U^T Q(q)[U p, U p], Q (16 x 16 x 16): a force quadratic in the velocity, the form
            of a centripetal or constraint force (a pendulum's rod tension in the bob's x, y is m |v|^2 / l
            along the rod) and of the Christoffel terms of a position-dependent mass in velocity form
+           (Q's MLP has its last layer zero-initialised, so that gradVQ starts as gradV)
            (W, L, M: 16 x 16 matrices from an MLP (2 x 128) of q, entries tanh(.) / 16 so that each has
            spectral norm <= 1 (unbounded, gradVB's fit overflowed to NaN), acting on p's first 16
            principal components of q, U)
@@ -86,6 +87,9 @@ class Kick(nn.Module):
             self.B = nn.Linear(act_dim, U.shape[1], bias=False)
             if kind != "gradV":  # a velocity-linear force: W, L or M (n_pc x n_pc) from q; or quadratic, Q
                 self.M = mlp(n, n ** 3 if kind == "gradVQ" else n * n)
+            if kind == "gradVQ":  # Q starts at 0, so the fit starts as gradV's (from a random Q its |p|^2 term
+                nn.init.zeros_(self.M[-1].weight)   # overflowed to NaN within the 16 steps, session 21-22)
+                nn.init.zeros_(self.M[-1].bias)
 
     def velocity_force(self, q, p):
         """gradVB / gradVR / gradVM's force linear in p (gradVQ's quadratic), in p's principal components (n, ND)."""
@@ -175,14 +179,19 @@ def fit(model, train, K, var, dt, lr, updates=2000, batch=256):
     Q, P, A, Y = windows(train, K)
     opt = torch.optim.Adam([w for w in model.parameters() if w.requires_grad], lr=lr)
     g = torch.Generator().manual_seed(0)
+    skipped = 0
     for i in range(updates):
         idx = torch.randint(0, len(Q), (batch,), generator=g)
         qs = rollout(model, Q[idx], P[idx], A[idx], dt, K)
         loss = torch.stack([((qk - Y[idx, k]) ** 2).sum(1).mean() for k, qk in enumerate(qs)]).mean() / var
         opt.zero_grad()
         loss.backward()
-        nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        if not torch.isfinite(nn.utils.clip_grad_norm_(model.parameters(), 10.0)):
+            skipped += 1  # a window whose rollout overflowed: no step (one NaN step ends a fit)
+            continue
         opt.step()
+    if skipped:
+        print(f"  ({skipped} of {updates} updates skipped: the rollout overflowed)", flush=True)
     return loss.item()
 
 
