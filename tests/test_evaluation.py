@@ -280,7 +280,7 @@ def test_sweep_grid_errors_and_dependencies(tmp_path):
     bad.write_text("tasks: [dmc:walker_walk]\nseeds: [0]\nmethods: {A: {method: dreamsac}}\nwho: 1\n")
     with pytest.raises(ValueError, match="unknown grid keys"):
         load_grid(bad)
-    with pytest.raises(FileNotFoundError, match="shipped grids: probe, small, table1"):
+    with pytest.raises(FileNotFoundError, match="shipped grids: probe, probe_staged, small, table1"):
         find_grid("nope")
     jobs = {j.id: j for j in expand(load_grid(find_grid("table2")), tmp_path)}
     ft = jobs["dmc_reacher_hard/DreamSAC_0-shot/seed0/finetune_view"]
