@@ -252,45 +252,47 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
         job = Job(did, argv, root / did, meta={"task": task, "variant": variant, "phase": "collect"}, resumable=False)
         return add(job) if "collect" in phases else job
 
+    def refit_argv(jid: str, source: Job, mode: str, data: Job, task: str, seed, sets: list[str],
+                   extra: tuple = ()) -> list[str]:
+        """`fit --from SOURCE --mode MODE` on `data`: a stage of a staged method, or an adaptation."""
+        return ["fit", "--from", str(source.run), "--mode", mode, "--data", str(data.run), "--env", task, *extra,
+                "--seed", str(seed), "--logdir", str(root / jid), *common, "--set", *base_set, *sets]
+
     for task in grid["tasks"]:
         data = data_job(task)
         for label, m in grid["methods"].items():
             mset = [str(x) for x in m.get("set", [])]
+            stages = m.get("stages") or []
             for seed in grid["seeds"]:
-                fid = f"{_slug(task)}/{_slug(label)}/seed{seed}/fit"
+                where = f"{_slug(task)}/{_slug(label)}/seed{seed}"
                 meta = {"label": label, "task": task, "seed": int(seed), "variant": "", "phase": "train"}
-                stages = m.get("stages") or []
-                fit = Job(fid, ["fit", "--data", str(data.run), "--env", task, "--method", m["method"],
-                                "--seed", str(seed), "--logdir", str(root / fid), *common,
-                                "--set", *base_set, *mset, *stage("fit")],
-                          root / fid, deps=[data.id] if data.id in jobs else [],
-                          meta={**meta, "phase": "stage"} if stages else meta)
-                # a staged method: each stage adapts the previous one's world model on the same data
-                # (`fit --from PREV --mode M`); the last stage is the method's fit, evaluated and adapted
+                chain = [Job(f"{where}/fit", ["fit", "--data", str(data.run), "--env", task, "--method", m["method"],
+                                              "--seed", str(seed), "--logdir", str(root / where / "fit"), *common,
+                                              "--set", *base_set, *mset, *stage("fit")],
+                             root / where / "fit", deps=[data.id] if data.id in jobs else [],
+                             meta={**meta, "phase": "stage"} if stages else meta)]
+                # a staged method: each stage adapts the previous one's world model on the same data;
+                # the last stage is the method's fit, evaluated and adapted
                 for k, st in enumerate(stages, 1):
-                    if "fit" in phases:
-                        add(fit)
-                    sid = f"{_slug(task)}/{_slug(label)}/seed{seed}/fit_stage{k}"
-                    fit = Job(sid, ["fit", "--data", str(data.run), "--env", task, "--from", str(fit.run),
-                                    "--mode", st["mode"], "--seed", str(seed), "--logdir", str(root / sid), *common,
-                                    "--set", *base_set, *mset, *[str(x) for x in st.get("set", [])]],
-                              root / sid, deps=[fit.id] if "fit" in phases else [],
-                              meta={**meta, "phase": "train" if k == len(stages) else "stage", "stage": k})
+                    sid = f"{where}/fit_stage{k}"
+                    chain.append(Job(sid, refit_argv(sid, chain[-1], st["mode"], data, task, seed,
+                                                     [*mset, *[str(x) for x in st.get("set", [])]]),
+                                     root / sid, deps=[chain[-1].id] if "fit" in phases else [],
+                                     meta={**meta, "phase": "train" if k == len(stages) else "stage", "stage": k}))
                 if "fit" in phases:
-                    fit = add(fit)
+                    chain = [add(job) for job in chain]
                     if "evaluate" in phases:
-                        add(eval_job(grid, fit, jobs))
+                        add(eval_job(grid, chain[-1], jobs))
+                fit = chain[-1]
                 modes = (ad.get("methods") or {}).get(label, [])
                 if "adapt" not in phases or task not in ad.get("tasks", []) or not modes:
                     continue
                 variant = ad.get("variant", "gravity")
                 vdata = data_job(task, variant)
                 for mode in modes:
-                    aid = f"{_slug(task)}/{_slug(label)}/seed{seed}/adapt_{_slug(variant)}_{mode}"
-                    add(Job(aid, ["fit", "--from", str(fit.run), "--mode", mode, "--data", str(vdata.run),
-                                  "--env", task, "--variant", variant, "--split", "test", "--seed", str(seed),
-                                  "--logdir", str(root / aid), *common, "--set", *base_set,
-                                  *[str(x) for x in ad.get("set", [])]],
+                    aid = f"{where}/adapt_{_slug(variant)}_{mode}"
+                    add(Job(aid, refit_argv(aid, fit, mode, vdata, task, seed, [str(x) for x in ad.get("set", [])],
+                                            extra=("--variant", variant, "--split", "test")),
                             root / aid, deps=[d for d in (fit.id, vdata.id) if d in jobs],
                             meta={**meta, "label": f"{label} ({mode})", "variant": variant, "phase": "adapt",
                                   "mode": mode}))
