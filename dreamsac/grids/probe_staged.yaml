@@ -1,15 +1,16 @@
 # The staged recipe of docs/results/README.md 7r, as a grid: DreamSAC's world model fitted in three
 # stages on the same fixed random-action dataset, against DreamerV3 given the same number of
-# updates (1000 + 600 + 200 = 1800). Each stage is its own run (fit, fit_stage1, fit_stage2); the
+# updates (1000 + 600 + 400 = 2000). Each stage is its own run (fit, fit_stage1, fit_stage2); the
 # last one is evaluated and reported.
 #   E1 `fit`: the one-step fit of 7n's setting (momenta are the velocity, Delta t 1, a CNN encoder,
 #      a narrow prior started from the posterior mean, the decoder from the slots alone);
 #   E2 `finetune-h`: only the dynamics (H_phi and g, or the black box) train, against the frozen
 #      filter, on latent overshooting over 16 open-loop steps from every start;
 #   E3 `finetune`: the decoder learns from the open loop's own states (image overshooting over 16
-#      steps) with the dynamics nearly frozen (lr 1e-5).
-# Without E2, E3 learns a blur (7r's control). Cost on 2 cores: about 75 core-minutes per staged
-# fit and 15 per DreamerV3 fit, so the 3 seeds x 2 tasks below take about 8 hours (cut `tasks` or
+#      steps) with the dynamics nearly frozen (lr 1e-5), for 400 updates (7t: at 200 one seed in
+#      three still lost the fading bob in 23% of the frames; at 400, 8-12% on all three).
+# Without E2, E3 learns a blur (7r's control). Cost on 2 cores: about 90 core-minutes per staged
+# fit and 17 per DreamerV3 fit, so the 3 seeds x 2 tasks below take about 10 hours (cut `tasks` or
 # `seeds` for less).
 #     dreamsac sweep probe_staged --local --report
 name: probe_staged
@@ -32,7 +33,7 @@ methods:
         set: [train.steps=600, model.latent_overshoot=16, model.overshoot_starts=0,
               model.loss_scales.latent_overshoot=1.0, adapt.hamiltonian_lr=1.0e-3]
       - mode: finetune
-        set: [train.steps=200, model.latent_overshoot=16, model.loss_scales.latent_overshoot=1.0,
+        set: [train.steps=400, model.latent_overshoot=16, model.loss_scales.latent_overshoot=1.0,
               model.overshoot=16, model.loss_scales.overshoot=1.0, adapt.hamiltonian_lr=1.0e-5]
   DreamSAC:    # H_phi (Lie H, quadratic kinetic), staged: labelled as the paper's method, so the
                # report checks issue 15's DreamSAC targets on it
@@ -41,6 +42,6 @@ methods:
           dreamsac.kinetic=quadratic, dreamsac.momentum=velocity, dreamsac.train_integrator=symplectic_euler,
           dreamsac.imag_integrator=symplectic_euler, dreamsac.prior_from=mean, dreamsac.prior_init_std=0.1,
           dreamsac.decoder_input=slots, dreamsac.first_prior=initial]
-  DreamerV3: {method: dreamerv3, set: [train.steps=1800]}
+  DreamerV3: {method: dreamerv3, set: [train.steps=2000]}
 evaluate: {args: [--episodes, 8, --horizons, 16, 50, 100, 200, --windows, 16, --no-tsne]}
 cpus_per_job: 1
