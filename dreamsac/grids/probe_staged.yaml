@@ -8,7 +8,7 @@
 #      filter, on latent overshooting over 16 open-loop steps from every start;
 #   E3 `finetune`: the decoder learns from the open loop's own states (image overshooting over 16
 #      steps) with the dynamics nearly frozen (lr 1e-5), for 400 updates (7t: at 200 one seed in
-#      three still lost the fading bob in 23% of the frames; at 400, 8-12% on all three).
+#      three still lost the fading bob in 23% of the frames; at 424, 8-12% on all three).
 # Without E2, E3 learns a blur (7r's control). Cost on 2 cores: about 90 core-minutes per staged
 # fit and 17 per DreamerV3 fit, so the 3 seeds x 2 tasks below take about 10 hours (cut `tasks` or
 # `seeds` for less).
