@@ -1,14 +1,18 @@
-"""Downstream adaptation from a pretrained checkpoint (paper §3.4, Supp. C.5; SPEC §5).
+"""Downstream adaptation from a pretrained checkpoint (paper §3.4, Supp. C.5).
 
     zero-shot (Option A)  the whole world model is frozen; a new reward head, actor and critic
                           learn the extrinsic task, the policy entirely in frozen imagination
-    finetune  (Option B)  the encoder is frozen; H_phi and g(q) fine-tune at adapt.hamiltonian_lr
-                          (1e-5); GRU, prior variance, decoder and continue head at the world-model
-                          LR (our reading where the paper is silent); new reward head, actor, critic
-    finetune-h (strict)   only H_phi and g(q) (dreamsac; the RSSM prior net for dreamerv3) at
-                          adapt.hamiltonian_lr, plus the continue head and the new reward head,
-                          actor and critic: encoder, GRU, prior variance and decoder are frozen,
-                          so a physics change can only be absorbed by H (docs/adaptation.md)
+    finetune  (Option B)  the paper's loop: H_phi and g(q) fine-tune at adapt.hamiltonian_lr
+                          (1e-5) and every other world-model part is frozen (encoder, GRU, prior
+                          variance and initial slots, decoder, continue head); a new reward
+                          head, actor and critic train. For dreamerv3 the RSSM prior net plays
+                          H's part (its GRU stays frozen)
+    finetune-h            finetune plus the continue head at the world-model LR (for a target
+                          task whose episodes end differently)
+    finetune-wm           the encoder frozen, H_phi and g at adapt.hamiltonian_lr, and the rest
+                          of the world model (GRU, prior variance, decoder, continue head) at the
+                          world-model LR: a reading of Option B that names only what the paper
+                          names frozen and slow (the `finetune` of runs before issue 39)
 The intrinsic actor-critic and exploration models of the pretrained run are discarded. Freezing
 is `requires_grad = False` plus optimiser parameter groups; the table of what is frozen,
 trainable or re-initialised (and at which LR) is printed and written to RUN/adaptation.json.
@@ -26,7 +30,8 @@ from dreamsac.errors import ConfigError, DreamsacError
 from dreamsac.optim import adamw_factory
 from dreamsac.world_model.ssm import GROUPS
 
-MODES = ("zero-shot", "finetune", "finetune-h")
+MODES = ("zero-shot", "finetune", "finetune-h", "finetune-wm")
+FINETUNE_MODES = MODES[1:]           # the modes that train the dynamics (`fit --from`, grid stages)
 
 
 def group_of(name: str, groups: dict[str, tuple[str, ...]]) -> str:
@@ -40,16 +45,19 @@ def group_of(name: str, groups: dict[str, tuple[str, ...]]) -> str:
 
 
 def plan(mode: str, model_lr: float, hamiltonian_lr: float) -> dict[str, float | None]:
-    """Learning rate of each group (None = frozen)."""
+    """Learning rate of each world-model group of `GROUPS` (None = frozen) under `mode`."""
     if mode not in MODES:
         raise ConfigError(f"unknown adapt.mode '{mode}'; valid: {list(MODES)}")
+    lrs: dict[str, float | None] = {g: None for g in GROUPS}
+    lrs["reward"] = model_lr                          # the new reward head, in every mode
     if mode == "zero-shot":
-        return {g: (model_lr if g == "reward" else None) for g in GROUPS}
-    if mode == "finetune-h":
-        return {"encoder": None, "dynamics": hamiltonian_lr, "deter": None, "prior": None,
-                "decoder": None, "cont": model_lr, "reward": model_lr}
-    return {"encoder": None, "dynamics": hamiltonian_lr, "deter": model_lr, "prior": model_lr,
-            "decoder": model_lr, "cont": model_lr, "reward": model_lr}
+        return lrs
+    lrs["dynamics"] = hamiltonian_lr                  # H_phi and g (dreamerv3: the RSSM prior net)
+    if mode in ("finetune-h", "finetune-wm"):
+        lrs["cont"] = model_lr
+    if mode == "finetune-wm":
+        lrs.update(deter=model_lr, prior=model_lr, decoder=model_lr)
+    return lrs
 
 
 def transfer(agent, state: dict, cfg) -> None:

@@ -178,7 +178,7 @@ class Agent(nn.Module):
                                      "checkpoint is kept, fix the settings and resume from it")
             latent, _ = self.wm.dynamics.obs_step(latent, prev_action, embed, is_first)
             dist = self.behavior_actor(self.wm.dynamics.feat(latent))
-            action = dist.sample() if explore else dist.base_dist.mean
+            action = dist.sample() if explore else dist.mode  # greedy: tanh(mu) (behavior.Actor)
         action = action.float().clamp(-1, 1)
         return action.cpu().numpy(), (latent, action)
 

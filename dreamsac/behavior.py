@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from dreamsac.errors import ConfigError
-from dreamsac.nets import TwoHot, mlp, to_autocast_dtype, zero_init_last
+from dreamsac.nets import TanhNormal, TwoHot, activation, mlp, to_autocast_dtype, zero_init_last
 from dreamsac.optim import adamw_factory, clipped_step, frozen, phase
 
 ACTOR_GRADS = ("auto", "dynamics", "reinforce")
@@ -40,16 +40,33 @@ def resolve_actor_grad(actor_grad: str, discrete: bool = False) -> str:
 
 
 class Actor(nn.Module):
-    """Bounded Gaussian policy: mean tanh(mu), std in [min_std, max_std] (DreamerV3 `normal`)."""
+    """Gaussian policy over actions in [-1, 1], std in [min_std, max_std], from an MLP of
+    `layers` x `units` with activation `act` (nets.ACTIVATIONS). `dist` (behavior.actor_dist):
 
-    def __init__(self, feat: int, action: int, units: int, layers: int, min_std: float, max_std: float):
+    - "normal": DreamerV3's bounded Gaussian Normal(tanh(mu), std); samples are clipped to
+      [-1, 1] where they are acted on;
+    - "tanh_normal": the DreamSAC paper's tanh-Gaussian (Supp. C.2), tanh(u) with
+      u ~ Normal(5 tanh(mu / 5), std) (nets.TanhNormal); the pre-squash mean is kept in
+      [-5, 5] as in Dreamer v1/v2, so that tanh is never so flat that its gradient vanishes.
+
+    Either is a distribution with event shape (A,); its `mode` is the greedy action (tanh(mu),
+    tanh of the base mean for tanh_normal)."""
+
+    DISTS = ("normal", "tanh_normal")  # behavior.actor_dist
+
+    def __init__(self, feat: int, action: int, units: int, layers: int, min_std: float, max_std: float,
+                 act: str = "silu", dist: str = "normal"):
         super().__init__()
-        self.net = mlp(feat, units, max(layers, 1), 2 * action)
-        self.min_std, self.max_std = min_std, max_std
+        if dist not in self.DISTS:
+            raise ConfigError(f"unknown behavior.actor_dist '{dist}'; valid: {list(self.DISTS)}")
+        self.net = mlp(feat, units, max(layers, 1), 2 * action, act=activation(act))
+        self.min_std, self.max_std, self.dist = min_std, max_std, dist
 
     def forward(self, feat: torch.Tensor) -> torch.distributions.Distribution:
         mean, std = self.net(feat).float().chunk(2, -1)            # (..., A) each
         std = (self.max_std - self.min_std) * torch.sigmoid(std + 2.0) + self.min_std
+        if self.dist == "tanh_normal":
+            return TanhNormal(5.0 * torch.tanh(mean / 5.0), std)
         # validate_args=False: a non-finite mean must reach the loss (and the non-finite guard),
         # not raise inside the update
         normal = torch.distributions.Normal(torch.tanh(mean), std, validate_args=False)
@@ -57,11 +74,14 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """State value v(s) as a twohot distribution over symlog bins; zero-initialised output."""
+    """State value v(s) as a twohot distribution over symlog bins; zero-initialised output.
 
-    def __init__(self, feat: int, units: int, layers: int, bins: int):
+    The DreamSAC paper's critic "outputs a scalar value estimate" (Supp. C.2): here that scalar
+    is the twohot distribution's mean, DreamerV3's way of regressing it (kept as is)."""
+
+    def __init__(self, feat: int, units: int, layers: int, bins: int, act: str = "silu"):
         super().__init__()
-        self.net = zero_init_last(mlp(feat, units, max(layers, 1), bins))
+        self.net = zero_init_last(mlp(feat, units, max(layers, 1), bins, act=activation(act)))
 
     def forward(self, feat: torch.Tensor) -> TwoHot:
         return TwoHot(self.net(feat))
@@ -109,7 +129,10 @@ class ReturnNormalizer(nn.Module):
 class ActorCritic(nn.Module):
     """Actor, critic, slow critic, return normaliser and the two optimisers (AdamW at
     behavior.actor_lr / critic_lr), built on `device`. `behavior` is the config's `behavior`
-    subtree; units, layers and bins are the model's MLP sizes."""
+    subtree; units, layers and bins are the model's MLP sizes. Actor and critic are MLPs of
+    behavior.layers x behavior.units (0: the model's layers, units) with activation behavior.act;
+    the actor's distribution is behavior.actor_dist (the paper's: 4 x 256, ELU, tanh_normal;
+    Supp. C.2)."""
 
     def __init__(self, feat: int, action: int, behavior, units: int, layers: int, bins: int,
                  device="cpu", discrete: bool = False):
@@ -117,8 +140,9 @@ class ActorCritic(nn.Module):
         b = self.cfg = behavior
         # every action space of this project is a continuous box, so auto -> dynamics here
         self.actor_grad = resolve_actor_grad(b.actor_grad, discrete)
-        self.actor = Actor(feat, action, units, layers, b.min_std, b.max_std)
-        self.critic = Critic(feat, units, layers, bins)
+        units, layers = b.units or units, b.layers or layers
+        self.actor = Actor(feat, action, units, layers, b.min_std, b.max_std, b.act, b.actor_dist)
+        self.critic = Critic(feat, units, layers, bins, b.act)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.retnorm = ReturnNormalizer(b.retnorm_decay, b.retnorm_limit, b.retnorm_lo, b.retnorm_hi)
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import yaml
 
-from dreamsac.adaptation import MODES
+from dreamsac.adaptation import FINETUNE_MODES, MODES
 from dreamsac.config import RESUME_KEYS, Config, adaptation_config, known_presets, load_config, resume_config
 from dreamsac.envs import known_envs
 from dreamsac.errors import ConfigError, DreamsacError
@@ -111,19 +111,22 @@ def build_parser() -> argparse.ArgumentParser:
                         "rnd, icm, plan2explore, or a random policy (default: symmetry)")
     _config_args(p)
 
-    p = sub.add_parser("finetune", help="adapt a pretrained checkpoint to a task (zero-shot, finetune or finetune-h)",
+    p = sub.add_parser("finetune", help="adapt a pretrained checkpoint to a task (zero-shot, finetune, "
+                                        "finetune-h or finetune-wm)",
                        description="Adapt a pretrained world model to the task reward of --env: "
-                                   "zero-shot freezes the world model, finetune freezes the encoder and "
-                                   "fine-tunes H and g slowly (and GRU, decoder and prior variance at the "
-                                   "world-model LR), finetune-h trains only H and g (and the continue "
-                                   "head); reward head, actor and critic are new. "
+                                   "zero-shot freezes the world model; finetune (the paper's loop) "
+                                   "fine-tunes only H and g, at adapt.hamiltonian_lr; finetune-h also "
+                                   "the continue head; finetune-wm every world-model part but the "
+                                   "encoder (GRU, decoder, prior variance at the world-model LR). The "
+                                   "reward head, actor and critic are new. "
                                    "The architecture comes from the checkpoint; presets and --set apply "
                                    "on top (train.*, adapt.*, behavior.* are the ones to change). "
                                    "Writes LOGDIR like `train`, plus adaptation.json.")
     p.add_argument("--from", dest="source", type=Path, metavar="RUN_OR_CHECKPOINT",
                    help="the pretrained run directory or its checkpoint.pt (required unless --resume)")
-    p.add_argument("--mode", choices=MODES, help="zero-shot (Option A), finetune (Option B) or "
-                                                "finetune-h (only H and g adapt) (required unless --resume)")
+    p.add_argument("--mode", choices=MODES, help="zero-shot (Option A), finetune (Option B: only H and g "
+                                                "adapt), finetune-h (and the continue head) or finetune-wm "
+                                                "(all but the encoder) (required unless --resume)")
     _run_args(p, "run directory of the adaptation (new)", "continue the adaptation run in LOGDIR")
     _config_args(p)
 
@@ -134,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "directory that `dreamsac evaluate` scores.")
     p.add_argument("--data", type=Path, help="folder of episodes (from `dreamsac collect`; required)")
     p.add_argument("--from", dest="source", help="adapt this run's world model offline (needs --mode)")
-    p.add_argument("--mode", choices=("finetune", "finetune-h"),
+    p.add_argument("--mode", choices=FINETUNE_MODES,
                    help="with --from: what is fine-tuned, as in `dreamsac finetune` (docs/adaptation.md)")
     _run_args(p, "run directory (created if missing)", "continue the fit in LOGDIR (same --data)")
     _config_args(p)

@@ -167,7 +167,12 @@ RANGES: dict[str, str] = {
                                           "slow_critic_every", "retnorm_limit")},
     **{f"behavior.{k}": "prob" for k in ("discount", "lam", "retnorm_decay", "retnorm_lo", "retnorm_hi",
                                            "slow_critic_fraction")},
-    "behavior.entropy": "nonneg", "behavior.slow_reg": "nonneg",
+    "behavior.entropy": "nonneg", "behavior.slow_reg": "nonneg", "behavior.units": "nonneg", "behavior.layers": "nonneg",
+}
+# Settings that name one of a few options, checked with the ranges (one line naming the valid ones).
+CHOICES: dict[str, tuple[str, ...]] = {
+    "behavior.act": ("silu", "elu"),                      # nets.ACTIVATIONS
+    "behavior.actor_dist": ("normal", "tanh_normal"),     # behavior.Actor.DISTS
 }
 PRECISIONS = ("float32", "bfloat16", "auto")  # auto: agent.resolve_precision
 _RANGE_TEXT = {"pos": "> 0", "nonneg": ">= 0", "prob": "in [0, 1]"}
@@ -194,6 +199,11 @@ def validate(cfg: dict, source: str = "the configuration") -> dict:
         if not ok:
             raise ConfigError(f"'{key}' must be {'finite and ' if isinstance(value, float) else ''}"
                               f"{_RANGE_TEXT[kind]}, got {value!r} (in {source}); set it with --set {key}=...")
+    for key, valid in CHOICES.items():
+        value = _get(cfg, key)
+        if value is not None and value not in valid:
+            raise ConfigError(f"'{key}' must be one of {', '.join(valid)}, got {value!r} (in {source}); "
+                              f"set it with --set {key}=...")
     precision = cfg.get("precision", "float32")
     if precision not in PRECISIONS:
         raise ConfigError(f"'precision' must be one of {', '.join(PRECISIONS)}, got {precision!r} (in {source}); "

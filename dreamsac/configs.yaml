@@ -108,7 +108,8 @@ defaults:
   explore:
     kind: none               # none (task reward) | symmetry | rnd | icm | plan2explore | random
     t_anneal: 0.0            # env steps of the RND -> r_sym annealing; 0 = the task's SPEC value
-    smooth: 0.01             # lambda_s of the action-smoothness penalty in r_sym
+    smooth: 0.01             # lambda_s of the action-smoothness penalty in r_sym, against the work term in units
+                             # of its running RMS (docs/exploration.md)
     target_ema: 0.01         # H_target <- (1 - rate) H_target + rate H_phi, every update
     rnd_feat: 64             # RND target / predictor output size
     rnd_width: 32            # RND conv width
@@ -119,9 +120,10 @@ defaults:
 
   # Downstream adaptation (`dreamsac finetune`); paper section 3.4, Supp. C.5, SPEC section 5.
   adapt:
-    mode: none               # none | zero-shot (Option A) | finetune (Option B) | finetune-h (only H, g)
+    mode: none               # none | zero-shot (Option A) | finetune (Option B, the paper's loop: only H, g) |
+                             # finetune-h (and the continue head) | finetune-wm (all but the encoder; docs/adaptation.md)
     source: ""               # the pretrained run directory or checkpoint (set by dreamsac finetune)
-    hamiltonian_lr: 1.0e-5   # finetune, finetune-h: H_phi and g(q) (dreamsac) or the RSSM prior (dreamerv3)
+    hamiltonian_lr: 1.0e-5   # every finetune mode: H_phi and g(q) (dreamsac) or the RSSM prior (dreamerv3)
 
   behavior:
     horizon: 15
@@ -143,6 +145,12 @@ defaults:
     critic_lr: 3.0e-5
     eps: 1.0e-5
     clip: 100.0
+    units: 0                 # actor and critic MLP width; 0 = model.units (the paper's: 256, Supp. C.2)
+    layers: 0                # actor and critic MLP hidden layers; 0 = model.layers (the paper's: 4)
+    act: silu                # actor and critic activation: silu (DreamerV3's, as the world model's heads) | elu
+                             # (the paper's); each hidden layer is Linear -> LayerNorm -> act
+    actor_dist: normal       # normal: DreamerV3's bounded Normal(tanh(mu), std) | tanh_normal: the paper's
+                             # tanh-Gaussian tanh(u), u ~ Normal(5 tanh(mu / 5), std) (docs/dreamerv3.md)
 
   replay:
     capacity: 1000000        # agent steps kept in memory (oldest episodes evicted)
@@ -211,9 +219,23 @@ presets:
   12m:
     model: {size: 12m}
 
-  # The DreamSAC paper's Table 7 settings on top of a size preset.
+  # Every setting the DreamSAC paper states (Supp. C: Table 7 "Hyperparameters used for DreamSAC
+  # training", C.2 architectures, the pseudocode's adaptation), on top of a size preset; each is stated here,
+  # also where it is the default, so that it holds after any preset before it (sources: docs/config.md).
+  # Not the method (the baselines share these settings) nor the adaptation's 5e5 steps
+  # (`dreamsac finetune ... --set train.steps=5e5`).
   paper:
+    model: {lr: 1.0e-4, clip: 100.0,
+            loss_scales: {image: 1.0, vector: 1.0, reward: 1.0, cont: 1.0, dyn: 0.5, rep: 0.1, vr: 1.0}}
+    dreamsac: {slots: 6, slot_iters: 3, slot_dim: 128, coord_dim: 64, encoder: savi, dynamics: hamiltonian,
+               hamiltonian: lie, h_layers: 4, h_heads: 4, h_width: 128, g_hidden: 128, dt: 0.1,
+               train_integrator: euler, imag_integrator: leapfrog, decoder_input: full, vr_temperature: 0.07}
+    explore: {smooth: 0.01, t_anneal: 0.0}
+    adapt: {hamiltonian_lr: 1.0e-5}
+    behavior: {actor_lr: 3.0e-5, critic_lr: 3.0e-5, clip: 100.0, units: 256, layers: 4, act: elu,
+               actor_dist: tanh_normal}
     replay: {batch: 50, length: 64}
+    train: {steps: 2000000}
 
   # CPU learning check (docs/results): a ~2.5M-parameter model, 1 update per 8 agent steps.
   cpu_learn:

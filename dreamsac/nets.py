@@ -1,4 +1,5 @@
-"""Building blocks shared by every model: symlog, twohot regression, MLP, CNN encoder/decoder.
+"""Building blocks shared by every model: symlog, twohot regression, the tanh-Gaussian, MLP,
+CNN encoder/decoder.
 
 Symbols (docs/symbols.md): B batch, T time, K latents (`stoch`), C classes, A action size,
 E embedding size, F feature size (deter + K*C).
@@ -10,6 +11,8 @@ import math
 
 import torch
 from torch import nn
+
+from dreamsac.errors import ConfigError
 
 
 # ----------------------------------------------------------------------------- transforms
@@ -53,6 +56,53 @@ class TwoHot:
     def log_prob(self, y: torch.Tensor) -> torch.Tensor:  # (...,)
         target = self.encode(y.float(), self.bins)
         return (target * torch.log_softmax(self.logits.float(), -1)).sum(-1)
+
+
+class TanhNormal(torch.distributions.TransformedDistribution):
+    """a = tanh(u), u ~ Normal(mean, std) in each action dimension: a Gaussian squashed into
+    (-1, 1), the DreamSAC paper's tanh-Gaussian actor (Supp. C.2; Dreamer v1/v2's `tanh_normal`).
+    mean, std (..., A); batch shape (...), event shape (A,).
+
+    - `mode`: the greedy action tanh(mean), each dimension's median (tanh is monotone); the
+      density's own mode is shifted off it by the Jacobian of tanh.
+    - `log_prob(a)` clamps a strictly inside (-1, 1) first: a stored action (REINFORCE) may have
+      been rounded to +-1 by tanh in float32, where atanh is infinite. The last `sample` or
+      `rsample` itself is scored unclamped: the transform's cache (cache_size=1) returns its u.
+    - `entropy()` has no closed form; it is the one-sample estimate -log p(a) at a reparameterised
+      a = tanh(u), u ~ Normal(mean, std), as in Dreamer v1/v2: unbiased for the squashed policy's
+      entropy and differentiable. The base Gaussian's entropy would not see the squashing: it is
+      as high for a policy stuck at +-1 (u deep in tanh's flat tails) as for one centred on 0.
+      Computed from u (no atanh)."""
+
+    def __init__(self, mean: torch.Tensor, std: torch.Tensor):
+        # validate_args=False: a non-finite mean must reach the loss (and the non-finite guard)
+        base = torch.distributions.Independent(torch.distributions.Normal(mean, std, validate_args=False), 1,
+                                               validate_args=False)
+        super().__init__(base, torch.distributions.TanhTransform(cache_size=1), validate_args=False)
+        self._last = None  # the last sample drawn, which the transform's cache can invert exactly
+
+    @property
+    def mode(self) -> torch.Tensor:  # (..., A)
+        return torch.tanh(self.base_dist.mean)
+
+    def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
+        self._last = super().sample(sample_shape)
+        return self._last
+
+    def rsample(self, sample_shape=torch.Size()) -> torch.Tensor:
+        self._last = super().rsample(sample_shape)
+        return self._last
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:  # (..., A) -> (...)
+        if value is not self._last:
+            eps = torch.finfo(value.dtype).eps
+            value = value.clamp(-1 + eps, 1 - eps)
+        return super().log_prob(value)
+
+    def entropy(self) -> torch.Tensor:  # (...,)
+        u = self.base_dist.rsample()                                              # (..., A)
+        log_det = 2 * (math.log(2) - u - nn.functional.softplus(-2 * u))          # log tanh'(u)
+        return -(self.base_dist.log_prob(u) - log_det.sum(-1))
 
 
 def to_autocast_dtype(x: torch.Tensor) -> torch.Tensor:
@@ -111,6 +161,17 @@ class SecondOrderSiLU(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return _SiLU.apply(x)
+
+
+# activations by config name (behavior.act; the world model's heads use SiLU, DreamerV3's)
+ACTIVATIONS: dict[str, type[nn.Module]] = {"silu": nn.SiLU, "elu": nn.ELU}
+
+
+def activation(name: str) -> type[nn.Module]:
+    """A name of ACTIVATIONS -> its module class."""
+    if name not in ACTIVATIONS:
+        raise ConfigError(f"unknown behavior.act '{name}'; valid: {list(ACTIVATIONS)}")
+    return ACTIVATIONS[name]
 
 
 def mlp(inp: int, units: int, layers: int, out: int | None = None, norm: bool = True,

@@ -51,6 +51,7 @@ from pathlib import Path
 
 import yaml
 
+from dreamsac.adaptation import FINETUNE_MODES
 from dreamsac.checkpoint import atomic_write_text
 from dreamsac.envs import variants_for
 from dreamsac.errors import ConfigError
@@ -113,15 +114,15 @@ def load_grid(path: Path) -> dict:
     for label, modes in ((grid.get("adapt") or {}).get("methods") or {}).items():
         if label not in grid["methods"]:
             raise ConfigError(f"adapt.methods names {label!r}, which is not one of the grid's methods")
-        if set(modes) - {"finetune", "finetune-h"}:
-            raise ConfigError(f"adapt.methods[{label!r}]: modes {modes}; valid: finetune, finetune-h")
+        if set(modes) - set(FINETUNE_MODES):
+            raise ConfigError(f"adapt.methods[{label!r}]: modes {modes}; valid: {', '.join(FINETUNE_MODES)}")
     for label, m in grid["methods"].items():
         if set(m) - METHOD_KEYS or "method" not in m:
             raise ConfigError(f"method {label!r}: keys {sorted(m)}; needs 'method', may have {sorted(METHOD_KEYS)}")
         for i, st in enumerate(m.get("stages") or []):
-            if not isinstance(st, dict) or set(st) - STAGE_KEYS or st.get("mode") not in ("finetune", "finetune-h"):
+            if not isinstance(st, dict) or set(st) - STAGE_KEYS or st.get("mode") not in FINETUNE_MODES:
                 raise ConfigError(f"method {label!r}: stages[{i}] is {st!r}; each stage is "
-                                  "{mode: finetune | finetune-h, set: [...]}")
+                                  f"{{mode: {' | '.join(FINETUNE_MODES)}, set: [...]}}")
         if m.get("stages") and not phases & OFFLINE:
             raise ConfigError(f"method {label!r}: 'stages' are for offline grids (phases collect / fit / evaluate / "
                               "adapt)")
@@ -216,7 +217,7 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
                                                             # (steps: N caps the episode length)
         fit:     {set: [train.steps=1000]}                  # world-model updates
         adapt:   {tasks: [probe:pendulum], variant: gravity,
-                  methods: {DreamSAC: [finetune, finetune-h], DreamerV3: [finetune]},
+                  methods: {DreamSAC: [finetune, finetune-wm], DreamerV3: [finetune-wm]},
                   set: [train.steps=400, train.curve_every=50]}
 
     A method may be fitted in `stages` (docs/results/README.md 7r's recipe): its `fit` job is
@@ -230,7 +231,7 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
             set: [dreamsac.dynamics=mlp, train.steps=1000]
             stages:
               - {mode: finetune-h, set: [train.steps=600, model.latent_overshoot=16]}
-              - {mode: finetune, set: [train.steps=200, model.overshoot=16]}
+              - {mode: finetune-wm, set: [train.steps=200, model.overshoot=16]}
     """
     phases = set(grid.get("phases", ONLINE))
     common = [*(["--preset", *grid["preset"]] if grid.get("preset") else [])]

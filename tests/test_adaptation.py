@@ -31,7 +31,18 @@ def finetune(source, logdir, mode, env="dmc:cartpole_swingup", extra=()):
                  "--set", "train.steps=108", "train.prefill=100", "train.progress=false", *extra])
 
 
-@pytest.mark.parametrize("mode", ["zero-shot", "finetune", "finetune-h"])
+# What each mode may change in the world model, written out independently of `plan`: every other
+# world-model tensor must come back bit-identical.
+H_AND_G = ("wm.dynamics.hamiltonian.", "wm.dynamics.input_matrix.")
+MAY_CHANGE = {
+    "zero-shot": ("wm.reward_head.",),
+    "finetune": (*H_AND_G, "wm.reward_head."),                         # the paper's loop (Supp. C.5)
+    "finetune-h": (*H_AND_G, "wm.reward_head.", "wm.cont_head."),
+    "finetune-wm": None,                                               # all but the encoder
+}
+
+
+@pytest.mark.parametrize("mode", ["zero-shot", "finetune", "finetune-h", "finetune-wm"])
 def test_freezing_is_exact(pretrained, tmp_path, mode):
     assert finetune(pretrained, tmp_path / mode, mode) == 0
     src = ckpt.load_checkpoint(pretrained / "checkpoint.pt")["agent"]
@@ -44,30 +55,33 @@ def test_freezing_is_exact(pretrained, tmp_path, mode):
         if not k.startswith("wm.") or "augment" in k:
             continue
         group = group_of(k[3:], groups)
-        if lrs[group] is None:                                   # frozen: bit-identical
+        if lrs[group] is None:                                   # frozen by the plan: bit-identical
             assert torch.equal(v, src[k]), k
+        if MAY_CHANGE[mode] is not None and not k.startswith(MAY_CHANGE[mode]):
+            assert torch.equal(v, src[k]), f"{mode} changed {k}"
     moved = lambda prefix: any(not torch.equal(new[k], src[k]) for k in new if k.startswith(prefix))
     assert moved("wm.reward_head")                              # re-initialised and trained
     assert moved("ac.actor") and moved("ac.critic")
-    if mode == "finetune":
-        assert moved("wm.dynamics.hamiltonian") and moved("wm.dynamics.input_matrix")
-        assert moved("wm.decoder") and moved("wm.dynamics.gru")
-    elif mode == "finetune-h":  # only H and g (and the continue head) adapt in the world model
-        assert moved("wm.dynamics.hamiltonian") and moved("wm.dynamics.input_matrix") and moved("wm.cont_head")
-        for frozen in ("wm.decoder", "wm.dynamics.gru", "wm.dynamics.prior_std_raw", "wm.encoder"):
-            assert not moved(frozen), frozen
-    else:
+    if mode == "zero-shot":
         assert not moved("wm.dynamics.hamiltonian") and not moved("wm.decoder")
+    else:
+        assert moved("wm.dynamics.hamiltonian") and moved("wm.dynamics.input_matrix")
+    if mode == "finetune-h":
+        assert moved("wm.cont_head")
+    if mode == "finetune-wm":
+        assert moved("wm.decoder") and moved("wm.dynamics.gru") and not moved("wm.encoder")
     assert not any(k.startswith("explorer.") for k in new)     # intrinsic behaviour discarded
     table = json.loads((tmp_path / mode / "adaptation.json").read_text())
     status = {r["module"]: r["status"] for r in table["modules"]}
     assert status["wm/encoder"] == "frozen" and status["wm/reward"] == "re-initialised"
     assert status["wm/dynamics"] == ("frozen" if mode == "zero-shot" else "fine-tuned")
-    if mode == "finetune-h":
+    if mode in ("finetune", "finetune-h"):
         assert status["wm/decoder"] == status["wm/deter"] == status["wm/prior"] == "frozen"
     lr = {r["module"]: r["lr"] for r in table["modules"]}
-    if mode == "finetune":
-        assert lr["wm/dynamics"] == 1e-5 and lr["wm/decoder"] == 1e-4
+    if mode != "zero-shot":
+        assert lr["wm/dynamics"] == 1e-5
+    if mode == "finetune-wm":
+        assert lr["wm/decoder"] == 1e-4
 
 
 def test_resume_keeps_freezing(pretrained, tmp_path):

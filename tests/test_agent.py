@@ -59,27 +59,93 @@ def test_heads_start_at_zero_and_all_parts_get_gradients():
         assert torch.allclose(after[k], before[k] + 0.02 * (after[fast] - before[k]), atol=1e-6)
 
 
+class _ActionWorld:
+    """A toy world model whose imagined state is the last action, feat = (a, 1), and whose reward
+    is a known differentiable function of it, r = -(a - 0.5)^2: the best action is 0.5 from
+    every state. With `blocked` the state holds the action detached, so the reward's gradient
+    cannot reach the action through the model: the backprop ("dynamics") estimator learns
+    nothing then, while REINFORCE, which needs no model gradient, still finds the optimum."""
+
+    feat_dim = 2
+
+    def __init__(self, blocked: bool = False):
+        self.blocked = blocked
+        self.dynamics = self  # the state-space-model calls ActorCritic makes: feat, img_step, fp32_modules
+
+    def feat(self, state):
+        return state["x"]
+
+    def fp32_modules(self):
+        return ()
+
+    def img_step(self, state, action):
+        a = action.detach() if self.blocked else action
+        return {"x": torch.cat([a, torch.ones_like(a)], -1)}
+
+    def reward(self, feat):
+        return _Mean(-(feat[..., 0] - 0.5) ** 2)
+
+    def cont_logits(self, feat):
+        return torch.full(feat.shape[:-1], 10.0)
+
+
+class _Mean:
+    def __init__(self, value):
+        self.value = value
+
+    def mean(self):
+        return self.value
+
+
+def _train_on_toy(actor_grad: str, blocked: bool, updates: int = 200) -> tuple[float, float]:
+    """ActorCritic.update on `_ActionWorld` under behavior.actor_grad -> the policy's greedy
+    action (its mode), averaged over random start states, before and after `updates` updates."""
+    from dreamsac.behavior import ActorCritic, resolve_actor_grad
+
+    torch.manual_seed(0)
+    cfg = load_config(["tiny"], [f"behavior.actor_grad={actor_grad}", "behavior.actor_lr=1e-3",
+                                 "behavior.critic_lr=1e-3", "behavior.horizon=5"])
+    m = cfg.model
+    ac, wm = ActorCritic(2, 1, cfg.behavior, m.units, m.layers, m.bins), _ActionWorld(blocked)
+    assert ac.actor_grad == resolve_actor_grad(cfg.behavior.actor_grad) == actor_grad
+    starts = lambda: {"x": torch.cat([torch.rand(256, 1) * 2 - 1, torch.ones(256, 1)], -1)}
+    mean_action = lambda: ac.actor(starts()["x"]).mode.mean().item()
+    before = mean_action()
+    for _ in range(updates):
+        ac.update(wm, starts(), torch.ones(256))
+    return before, mean_action()
+
+
+def test_backprop_actor_reaches_the_known_best_action_through_the_model_only():
+    """behavior.actor_grad=dynamics: the actor's greedy action moves to the reward's optimum, 0.5,
+    by the gradient through the imagined states; with that gradient blocked it stays put (so the
+    optimum is not reached by a likelihood-ratio gradient instead)."""
+    before, after = _train_on_toy("dynamics", blocked=False)
+    assert abs(before - 0.5) > 0.3
+    assert abs(after - 0.5) < 0.05, (before, after)
+    before_blocked, after_blocked = _train_on_toy("dynamics", blocked=True)
+    assert abs(after_blocked - before_blocked) < 0.1 and abs(after_blocked - 0.5) > 0.3, (before_blocked, after_blocked)
+
+
+def test_reinforce_actor_reaches_the_known_best_action_without_the_models_gradient():
+    """behavior.actor_grad=reinforce: the same optimum with the model's gradient blocked, where
+    the backprop estimator cannot move (test above): the score-function gradient alone found it."""
+    before, after = _train_on_toy("reinforce", blocked=True)
+    assert abs(before - 0.5) > 0.3
+    assert abs(after - 0.5) < 0.05, (before, after)
+
+
 @pytest.mark.parametrize("method", ["dreamerv3", "dreamsac"])
-@pytest.mark.parametrize("actor_grad,through_dynamics", [("auto", True), ("dynamics", True), ("reinforce", False)])
-def test_actor_gradient_default_is_backprop_for_continuous_actions(method, actor_grad, through_dynamics):
-    """DreamerV3 2023: continuous actors learn by backprop through the imagined states (the
-    default, `auto`); REINFORCE's gradient does not pass through the dynamics."""
-    agent = make([f"method={method}", f"behavior.actor_grad={actor_grad}"])
-    assert agent.ac.actor_grad == ("dynamics" if through_dynamics else "reinforce")
-    with torch.no_grad():  # the reward head and critic start at zero output: give them a slope
-        for head in (agent.wm.reward_head, agent.ac.critic.net):
-            head[-1].weight.normal_(0, 0.1)
-    d = agent.to_torch(batch(B=2, T=4))
-    with torch.no_grad():
-        post, _ = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
-    start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
-    actor_loss, _, _ = agent.ac.loss(agent.wm, start, torch.ones(start["deter"].shape[0]))
-    gru = list(agent.wm.dynamics.gru.parameters())
-    grads = torch.autograd.grad(actor_loss, [*agent.ac.actor.parameters(), *gru], allow_unused=True)
-    actor_grads, gru_grads = grads[:len(grads) - len(gru)], grads[len(grads) - len(gru):]
-    assert any(g is not None and g.abs().sum() > 0 for g in actor_grads)
-    reaches = any(g is not None and g.abs().sum() > 0 for g in gru_grads)
-    assert reaches == through_dynamics
+@pytest.mark.parametrize("actor_grad", [None, "auto", "dynamics", "reinforce"])
+def test_agent_actor_grad_is_the_configs_resolved_value(method, actor_grad):
+    """The agent's actor-critic uses the estimator its config resolves to, whatever
+    `behavior.actor_grad`'s default is (None: the default; every action space is continuous)."""
+    from dreamsac.behavior import resolve_actor_grad
+
+    agent = make([f"method={method}", *([f"behavior.actor_grad={actor_grad}"] if actor_grad else [])])
+    if actor_grad:
+        assert agent.cfg.behavior.actor_grad == actor_grad
+    assert agent.ac.actor_grad == resolve_actor_grad(agent.cfg.behavior.actor_grad, discrete=False)
 
 
 def test_actor_grad_auto_resolves_by_action_space():
@@ -90,14 +156,6 @@ def test_actor_grad_auto_resolves_by_action_space():
     assert resolve_actor_grad("reinforce", discrete=False) == "reinforce"
     with pytest.raises(ValueError, match="actor_grad"):
         resolve_actor_grad("backprop")
-
-
-def test_backprop_actor_option_trains():
-    agent, data = make(["behavior.actor_grad=dynamics"]), batch()
-    before = [p.clone() for p in agent.ac.actor.parameters()]
-    metrics = agent.train_step(data)
-    assert np.isfinite(metrics["ac/actor_loss"])
-    assert any(not torch.equal(a, b) for a, b in zip(before, agent.ac.actor.parameters()))
 
 
 def test_rssm_resets_at_is_first_within_a_sequence():

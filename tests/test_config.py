@@ -1,3 +1,4 @@
+import re
 import warnings
 
 import pytest
@@ -85,3 +86,72 @@ def test_precision_is_checked_and_auto_follows_the_hardware(monkeypatch):
     # the CPU presets ask for auto, so that they never pick the slow path
     for preset in ("probe", "cpu_learn", "cpu_learn_fast"):
         assert load_config([preset], []).precision == "auto"
+
+
+# Every setting the DreamSAC paper states, with its place in the paper (Supp. C: Table 7
+# "Hyperparameters used for DreamSAC training", C.2 architectures, the pseudocode's adaptation).
+PAPER = {
+    "replay.batch": 50, "replay.length": 64,                                        # Table 7
+    "train.steps": 2_000_000,                                                       # Table 7 (pretraining)
+    "model.lr": 1e-4, "behavior.actor_lr": 3e-5, "behavior.critic_lr": 3e-5,        # Table 7
+    "model.clip": 100.0, "behavior.clip": 100.0,                                    # Table 7
+    **{f"model.loss_scales.{k}": 1.0 for k in ("image", "vector", "reward", "cont")},   # Table 7, prediction
+    "model.loss_scales.dyn": 0.5, "model.loss_scales.rep": 0.1, "model.loss_scales.vr": 1.0,   # Table 7
+    "dreamsac.vr_temperature": 0.07, "explore.smooth": 0.01, "explore.t_anneal": 0.0,  # Table 7 (0: Table 8)
+    "dreamsac.dt": 0.1,                                                             # Table 7
+    "dreamsac.encoder": "savi", "dreamsac.slots": 6, "dreamsac.slot_iters": 3,      # C.2 SAVi
+    "dreamsac.slot_dim": 128, "dreamsac.coord_dim": 64,
+    "dreamsac.dynamics": "hamiltonian", "dreamsac.hamiltonian": "lie",              # C.2 Lie Transformer
+    "dreamsac.h_layers": 4, "dreamsac.h_heads": 4, "dreamsac.h_width": 128,
+    "dreamsac.g_hidden": 128,                                                       # C.2 input matrix
+    "dreamsac.train_integrator": "euler", "dreamsac.imag_integrator": "leapfrog",   # B.2
+    "dreamsac.decoder_input": "full",                                               # C.2 decoder
+    "behavior.units": 256, "behavior.layers": 4, "behavior.act": "elu",             # C.2 actor & critic
+    "behavior.actor_dist": "tanh_normal",
+    "adapt.hamiltonian_lr": 1e-5,                                                   # C, pseudocode
+}
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in tree.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def test_paper_preset_holds_every_stated_setting_after_any_preset():
+    """`paper` states each of the paper's settings itself, so that it holds them over a size
+    preset and over presets that change them (probe: 3 slots, lr 3e-4; tiny: batch 4); each one
+    has its source in docs/config.md; the defaults are not the paper's where the paper departs
+    from DreamerV3."""
+    from pathlib import Path
+
+    from dreamsac.config import read_file
+
+    for before in ([], ["12m"], ["probe"], ["tiny"], ["cpu_learn_fast"]):
+        cfg = _flat(load_config([*before, "paper"]).to_dict())
+        wrong = {k: (cfg[k], v) for k, v in PAPER.items() if cfg[k] != v or type(cfg[k]) is not type(v)}
+        assert not wrong, (before, wrong)
+    preset = _flat(read_file()["presets"]["paper"])
+    assert set(preset) == set(PAPER)                    # nothing stated twice here and not there
+    doc = Path(__file__).parents[1].joinpath("docs", "config.md").read_text()
+    section = doc[doc.index("## The `paper` preset"):]
+    rows = {line.split("`")[1]: line.split("|") for line in section.splitlines() if line.startswith("| `")}
+    assert set(PAPER) <= set(rows), sorted(set(PAPER) - set(rows))
+    unsourced = [k for k in PAPER if not re.search(r"Table 7|C\.2|Supp\. [BC]", rows[k][3])]   # | key | value | source |
+    assert not unsourced, unsourced
+    default = _flat(load_config().to_dict())            # the paper preset opts in; defaults stay DreamerV3's
+    assert (default["model.clip"], default["behavior.units"], default["behavior.layers"], default["behavior.act"],
+            default["behavior.actor_dist"], default["replay.batch"]) == (1000.0, 0, 0, "silu", "normal", 16)
+
+
+def test_behavior_network_keys_are_checked():
+    for key, bad, match in (("behavior.act", "relu", r"'behavior.act' must be one of silu, elu, got 'relu'"),
+                            ("behavior.actor_dist", "beta",
+                             r"'behavior.actor_dist' must be one of normal, tanh_normal, got 'beta'"),
+                            ("behavior.units", "-1", r"'behavior.units' must be >= 0, got -1"),
+                            ("behavior.layers", "2.5", r"'behavior.layers' expects int")):
+        with pytest.raises(ConfigError, match=match):
+            load_config([], [f"{key}={bad}"])
+    cfg = load_config(["12m"], ["behavior.act=elu", "behavior.actor_dist=tanh_normal", "behavior.units=0"])
+    assert (cfg.behavior.act, cfg.behavior.actor_dist, cfg.behavior.units) == ("elu", "tanh_normal", 0)

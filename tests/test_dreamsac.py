@@ -1,5 +1,6 @@
 """The DreamSAC world model inside the shared agent: shapes, gradient flow, slot identity."""
 
+import collections
 import math
 
 import numpy as np
@@ -139,16 +140,53 @@ def test_slot_order_is_stable_across_time_steps():
     assert torch.allclose(nxt_p, nxt[:, perm], atol=1e-5)
 
 
-def test_integrators_are_selected_by_config():
-    agent = make()
-    dyn = agent.wm.dynamics
-    assert (dyn.train_integrator, dyn.imag_integrator) == ("euler", "leapfrog")
-    state = dyn.initial(3)
-    action = torch.ones(3, 2)
+def spy_integrators(monkeypatch) -> collections.Counter:
+    """Wrap each entry of the registry HamiltonianSSM.step_mean looks its integrator up in
+    (`hssm.INTEGRATORS`) in a spy that counts its calls and runs the real step: -> the Counter
+    of calls by name (one call steps a whole batch once)."""
+    from dreamsac.world_model import hssm
+
+    calls = collections.Counter()
+
+    def spy(name, step):
+        def counted(*args, **kwargs):
+            calls[name] += 1
+            return step(*args, **kwargs)
+        return counted
+
+    for name, step in list(hssm.INTEGRATORS.items()):
+        monkeypatch.setitem(hssm.INTEGRATORS, name, spy(name, step))
+    return calls
+
+
+@pytest.mark.parametrize("train,imag", [(None, None), ("leapfrog", "euler"), ("euler", "symplectic_euler")])
+def test_integrators_are_selected_by_config(train, imag, monkeypatch):
+    """The posterior filter steps the prior with dreamsac.train_integrator (world-model
+    training's `observe`, acting's `obs_step`), imagination (`img_step` with no integrator, as
+    ActorCritic.imagine calls it) with dreamsac.imag_integrator: counted by spies on the
+    integrators the model calls, and swapping the two keys swaps the counts. None: the
+    defaults, euler and leapfrog (Supp. B.2; docs/evaluation.md)."""
+    overrides = [f"dreamsac.train_integrator={train}", f"dreamsac.imag_integrator={imag}"] if train else []
+    train, imag = train or "euler", imag or "leapfrog"
+    agent = make(overrides)
+    wm, T, H = agent.wm, 5, 3
+    d = agent.to_torch(batch(B=2, T=T))
+    calls = spy_integrators(monkeypatch)
     with torch.no_grad():
-        euler = dyn.img_step(state, action, mode=True, integrator="euler")["mean"]
-        leap = dyn.img_step(state, action, mode=True)["mean"]
-    assert not torch.allclose(euler, leap)
+        post, _ = wm.dynamics.observe(wm.embed(d), d["action"], d["is_first"])
+    assert calls == {train: T}                           # one filter step per frame
+    calls.clear()
+    wm.loss(d)                                           # the whole world-model loss (overshooting off):
+    assert calls == {train: T + 1}                       # the filter and L_vr's view seed (`view_seed`)
+    calls.clear()
+    obs = {"image": batch(B=2, T=1)["image"][:, 0], "is_first": np.ones(2, bool)}
+    agent.policy(obs, agent.initial_policy_state(2))     # acting: one filter step
+    assert calls == {train: 1}
+    calls.clear()
+    start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
+    with torch.no_grad():
+        agent.ac.imagine(wm, start, H)                   # imagination
+    assert calls == {imag: H}
     with pytest.raises(ValueError, match="unknown integrator 'rk4'.*euler"):
         make(["dreamsac.imag_integrator=rk4"])
     with pytest.raises(ValueError, match="unknown dreamsac.hamiltonian 'gnn'"):
@@ -517,29 +555,35 @@ def test_pretraining_is_reward_free(method, explore, reward_free):
         assert any(not torch.equal(grads[k], grads_zero[k]) for k in head)
 
 
-def test_symmetry_curiosity_pays_for_the_action_not_the_prior_noise():
-    """In imagination, a zero action earns r_sym = 0 and a random one more (with the prior's
-    sampling noise in the imagined states, which the old |Delta H| of sampled states paid for)."""
+def test_symmetry_curiosity_is_paid_through_the_input_matrix_only():
+    """On the world model's own imagined (sampled, noisy) states, the work term of r_sym is the
+    energy the action puts in through g(q): with g's last layer zeroed no action earns anything,
+    however noisy the states; with g scaled up tenfold the same actions earn about tenfold (the
+    work is linear in g to first order in dt). A reward that read the prior's noise, or the
+    sampled next state, would pay with g = 0."""
     agent = make(["explore.kind=symmetry"])
     ex = agent.explorer.stream
     d = agent.to_torch(batch())
+    g_last = agent.wm.dynamics.input_matrix.net[-1]
     with torch.no_grad():
         post, _ = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
         start = {k: v.reshape(-1, *v.shape[2:]) for k, v in post.items()}
         H, N = 5, start["deter"].shape[0]
-        state, feats = start, [agent.wm.dynamics.feat(start)]
-        for _ in range(H):                            # sampled (noisy) imagined states
-            state = agent.wm.dynamics.img_step(state, torch.zeros(N, 2))
-            feats.append(agent.wm.dynamics.feat(state))
-        feat = torch.stack(feats)                     # (H+1, N, F)
-        zero = torch.zeros(H, N, 2)
         rand = torch.rand(H, N, 2) * 2 - 1
-        slots = slots_from_feat(feat, ex.deter, ex.num_slots)
-        r_zero = ex.sym.reward(slots, zero, zero[0], ex.flow)
-        r_rand = ex.sym.reward(slots, rand, rand[0], ex.flow) + ex.sym.smooth * \
-            (rand - torch.cat((rand[:1], rand[:-1]))).square().sum(-1)   # work term only
-    assert r_zero.abs().max() < 1e-6              # the two halves of one batched step: rounding only
-    assert r_rand.mean() > 0
+        state, feats = start, [agent.wm.dynamics.feat(start)]
+        for t in range(H):                            # sampled (noisy) imagined states
+            state = agent.wm.dynamics.img_step(state, rand[t])
+            feats.append(agent.wm.dynamics.feat(state))
+        slots = slots_from_feat(torch.stack(feats), ex.deter, ex.num_slots).float()   # (H+1, N, S, 2D)
+        work = lambda: ex.sym.action_work(slots[:-1], rand, ex.flow)                 # (H, N)
+        w1 = work()
+        g_last.weight.mul_(10.0), g_last.bias.mul_(10.0)
+        w10 = work()
+        g_last.weight.zero_(), g_last.bias.zero_()
+        w0 = work()
+    assert w1.mean() > 0 and w0.abs().max() == 0
+    ratio = float(w10.mean() / w1.mean())
+    assert 8.0 < ratio < 12.5, ratio
 
 
 ONLY_OVERSHOOT = [f"model.loss_scales.{k}=0" for k in ("image", "reward", "cont", "dyn", "rep", "vr")]

@@ -1,6 +1,7 @@
 """dreamsac evaluate / report / sweep: metrics against hand computations, reports from real tiny
 runs (opened in a headless browser), and the sweep runner on a two-job grid."""
 
+import collections
 import json
 import math
 import shutil
@@ -45,6 +46,71 @@ def test_open_loop_mse_matches_a_hand_computation(one_thread):
     np.testing.assert_allclose(hand, sub, rtol=1e-9)                         # the loop is the formula
     np.testing.assert_allclose(curve, ((p - y) ** 2).mean((0, 2, 3, 4)), rtol=1e-5)
     assert mean == pytest.approx(float(((p - y) ** 2).mean()), rel=1e-5)
+
+
+def spy_integrators(monkeypatch) -> collections.Counter:
+    """Wrap each entry of the registry HamiltonianSSM.step_mean looks its integrator up in
+    (`hssm.INTEGRATORS`) in a spy that counts its calls and runs the real step: -> the Counter
+    of calls by name (one call steps a whole batch once)."""
+    from dreamsac.world_model import hssm
+
+    calls = collections.Counter()
+
+    def spy(name, step):
+        def counted(*args, **kwargs):
+            calls[name] += 1
+            return step(*args, **kwargs)
+        return counted
+
+    for name, step in list(hssm.INTEGRATORS.items()):
+        monkeypatch.setitem(hssm.INTEGRATORS, name, spy(name, step))
+    return calls
+
+
+@pytest.mark.parametrize("train,imag", [("euler", "leapfrog"), ("leapfrog", "euler"), ("euler", "symplectic_euler")])
+def test_open_loop_steps_the_prior_with_the_imagination_integrator(train, imag, monkeypatch, tmp_path, one_thread):
+    """docs/evaluation.md's table: the open loop (`metrics.open_loop`, and through it `dreamsac
+    evaluate`'s prediction scores) rolls the prior H steps with dreamsac.imag_integrator; only
+    the filter that reads the observed frame(s) uses dreamsac.train_integrator, once per frame.
+    The energy table names its integrator, and then every step uses that one. Counted by spies on
+    the integrators the model calls; swapping the two keys swaps the counts."""
+    from dreamsac.evaluation import evaluate as E
+
+    torch.manual_seed(0)
+    cfg = load_config(["tiny"], ["method=dreamsac", f"dreamsac.train_integrator={train}",
+                                 f"dreamsac.imag_integrator={imag}"])
+    wm = Agent({"image": (64, 64, 3)}, 2, cfg).eval().wm
+    rng = np.random.default_rng(0)
+    B, H, C = 2, 4, 3
+    obs0 = {"image": torch.as_tensor(rng.integers(0, 256, (B, 64, 64, 3), dtype=np.uint8))}
+    actions = torch.as_tensor(rng.uniform(-1, 1, (B, H, 2)).astype(np.float32))
+    context = {"obs": {"image": torch.as_tensor(rng.integers(0, 256, (B, C, 64, 64, 3), dtype=np.uint8))},
+               "prev_actions": torch.as_tensor(rng.uniform(-1, 1, (B, C, 2)).astype(np.float32))}
+    calls = spy_integrators(monkeypatch)
+    M.open_loop(wm, obs0, actions)
+    assert calls == {train: 1, imag: H}                     # one observed frame, H prior steps
+    calls.clear()
+    M.open_loop(wm, obs0, actions, context=context)
+    assert calls == {train: C, imag: H}                     # C context frames, H prior steps
+    calls.clear()
+    M.open_loop(wm, obs0, actions, integrator=train)        # energy.table8 names each integrator
+    assert calls == {train: 1 + H}
+    calls.clear()
+    start = M.first_frame(wm, obs0)
+    calls.clear()
+    M.energy_rollout(wm, start, torch.zeros(B, 6, 2), train)
+    assert calls == {train: 6}
+    calls.clear()
+    win = {"obs0": {"image": obs0["image"].numpy()}, "actions": actions.numpy(),
+           "truth": rng.integers(0, 256, (B, H, 64, 64, 3), dtype=np.uint8),
+           "context": {"obs": {"image": context["obs"]["image"].numpy()},
+                       "prev_actions": context["prev_actions"].numpy()}}
+    frames = win["truth"].reshape(-1, 64, 64, 3)
+    E.evaluate_prediction(wm, win, (H,), tmp_path, 1, frames)                   # `prediction`
+    assert calls == {train: 1, imag: H}
+    calls.clear()
+    E.evaluate_prediction(wm, win, (H,), tmp_path, 1, frames, use_context=True)  # `prediction_context`
+    assert calls == {train: C, imag: H}
 
 
 def test_energy_drift_of_a_synthetic_sequence():

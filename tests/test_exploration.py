@@ -159,16 +159,20 @@ def oscillator_flow(force: float, dt: float = 0.1):
     return flow
 
 
-def test_symmetry_reward_zero_action_earns_nothing_on_a_conservative_h():
+def test_symmetry_reward_pays_the_action_not_the_integrators_drift():
+    """On a conservative H the leapfrog step drifts H by itself (the paper's literal
+    |H(Z_{t+1}) - H(Z_t)| pays that drift for a zero action); r_sym's work term is measured
+    against the zero-action step, so a zero action earns 0 while a push earns its work."""
     torch.manual_seed(0)
     z = torch.randn(6, 8, 3, 8, dtype=torch.float64)   # (T+1, B, N, 2D)
     zero = torch.zeros(5, 8, 1, dtype=torch.float64)
-    r = SymmetryCuriosity(Oscillator()).reward(z, zero, zero[0], oscillator_flow(force=2.0))
-    assert r.abs().max() < 1e-6
-    # the paper's literal |H(Z_{t+1}) - H(Z_t)| on the same flow is the integrator's drift
-    flow = oscillator_flow(force=2.0)
+    push = torch.ones(5, 8, 1, dtype=torch.float64)
+    flow, cur = oscillator_flow(force=2.0), SymmetryCuriosity(Oscillator(), smooth=0.0)
     drift = (Oscillator()(*flow(z[0], zero[0]).chunk(2, -1)) - Oscillator()(*z[0].chunk(2, -1))).abs()
-    assert drift.mean() > 1e-4
+    assert drift.mean() > 1e-4                                   # the literal form pays this
+    assert cur.reward(z, zero, zero[0], flow).abs().max() < 1e-9
+    assert (cur.action_work(z[:5], zero, flow) < 1e-9).all()
+    assert (cur.reward(z, push, push[0], flow) > 10 * drift.mean()).float().mean() > 0.5
 
 
 def test_symmetry_reward_of_a_constant_force_is_its_power_times_dt():
@@ -184,18 +188,68 @@ def test_symmetry_reward_of_a_constant_force_is_its_power_times_dt():
     assert torch.allclose(r[0], expected, rtol=0.05), (r, expected)
 
 
-def test_symmetry_reward_with_invariant_hamiltonian():
+def test_symmetry_reward_inherits_the_invariance_of_h():
+    """With the SE(3)-invariant H and a flow that commutes with the group (p <- p + a, the push
+    a transformed like p), r_sym of a moved and rotated scene with the rotated pushes equals
+    r_sym of the original: the explorer cannot earn by looking at the scene from elsewhere.
+    Different pushes earn differently, so the equality is not that of a constant."""
+    from dreamsac.world_model.se3 import apply_se3, random_se3
+
     torch.manual_seed(0)
-    h = InvariantHamiltonian(num_slots=3, dim=64, layers=1, heads=2, width=16)
-    cur = SymmetryCuriosity(h)
-    z = torch.randn(4, 2, 3, 128)  # (T+1, B, N, 2D)
-    action, prev = torch.randn(3, 2, 64), torch.zeros(2, 64)
-    r = cur.reward(z, action, prev, shift_p)
-    nxt = lambda a: h(*shift_p(z[:3].flatten(0, 1), a.flatten(0, 1)).chunk(2, -1)).reshape(3, 2).detach()
-    penalty = (action - torch.cat((prev[None], action[:-1]))).square().sum(-1)
-    assert r.shape == (3, 2) and torch.isfinite(r).all()
-    expected = (nxt(action) - nxt(torch.zeros_like(action))).abs() - 0.01 * penalty  # target == source
-    assert torch.allclose(r, expected, atol=1e-5)
+    h = InvariantHamiltonian(num_slots=3, dim=64, layers=1, heads=2, width=16).double()
+    cur = SymmetryCuriosity(h, smooth=0.01)
+    T, B, N, D = 3, 2, 3, 64
+    z = torch.randn(T + 1, B, N, 2 * D, dtype=torch.float64)
+    action = torch.randn(T, B, D, dtype=torch.float64)           # one push per p dimension
+    r = cur.reward(z, action, torch.zeros(B, D, dtype=torch.float64), shift_p)
+    rot, trans = random_se3(1, generator=torch.Generator().manual_seed(3), translation_scale=2.0)
+    flat = z.reshape(-1, N, 2 * D)
+    q2, p2 = apply_se3(*flat.chunk(2, -1), rot[0], trans[0])
+    z2 = torch.cat((q2, p2), -1).reshape(z.shape)
+    _, a2 = apply_se3(torch.zeros(T * B, 1, D, dtype=torch.float64), action.reshape(T * B, 1, D), rot[0], trans[0])
+    r2 = cur.reward(z2, a2.reshape(T, B, D), torch.zeros(B, D, dtype=torch.float64), shift_p)
+    assert torch.allclose(r2, r, rtol=1e-6, atol=1e-9), (r, r2)
+    other = cur.reward(z, 2.0 * action, torch.zeros(B, D, dtype=torch.float64), shift_p)
+    assert (other - r).abs().min() > 1e-6
+
+
+def test_symmetry_reward_work_term_is_in_units_of_its_spread():
+    """r~_sym = W / sigma_W - lambda_s ||a_t - a_{t-1}||^2: an H a thousand times smaller (as
+    g(q)'s 1e-3 initialisation gives) earns the same reward once its running std has seen the
+    same states, so lambda_s weighs smoothness against a unit-scale work term whatever H's scale."""
+    from dreamsac.explore.streams import SymmetryStream
+
+    def stream(scale):
+        h = QuadraticH(scale)
+        flow = lambda z, a: shift_p(z, a[..., :1].expand(-1, z.shape[-1] // 2))   # a push on every p
+        return SymmetryStream(feat_dim=5 + 2 * 4, image_size=16, units=16, layers=1, hamiltonian=_Scaled(h, scale),
+                              flow=flow, deter=5, slots=2, t_anneal=1.0, smooth=0.01, rnd_feat=8, rnd_width=4)
+
+    torch.manual_seed(0)
+    feat = torch.randn(6, 32, 5 + 2 * 4)                          # (H+1, N, deter + slots x 2D)
+    action = torch.rand(5, 32, 2) * 2 - 1
+    rewards = {}
+    for scale in (1.0, 1e-3):
+        torch.manual_seed(1)                                      # the same RND head in both
+        st = stream(scale)
+        st.progress(10)                                           # w = 1: r_sym alone
+        st.reward(feat, action)                                   # the running std sees the states
+        rewards[scale], metrics = st.reward(feat, action)
+    assert metrics["explore/work_raw"] < 1e-2                     # raw W of the small H is tiny ...
+    assert torch.allclose(rewards[1.0], rewards[1e-3], rtol=1e-4, atol=1e-5)   # ... but pays the same
+    penalty = 0.01 * (action - torch.cat((action[:1], action[:-1]))).square().sum(-1)
+    assert (rewards[1.0] + penalty).mean() > 10 * penalty.mean()   # the work term is not dwarfed
+
+
+class _Scaled(nn.Module):
+    """H scaled by a constant: scale x (|p|^2 / 2 + scale0 |q|^2)."""
+
+    def __init__(self, h, scale):
+        super().__init__()
+        self.h, self.scale = h, scale
+
+    def forward(self, q, p):
+        return self.scale * self.h(q, p)
 
 
 def test_ema_target_rate_and_reward_uses_target():
@@ -302,3 +356,71 @@ def test_checkpoints_from_before_the_streams_still_load(kind):
     agent.load_state_dict(old)
     for k, v in agent.state_dict().items():
         assert torch.equal(v, saved[k]), k
+
+
+# ----------------------------------------------------------------------------- intrinsic actor
+class PushWorld(nn.Module):
+    """A fixed toy world model for the intrinsic actor: one slot z = [q, p], q, p in R^2, the
+    oscillator H = (|q|^2 + |p|^2) / 2, and an Euler step whose input matrix g pushes p_0 hard
+    with action 0 and p_1 weakly with action 1. From p = (1, 1) the work an action does is
+    largest for a = (+1, .): pushing along p_0's motion, which also grows p_0, and with it the
+    next step's work. feat = [h, z] with a constant h of `deter` zeros."""
+
+    def __init__(self, deter: int, dt: float = 0.1):
+        super().__init__()
+        self.hamiltonian, self.deter, self.dt, self.feat_dim = Oscillator(), deter, dt, deter + 4
+        self.register_buffer("g", torch.tensor([[10.0, 0.0], [0.0, 0.5]]))   # (D, A)
+
+    def flow(self, z, a):                                    # (M, 1, 4), (M, A) -> (M, 1, 4)
+        q, p = z.chunk(2, -1)
+        return torch.cat((q + self.dt * p, p + self.dt * (-q + (a @ self.g.T)[:, None])), -1)
+
+    def img_step(self, state, action):
+        return {"stoch": self.flow(state["stoch"], action.clamp(-1, 1))}
+
+    def feat(self, state):
+        z = state["stoch"].flatten(-2)
+        return torch.cat((z.new_zeros(*z.shape[:-1], self.deter), z), -1)
+
+    def fp32_modules(self):
+        return (self.hamiltonian,)
+
+
+class PushWorldModel(nn.Module):
+    def __init__(self, deter: int):
+        super().__init__()
+        self.dynamics = PushWorld(deter)
+
+    def cont_logits(self, feat):
+        return feat.new_full(feat.shape[:-1], 10.0)          # never ends
+
+
+@pytest.mark.parametrize("task_estimator", ["dynamics", "reinforce"])
+def test_intrinsic_actor_learns_to_do_the_most_work(task_estimator):
+    """The symmetry explorer's actor, built as pretraining builds it, on a fixed toy H and g:
+    its mean action moves to the direction that does the most work, whatever estimator the task
+    actor uses (the intrinsic one is REINFORCE: its reward carries no gradient)."""
+    from dreamsac.config import load_config
+    from dreamsac.explore.behavior import intrinsic_behavior
+
+    torch.manual_seed(0)
+    cfg = load_config(["tiny"], ["method=dreamsac", "explore.kind=symmetry", "dreamsac.slots=1",
+                                 "explore.t_anneal=1", f"behavior.actor_grad={task_estimator}",
+                                 "behavior.actor_lr=1e-3", "behavior.critic_lr=1e-3"])
+    wm = PushWorldModel(cfg.model.deter)
+    explorer = intrinsic_behavior(wm, 2, cfg, "cpu")
+    explorer.stream.progress(100)                            # w_t = 1: r_sym alone
+    N = 64
+    z = torch.cat((0.1 * torch.randn(N, 1, 2), 1.0 + 0.1 * torch.randn(N, 1, 2)), -1)   # q ~ 0, p ~ (1, 1)
+    start, cont = {"stoch": z}, torch.ones(N)
+    mean = lambda: explorer.ac.actor(wm.dynamics.feat(start)).mean.mean(0)           # (A,)
+    with torch.no_grad():
+        before = mean()
+    for _ in range(200):
+        metrics = explorer.actor_critic_step(wm, start, cont)
+    with torch.no_grad():
+        after = mean()
+    print(before, after)
+    assert float(after[0]) > 0.9, (before, after)            # toward a_0 = +1
+    assert float(after[0]) - float(before[0]) > 0.15
+    assert metrics["explore/work_raw"] > 0

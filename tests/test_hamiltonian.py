@@ -1,4 +1,4 @@
-"""Hamiltonian world-model core: SE(3) layout and action, safe log map, invariant H, integrators.
+"""Hamiltonian world-model core: SE(3) layout and action, invariant H, integrators.
 
 Fast (tiny float64 tensors); see docs/hamiltonian.md for what each property means.
 """
@@ -21,13 +21,12 @@ from dreamsac.world_model import (
     euler_step,
     hamiltonian_grads,
     leapfrog_step,
-    log_se3,
     random_se3,
     rollout,
     symplectic_euler_step,
 )
 from dreamsac.errors import ConfigError
-from dreamsac.world_model.se3 import LOG_KAPPA, canonical_frame
+from dreamsac.world_model.se3 import canonical_frame
 
 f64 = torch.float64
 
@@ -49,16 +48,6 @@ def hat(w: torch.Tensor) -> torch.Tensor:
     x, y, z = w.unbind(-1)
     o = torch.zeros_like(x)
     return torch.stack((o, -z, y, z, o, -x, -y, x, o), -1).unflatten(-1, (3, 3))
-
-
-def exp_se3(omega: torch.Tensor, rho: torch.Tensor):
-    """Reference exponential (Rodrigues) for angles not near 0: (..., 3) x2 -> R (..., 3, 3), t (..., 3)."""
-    theta = omega.norm(dim=-1)[..., None, None]
-    w = hat(omega)
-    eye = torch.eye(3, dtype=omega.dtype).expand_as(w)
-    rot = eye + torch.sin(theta) / theta * w + (1 - torch.cos(theta)) / theta**2 * (w @ w)
-    v = eye + (1 - torch.cos(theta)) / theta**2 * w + (theta - torch.sin(theta)) / theta**3 * (w @ w)
-    return rot, (v @ rho[..., None]).squeeze(-1)
 
 
 def rel_close(a: torch.Tensor, b: torch.Tensor, rtol: float = 1e-9):
@@ -130,54 +119,6 @@ def test_canonical_frame_is_equivariant_and_right_handed():
     eye = torch.eye(3, dtype=f64).expand(50, 3, 3)
     assert torch.allclose(frame.transpose(-1, -2) @ frame, eye, atol=1e-3)
     assert (torch.linalg.det(frame) > 0.99).all()
-
-
-# ----------------------------------------------------------------------------- log map
-def test_log_se3_inverts_exp_below_softening_angle():
-    g = gen(6)
-    max_angle = math.acos(LOG_KAPPA) - 1e-3
-    angles = torch.cat(
-        (
-            torch.tensor([1e-6, 1e-4, 0.0995, 0.0999, 0.1001, 0.3160, 0.3165, 0.5, 1.0], dtype=f64),
-            torch.rand(40, dtype=f64, generator=g) * max_angle,
-            torch.tensor([max_angle], dtype=f64),
-        )
-    )
-    axis = torch.nn.functional.normalize(torch.randn(len(angles), 3, dtype=f64, generator=g), dim=-1)
-    omega, rho = angles[:, None] * axis, torch.randn(len(angles), 3, dtype=f64, generator=g)
-    rot, trans = exp_se3(omega, rho)
-    out = log_se3(rot, trans)
-    assert torch.allclose(out[:, :3], omega, atol=1e-10, rtol=0)
-    assert torch.allclose(out[:, 3:], rho, atol=1e-9, rtol=0)
-    # identity maps to zero
-    identity = log_se3(torch.eye(3, dtype=f64), torch.zeros(3, dtype=f64))
-    assert torch.allclose(identity, torch.zeros(6, dtype=f64))
-
-
-def test_log_se3_is_finite_and_smooth_everywhere():
-    g = gen(7)
-    axis = torch.nn.functional.normalize(torch.randn(6, 3, dtype=f64, generator=g), dim=-1)
-    angles = torch.tensor([0.0, 2.0, 3.0, math.pi - 1e-6, math.pi, math.pi], dtype=f64)
-    rot, _ = exp_se3(angles[:, None] * axis + 1e-300, torch.zeros(6, 3, dtype=f64))
-    rot[0] = torch.eye(3, dtype=f64)
-    degenerate = torch.stack(
-        (
-            torch.zeros(3, 3, dtype=f64),  # both frames collapsed
-            torch.diag(torch.tensor([0.0, 1.0, 0.0], dtype=f64)),  # trace 1: c = 0, s = 0
-            torch.outer(axis[0], axis[1]),  # rank one
-            torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=f64)),  # exactly pi about z
-        )
-    )
-    mats = torch.cat((rot, degenerate)).requires_grad_(True)
-    trans = torch.randn(len(mats), 3, dtype=f64, generator=g, requires_grad=True)
-    out = log_se3(mats, trans)
-    assert torch.isfinite(out).all()
-    assert (out[:, :3].norm(dim=-1) <= math.pi + 1e-9).all()
-    (g_mat, g_trans) = torch.autograd.grad(out.pow(2).sum(), (mats, trans), create_graph=True)
-    assert torch.isfinite(g_mat).all() and torch.isfinite(g_trans).all()
-    assert g_mat.abs().max() < 1e4  # bounded near pi thanks to the softening
-    (g2,) = torch.autograd.grad(g_mat.pow(2).sum() + g_trans.pow(2).sum(), mats)
-    assert torch.isfinite(g2).all()
 
 
 # ----------------------------------------------------------------------------- invariance

@@ -26,19 +26,21 @@ def test_pretrain_each_exploration(tmp_path, explore, method, env):
     last = rows[-1]
     assert "wm/loss" in last
     assert "ac/actor_loss" not in last                       # the task actor is not trained
-    keys = {"symmetry": ["explore/w", "explore/r_sym_raw", "explore/r_sym_norm", "explore/r_rnd_raw",
-                         "explore/r_rnd_norm", "explore/real_abs_delta_h"],
-            "rnd": ["explore/r_rnd_raw", "explore/r_rnd_norm"],
-            "icm": ["explore/r_icm_raw", "explore/r_icm_norm"],
-            "plan2explore": ["explore/r_plan2explore_raw", "explore/r_plan2explore_norm"],
-            "random": []}[explore]
-    for k in keys:
-        assert k in last, k
+    assert not any(k.startswith("ac.") and "updates" in k and int(v) > 0 for k, v in state["agent"].items())
+    novelty = {"symmetry": "explore/r_rnd_raw", "rnd": "explore/r_rnd_raw", "icm": "explore/r_icm_raw",
+               "plan2explore": "explore/r_plan2explore_raw", "random": None}[explore]
+    if novelty:                                              # a prediction error: positive, finite
+        assert 0 < last[novelty] < float("inf"), (novelty, last.get(novelty))
     if explore == "symmetry":
         assert 0 < last["explore/w"] < 1e-2                  # ~112 / 5e5 steps into the anneal
-    if explore != "random":
-        assert any(k.startswith("agent.explorer.ac.actor") or k.startswith("explorer.ac.actor")
-                   for k in state["agent"])
+        assert last["explore/work_raw"] >= 0 and "explore/r_sym_norm" in last
+        assert last["explore/real_abs_delta_h"] >= 0
+    if explore == "random":
+        assert not any(k.startswith("explorer.") for k in state["agent"])
+    else:                                                    # the intrinsic actor-critic learnt every update
+        assert int(state["agent"]["explorer.ac.updates"]) == 13
+        assert 0 < last["explore/actor_grad_norm"] < float("inf")
+        assert last["explore/ac_imag_reward"] != 0
     assert any(k.startswith("wm.") for k in state["agent"])   # what adaptation loads
 
 

@@ -1,10 +1,17 @@
 """Intrinsic behaviour for unsupervised pretraining: one reward stream + its own actor-critic.
 
-`explore.kind` picks the stream (paper §3.3, Supp. B.4; SPEC §4; `streams.STREAMS`); `random`
-has neither stream nor actor-critic (uniform actions). Each update trains the stream's models
-on the replay batch (one Adam at explore.lr), then the intrinsic actor and critic in imagination
-exactly like the task ones (the same `ActorCritic` and its `update`), with the stream's reward
-in place of the reward head's.
+`explore.kind` picks the stream (paper §3.3, Supp. B.4; `streams.STREAMS`); `random` has
+neither stream nor actor-critic (uniform actions). Each update trains the stream's models on the
+replay batch (one Adam at explore.lr), then the intrinsic actor and critic in imagination like
+the task ones (the same `ActorCritic` and its `update`), with the stream's reward in place of the
+reward head's.
+
+The intrinsic actor always learns by REINFORCE, whatever `behavior.actor_grad` says for the
+task actor. Every intrinsic reward is a statistic of a separately trained model read without
+gradient (RND's regressed error, the EMA target H of r_sym, ICM's and Plan2Explore's
+predictors), so backprop through the dynamics would give the actor no gradient from its reward
+at all: only the critic's bootstrap and the entropy would shape it. REINFORCE needs only the
+reward's value (docs/exploration.md).
 """
 
 from __future__ import annotations
@@ -13,7 +20,10 @@ import torch
 from torch import nn
 
 from dreamsac.behavior import ActorCritic
+from dreamsac.config import Config
 from dreamsac.explore.streams import Stream, build_stream
+
+INTRINSIC_ACTOR_GRAD = "reinforce"   # the intrinsic rewards carry no gradient (module docstring)
 
 
 class IntrinsicBehavior(nn.Module):
@@ -40,17 +50,20 @@ class IntrinsicBehavior(nn.Module):
                     self.opt.step()
                 metrics["explore/model_loss"] = loss.detach()
         if self.ac is not None:
-            reward_metrics: dict = {}
-
-            def reward(feat, action):  # (H+1, N, F), (H, N, A) -> (H, N)
-                r, m = self.stream.reward(feat, action)
-                reward_metrics.update(m)
-                return r
-
-            ac_metrics = self.ac.update(wm, start, start_cont, reward)
-            metrics.update({_explore_name(k): v for k, v in ac_metrics.items()})
-            metrics.update(reward_metrics)
+            metrics.update(self.actor_critic_step(wm, start, start_cont))
         return metrics
+
+    def actor_critic_step(self, wm, start: dict, start_cont: torch.Tensor) -> dict:
+        """One intrinsic actor-critic update from `start` states (N, ...), rewarded by the stream."""
+        reward_metrics: dict = {}
+
+        def reward(feat, action):  # (H+1, N, F), (H, N, A) -> (H, N)
+            r, m = self.stream.reward(feat, action)
+            reward_metrics.update(m)
+            return r
+
+        ac_metrics = self.ac.update(wm, start, start_cont, reward)
+        return {**{_explore_name(k): v for k, v in ac_metrics.items()}, **reward_metrics}
 
     def _legacy_keys(self, state_dict, prefix, *args) -> None:
         """Checkpoints from before the streams (session 7) kept the stream's modules and `step`
@@ -77,7 +90,8 @@ def intrinsic_behavior(wm, action_dim: int, cfg, device) -> IntrinsicBehavior:
     ac = None
     if stream is not None:
         m = cfg.model
-        ac = ActorCritic(wm.dynamics.feat_dim, action_dim, cfg.behavior, m.units, m.layers, m.bins, device)
+        behavior = Config({**cfg.behavior.to_dict(), "actor_grad": INTRINSIC_ACTOR_GRAD})
+        ac = ActorCritic(wm.dynamics.feat_dim, action_dim, behavior, m.units, m.layers, m.bins, device)
     return IntrinsicBehavior(stream, ac, cfg.explore.lr).to(device)
 
 

@@ -42,7 +42,8 @@ class RunningStd(nn.Module):
     buffers (saved in the state_dict); outputs have the input's dtype.
 
     std = sqrt(var + eps). normalize(x) = x / std (reward streams, Supp. B.4: no mean removed);
-    standardize(x) = (x - mean) / std (RND's observation normalisation).
+    standardize(x) = (x - mean) / std (RND's observation normalisation); rms = sqrt(var + mean^2
+    + eps), the running root mean square (the unit of r_sym's work term).
     """
 
     def __init__(self, shape: tuple[int, ...] | int = (), eps: float = 1e-8):
@@ -73,6 +74,10 @@ class RunningStd(nn.Module):
     def std(self) -> torch.Tensor:
         return torch.sqrt(self.var + self.eps)  # (*shape)
 
+    @property
+    def rms(self) -> torch.Tensor:
+        return torch.sqrt(self.var + self.mean.square() + self.eps)  # (*shape)
+
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         """x / std, x (..., *shape)."""
         return x / self.std.to(x.dtype)
@@ -98,15 +103,22 @@ class SymmetryCuriosity(nn.Module):
 
         W_t       = |H_target(Phi(Z_t, a_t)) - H_target(Phi(Z_t, 0))|
                   = dt |dH/dp^T g(q_t) a_t| + O(dt^2)
-        r_sym,t+1 = W_t - lambda_s ||a_t - a_{t-1}||^2
+        r_sym,t+1 = W_t / s_W - lambda_s ||a_t - a_{t-1}||^2
 
     A sampled Z_{t+1} = mu + Sigma eps would add |Delta H| of the prior noise (the same for
     every action), and H_target(Phi(Z_t, 0)) - H_target(Z_t) is the integrator's and the
     EMA lag's drift; neither is work done by the action, and with both removed a zero action
-    earns exactly 0. lambda_s = `smooth` (0.01, Supp. Table hyperparameters). H_target is a
-    frozen copy of H_phi moved towards it by `update_target`: target <- (1 - ema) target +
-    ema source. Z = [q, p] on the last axis. Only the target is a submodule (the source is
-    passed to `update_target`), so H_phi's parameters are not registered twice.
+    earns exactly 0.
+
+    s_W is the running root mean square of W (the stream keeps it and passes it as
+    `work_scale`): the work term is measured in units of its own size before lambda_s applies,
+    so that lambda_s = `smooth` (0.01, Supp. Table 7) weighs smoothness against a unit-scale
+    work term. (W >= 0, so its RMS, unlike its std, is zero only when no action does work.) Eq. 6 subtracts lambda_s ||Delta a||^2 from the raw |Delta H|, but H's scale is
+    arbitrary: at g(q)'s 1e-3 initialisation W is ~1e-5, the penalty ~1e-2, and the raw
+    difference pays only for constant actions (docs/exploration.md). H_target is a frozen copy
+    of H_phi moved towards it by `update_target`: target <- (1 - ema) target + ema source.
+    Z = [q, p] on the last axis. Only the target is a submodule (the source is passed to
+    `update_target`), so H_phi's parameters are not registered twice.
     """
 
     def __init__(self, hamiltonian: nn.Module, smooth: float = 0.01, ema: float = 0.01):
@@ -153,16 +165,20 @@ class SymmetryCuriosity(nn.Module):
         return torch.stack(out)
 
     @torch.no_grad()
-    def reward(self, z: torch.Tensor, action: torch.Tensor, prev_action: torch.Tensor, flow) -> torch.Tensor:
+    def reward(self, z: torch.Tensor, action: torch.Tensor, prev_action: torch.Tensor, flow,
+               work_scale: torch.Tensor | float = 1.0, work: torch.Tensor | None = None) -> torch.Tensor:
         """r_sym,t+1 for t = 0..T-1 (Eq. 6 on the deterministic flow), no gradient.
 
         z (T+1, B, N, 2D) latent slots along a trajectory (the last one is not needed);
         action (T, B, A), a_t taken from Z_t; prev_action (B, A) the action a_{-1} before the
-        first step; flow as in `action_work`. Returns (T, B).
+        first step; flow as in `action_work`; work_scale s_W, the unit of the work term;
+        work: W (T, B) if already computed. Returns (T, B).
         """
         prev = torch.cat((prev_action.unsqueeze(0), action[:-1]), dim=0)  # (T, B, A)
         penalty = (action - prev).square().sum(-1)  # (T, B)
-        return self.action_work(z[: action.shape[0]], action, flow) - self.smooth * penalty
+        if work is None:
+            work = self.action_work(z[: action.shape[0]], action, flow)    # (T, B)
+        return work / work_scale - self.smooth * penalty
 
 
 # ----------------------------------------------------------------------------- RND

@@ -7,7 +7,9 @@
 
     rnd            r~_RND: RND's error on replayed pixels, regressed by a head on the features
                    (imagination has no pixels), in units of its running std
-    symmetry       (1 - w_t) r~_RND + w_t r~_sym, w_t = clip(t / T_anneal, 0, 1)    (Eq. 7, Supp. B.4)
+    symmetry       (1 - w_t) r~_RND + w_t r~_sym, w_t = clip(t / T_anneal, 0, 1)    (Eq. 7, Supp. B.4),
+                   r~_sym = W / s_W - lambda_s ||a_t - a_{t-1}||^2: the work term W in units of its
+                   running RMS s_W (`sym_std`), then the smoothness penalty (models.SymmetryCuriosity)
     icm            ICM's forward-model error of the next latent Z_{t+1}, over its running std
     plan2explore   ensemble disagreement about Z_{t+1}, over its running std
 `STREAMS` is the registry behind `explore.kind` and `dreamsac pretrain --explore` (plus
@@ -130,7 +132,7 @@ class SymmetryStream(RNDStream):
                  target_ema: float = 0.01, **rnd):
         super().__init__(feat_dim, image_size, units, layers, **rnd)
         self.sym = SymmetryCuriosity(hamiltonian, smooth, target_ema)
-        self.sym_std = RunningStd()
+        self.sym_std = RunningStd(eps=1e-24)   # s_W: W at g(q)'s 1e-3 start is ~1e-5 (rms below 1e-8's eps)
         self._source = (hamiltonian,)     # a tuple: nn.Module does not register what it holds
         self.flow = flow                  # Phi(Z, a) -> mean next Z
         self.deter, self.num_slots, self.t_anneal = deter, slots, t_anneal
@@ -146,11 +148,12 @@ class SymmetryStream(RNDStream):
     def reward(self, feat: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, dict]:
         r_rnd, _ = super().reward(feat, action)                                     # (H, N)
         slots = slots_from_feat(feat, self.deter, self.num_slots).float()          # (H+1, N, S, 2D)
-        raw = self.sym.reward(slots, action.float(), action[0].float(), self.flow)  # (H, N)
-        self.sym_std.update(raw)
+        work = self.sym.action_work(slots[:-1], action.float(), self.flow)         # (H, N)
+        self.sym_std.update(work)
+        r_sym = self.sym.reward(slots, action.float(), action[0].float(), self.flow,
+                                work_scale=self.sym_std.rms.float(), work=work)  # W / s_W - lambda_s ||da||^2
         w = anneal_weight(int(self.step), self.t_anneal)
-        r_sym = self.sym_std.normalize(raw)
-        metrics = {"explore/w": w, "explore/r_sym_raw": raw.mean(), "explore/r_sym_norm": r_sym.mean(),
+        metrics = {"explore/w": w, "explore/work_raw": work.mean(), "explore/r_sym_norm": r_sym.mean(),
                    "explore/r_rnd_norm_imagined": r_rnd.mean()}
         return combine(r_rnd, r_sym, w), metrics
 

@@ -23,7 +23,7 @@ evaluate: {args: [--episodes, 8, --horizons, 16, 50, 100, 200, --windows, 16, --
 adapt:
   tasks: [probe:pendulum]
   variant: gravity
-  methods: {DreamSAC: [finetune, finetune-h], DreamerV3: [finetune]}
+  methods: {DreamSAC: [finetune, finetune-wm], DreamerV3: [finetune-wm]}
   # the same learning rate for H, g and the RSSM prior as for the rest (the paper's 1e-5 moves
   # nothing in a few hundred updates); equal updates for every method and mode
   set: [train.steps=400, train.curve_every=50, train.save_every=100, adapt.hamiltonian_lr=3.0e-4]

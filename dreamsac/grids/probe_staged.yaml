@@ -32,7 +32,7 @@ methods:
       - mode: finetune-h
         set: [train.steps=600, model.latent_overshoot=16, model.overshoot_starts=0,
               model.loss_scales.latent_overshoot=1.0, adapt.hamiltonian_lr=1.0e-3]
-      - mode: finetune
+      - mode: finetune-wm
         set: [train.steps=400, model.latent_overshoot=16, model.loss_scales.latent_overshoot=1.0,
               model.overshoot=16, model.loss_scales.overshoot=1.0, adapt.hamiltonian_lr=1.0e-5]
   DreamSAC:    # H_phi (Lie H, quadratic kinetic), staged: labelled as the paper's method, so the

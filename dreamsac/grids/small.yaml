@@ -13,7 +13,7 @@ seeds: [0, 1]
 phases: [pretrain, finetune, train, evaluate]
 methods:
   DreamSAC: {method: dreamsac, explore: symmetry}
-  DreamerV3+RND: {method: dreamerv3, explore: rnd}
+  DreamerV3+RND: {method: dreamerv3, explore: rnd, mode: finetune-wm}   # no H: its GRU adapts (docs/adaptation.md)
   DreamerV3+Policy: {method: dreamerv3}
 pretrain: {set: [train.steps=1500, explore.t_anneal=500]}
 finetune: {mode: finetune, set: [train.steps=1000]}

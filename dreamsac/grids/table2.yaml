@@ -17,7 +17,7 @@ phases: [pretrain, finetune, train, evaluate]
 methods:
   DreamerV3+Policy: {method: dreamerv3}
   DreamerV3+RND 0-shot: {method: dreamerv3, explore: rnd, mode: zero-shot, share: DreamerV3+RND}
-  DreamerV3+RND: {method: dreamerv3, explore: rnd}
+  DreamerV3+RND: {method: dreamerv3, explore: rnd, mode: finetune-wm}   # no H: its GRU adapts (docs/adaptation.md)
   DreamSAC 0-shot: {method: dreamsac, explore: symmetry, mode: zero-shot, share: DreamSAC}
   DreamSAC: {method: dreamsac, explore: symmetry}
 pretrain: {set: [train.steps=1000000]}

@@ -11,7 +11,7 @@ seeds: [0, 1, 2, 3, 4]
 phases: [pretrain, finetune, train]
 methods:
   DreamerV3+Policy: {method: dreamerv3}
-  DreamerV3+RND: {method: dreamerv3, explore: rnd}
+  DreamerV3+RND: {method: dreamerv3, explore: rnd, mode: finetune-wm}   # no H: its GRU adapts (docs/adaptation.md)
   DreamSAC: {method: dreamsac, explore: symmetry}
 pretrain: {set: [train.steps=1000000]}
 finetune: {mode: finetune, set: [train.steps=250000]}

@@ -28,7 +28,6 @@ from dreamsac.world_model.se3 import (
     VECTORS,
     SlotLayout,
     apply_se3,
-    log_se3,
     random_se3,
 )
 from dreamsac.world_model.ssm import StateSpaceModel
@@ -53,7 +52,6 @@ __all__ = [
     "euler_step",
     "hamiltonian_grads",
     "leapfrog_step",
-    "log_se3",
     "random_se3",
     "rollout",
     "symplectic_euler_step",

@@ -1,4 +1,4 @@
-"""SE(3) geometry of the slot latents: layout, group action, canonical frames, safe log map.
+"""SE(3) geometry of the slot latents: layout, group action, canonical frames, relative poses.
 
 Layout (SPEC §2; docs/hamiltonian.md). Each slot i carries q^i, p^i in R^D, D = 64, read as
 
@@ -26,8 +26,6 @@ VECTORS = slice(3, 3 + 3 * NUM_VECTORS)
 SCALARS = slice(3 + 3 * NUM_VECTORS, SLOT_DIM)
 
 FRAME_EPS = 1e-2  # epsilon of the smooth Gram-Schmidt normalisation (canonical_frame)
-LOG_EPS = 5e-2  # softening of the SO(3) log map near angle pi (log_se3)
-LOG_KAPPA = 0.25  # softening acts only where cos(angle) < LOG_KAPPA (angle > ~75.5 deg)
 
 
 # ----------------------------------------------------------------------------- layout
@@ -161,79 +159,3 @@ def relative(frames: torch.Tensor, points: torch.Tensor) -> tuple[torch.Tensor, 
     diff = points.unsqueeze(-3) - points.unsqueeze(-2)  # (B, N, N, 3): [i, j] = x^j - x^i
     trans = torch.einsum("...ika,...ijk->...ija", frames, diff)  # (B, N, N, 3)
     return rot, trans
-
-
-# ----------------------------------------------------------------------------- log map
-def _where(cond: torch.Tensor, fn_true, fn_false, x: torch.Tensor, fill: float = 1.0) -> torch.Tensor:
-    """torch.where with each branch evaluated on a safe input, so neither leaks inf/nan gradients."""
-    return torch.where(cond, fn_true(torch.where(cond, x, fill)), fn_false(torch.where(cond, fill, x)))
-
-
-def _atan_sqrt_over_sqrt(x: torch.Tensor) -> torch.Tensor:
-    """atan(sqrt(x)) / sqrt(x) for x >= 0, Taylor series below x = 0.01 (error < 1e-15)."""
-
-    def series(y):
-        return 1 - y / 3 + y**2 / 5 - y**3 / 7 + y**4 / 9 - y**5 / 11 + y**6 / 13
-
-    def exact(y):
-        root = y.sqrt()
-        return torch.atan(root) / root
-
-    return _where(x < 1e-2, series, exact, x)
-
-
-def _atan2_over(rho2: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-    """atan2(rho, c) / rho with rho = sqrt(rho2), smooth in (rho2, c) wherever rho > 0 or c > 0.
-
-    c > 0: atan(rho / c) / rho = A(rho2 / c^2) / c with A analytic on [0, inf) (no sqrt at 0);
-    c <= 0: the closed form (rho2 is bounded away from 0 there by the softening in log_se3).
-    """
-    pos = c > 0.5 * LOG_KAPPA
-    c_pos = torch.where(pos, c, 1.0)
-    from_pos = _atan_sqrt_over_sqrt(rho2 / c_pos**2) / c_pos
-    rho = torch.where(pos, 1.0, rho2).sqrt()
-    from_neg = torch.atan2(rho, c) / rho
-    return torch.where(pos, from_pos, from_neg)
-
-
-def _inv_left_jacobian_coef(theta2: torch.Tensor) -> torch.Tensor:
-    """beta(theta) = (1 - (theta/2) cot(theta/2)) / theta^2, series below theta^2 = 0.1."""
-
-    def series(t):
-        return 1 / 12 + t / 720 + t**2 / 30240 + t**3 / 1209600 + t**4 / 47900160 + 691 * t**5 / 1307674368000
-
-    def exact(t):
-        half = 0.5 * t.sqrt()
-        return (1 - half * torch.cos(half) / torch.sin(half)) / t
-
-    return _where(theta2 < 1e-1, series, exact, theta2)
-
-
-def log_se3(
-    rotation: torch.Tensor, translation: torch.Tensor, eps: float = LOG_EPS, kappa: float = LOG_KAPPA
-) -> torch.Tensor:
-    """Numerically safe log map SE(3) -> se(3) = R^6: (..., 3, 3), (..., 3) -> (..., 6) = [omega, rho].
-
-    omega = theta / sin(theta) * s with s = vee(R - R^T) / 2 = sin(theta) n, cos(theta) = (tr R - 1) / 2,
-    written as atan2(|s|, c) / |s| * s and evaluated without a sqrt at |s| = 0 (Taylor branch);
-    rho = V(omega)^{-1} t = t - omega x t / 2 + beta(theta) omega x (omega x t).
-
-    Exact for rotations with cos(theta) > kappa. Above that angle, |s|^2 in the denominator is
-    softened to |s|^2 + eps^2 (kappa - c)^2: near theta = pi, where the true log map jumps
-    (omega -> -omega), this keeps omega continuous with a gradient bounded by ~ pi / (eps (1 + kappa)).
-    First and second derivatives are finite on all 3x3 matrices, also the non-orthogonal ones that
-    degenerate frames make (the softening term is C^1 with a bounded second-derivative jump at kappa).
-    """
-    r = rotation
-    s = 0.5 * torch.stack(
-        (r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]), dim=-1
-    )  # (..., 3)
-    c = 0.5 * (r.diagonal(dim1=-2, dim2=-1).sum(-1) - 1)  # (...,)
-    rho2 = (s * s).sum(-1) + (eps * F.relu(kappa - c)) ** 2
-    omega = _atan2_over(rho2, c).unsqueeze(-1) * s  # (..., 3)
-
-    theta2 = (omega * omega).sum(-1, keepdim=True)  # (..., 1), theta <= pi
-    w_t = torch.linalg.cross(omega, translation, dim=-1)
-    w_w_t = torch.linalg.cross(omega, w_t, dim=-1)
-    rho = translation - 0.5 * w_t + _inv_left_jacobian_coef(theta2) * w_w_t
-    return torch.cat((omega, rho), dim=-1)  # (..., 6)
