@@ -1,3 +1,5 @@
+import collections
+
 import pytest
 import torch
 
@@ -45,3 +47,23 @@ def make():
     yield _make
     for env in envs:
         env.close()
+
+
+@pytest.fixture
+def integrator_calls(monkeypatch) -> collections.Counter:
+    """Wrap each entry of the registry HamiltonianSSM.step_mean looks its integrator up in
+    (`hssm.INTEGRATORS`) in a spy that counts its calls and runs the real step: -> the Counter
+    of calls by name (one call steps a whole batch once), live while the test runs."""
+    from dreamsac.world_model import hssm
+
+    calls = collections.Counter()
+
+    def spy(name, step):
+        def counted(*args, **kwargs):
+            calls[name] += 1
+            return step(*args, **kwargs)
+        return counted
+
+    for name, step in list(hssm.INTEGRATORS.items()):
+        monkeypatch.setitem(hssm.INTEGRATORS, name, spy(name, step))
+    return calls

@@ -1,6 +1,5 @@
 """The DreamSAC world model inside the shared agent: shapes, gradient flow, slot identity."""
 
-import collections
 import math
 
 import numpy as np
@@ -140,27 +139,8 @@ def test_slot_order_is_stable_across_time_steps():
     assert torch.allclose(nxt_p, nxt[:, perm], atol=1e-5)
 
 
-def spy_integrators(monkeypatch) -> collections.Counter:
-    """Wrap each entry of the registry HamiltonianSSM.step_mean looks its integrator up in
-    (`hssm.INTEGRATORS`) in a spy that counts its calls and runs the real step: -> the Counter
-    of calls by name (one call steps a whole batch once)."""
-    from dreamsac.world_model import hssm
-
-    calls = collections.Counter()
-
-    def spy(name, step):
-        def counted(*args, **kwargs):
-            calls[name] += 1
-            return step(*args, **kwargs)
-        return counted
-
-    for name, step in list(hssm.INTEGRATORS.items()):
-        monkeypatch.setitem(hssm.INTEGRATORS, name, spy(name, step))
-    return calls
-
-
 @pytest.mark.parametrize("train,imag", [(None, None), ("leapfrog", "euler"), ("euler", "symplectic_euler")])
-def test_integrators_are_selected_by_config(train, imag, monkeypatch):
+def test_integrators_are_selected_by_config(train, imag, integrator_calls):
     """The posterior filter steps the prior with dreamsac.train_integrator (world-model
     training's `observe`, acting's `obs_step`), imagination (`img_step` with no integrator, as
     ActorCritic.imagine calls it) with dreamsac.imag_integrator: counted by spies on the
@@ -171,7 +151,7 @@ def test_integrators_are_selected_by_config(train, imag, monkeypatch):
     agent = make(overrides)
     wm, T, H = agent.wm, 5, 3
     d = agent.to_torch(batch(B=2, T=T))
-    calls = spy_integrators(monkeypatch)
+    calls = integrator_calls
     with torch.no_grad():
         post, _ = wm.dynamics.observe(wm.embed(d), d["action"], d["is_first"])
     assert calls == {train: T}                           # one filter step per frame

@@ -1,7 +1,6 @@
 """dreamsac evaluate / report / sweep: metrics against hand computations, reports from real tiny
 runs (opened in a headless browser), and the sweep runner on a two-job grid."""
 
-import collections
 import json
 import math
 import shutil
@@ -48,27 +47,8 @@ def test_open_loop_mse_matches_a_hand_computation(one_thread):
     assert mean == pytest.approx(float(((p - y) ** 2).mean()), rel=1e-5)
 
 
-def spy_integrators(monkeypatch) -> collections.Counter:
-    """Wrap each entry of the registry HamiltonianSSM.step_mean looks its integrator up in
-    (`hssm.INTEGRATORS`) in a spy that counts its calls and runs the real step: -> the Counter
-    of calls by name (one call steps a whole batch once)."""
-    from dreamsac.world_model import hssm
-
-    calls = collections.Counter()
-
-    def spy(name, step):
-        def counted(*args, **kwargs):
-            calls[name] += 1
-            return step(*args, **kwargs)
-        return counted
-
-    for name, step in list(hssm.INTEGRATORS.items()):
-        monkeypatch.setitem(hssm.INTEGRATORS, name, spy(name, step))
-    return calls
-
-
 @pytest.mark.parametrize("train,imag", [("euler", "leapfrog"), ("leapfrog", "euler"), ("euler", "symplectic_euler")])
-def test_open_loop_steps_the_prior_with_the_imagination_integrator(train, imag, monkeypatch, tmp_path, one_thread):
+def test_open_loop_steps_the_prior_with_the_imagination_integrator(train, imag, integrator_calls, tmp_path, one_thread):
     """docs/evaluation.md's table: the open loop (`metrics.open_loop`, and through it `dreamsac
     evaluate`'s prediction scores) rolls the prior H steps with dreamsac.imag_integrator; only
     the filter that reads the observed frame(s) uses dreamsac.train_integrator, once per frame.
@@ -86,7 +66,7 @@ def test_open_loop_steps_the_prior_with_the_imagination_integrator(train, imag, 
     actions = torch.as_tensor(rng.uniform(-1, 1, (B, H, 2)).astype(np.float32))
     context = {"obs": {"image": torch.as_tensor(rng.integers(0, 256, (B, C, 64, 64, 3), dtype=np.uint8))},
                "prev_actions": torch.as_tensor(rng.uniform(-1, 1, (B, C, 2)).astype(np.float32))}
-    calls = spy_integrators(monkeypatch)
+    calls = integrator_calls
     M.open_loop(wm, obs0, actions)
     assert calls == {train: 1, imag: H}                     # one observed frame, H prior steps
     calls.clear()
