@@ -7,8 +7,9 @@ The probes (`probe:pendulum`, `probe:spring`, `probe:two_body`) integrate the wo
 agent's force along with the state (`info["work"]`, cumulative since reset; envs/probe.py), so
 |W_{t+1} - W_t| is the true work of one agent step. For each run: rebuild its agent, act with
 its behaviour (the intrinsic actor sampling, as during collection; uniform noise for `random`)
-for `--episodes` episodes from seeds `--seed`, `--seed` + 1, ...; then the same for the two
-reference policies. Prints and writes JSON: per policy the mean |work per step|, its std over
+for `--episodes` episodes from seeds `--seed`, `--seed` + 1, ...; then the same for three
+reference policies: uniform random actions, random +-1 actions (the largest force, in a random
+direction: more work than uniform only by being larger) and zero action. Prints and writes JSON: per policy the mean |work per step|, its std over
 episodes, the mean |action| and the mean |a_t - a_{t-1}|. Nothing is asserted.
 """
 
@@ -85,6 +86,8 @@ def main() -> None:
     dim = make_env(cfg.env.name, **env_kwargs(cfg)).action_space.shape
     results.append({"policy": "uniform random", **rollout(cfg, lambda o, f, rng: rng.uniform(-1, 1, dim),
                                                           args.episodes, args.seed)})
+    results.append({"policy": "random +-1", **rollout(cfg, lambda o, f, rng: rng.choice([-1.0, 1.0], dim),
+                                                      args.episodes, args.seed)})
     results.append({"policy": "zero action", **rollout(cfg, lambda o, f, rng: np.zeros(dim), args.episodes, args.seed)})
     print_json({"env": cfg.env.name, "episodes": args.episodes, "seed": args.seed, "results": results}, args.out)
 
