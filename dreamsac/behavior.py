@@ -6,8 +6,9 @@
     actor        REINFORCE: -log pi(a_t|s_t) sg((R_t - v(s_t)) / max(1, P95 - P5)) - eta H[pi]
                  or backprop ("dynamics"): -(R_t - P5) / max(1, P95 - P5) - eta H[pi], with
                  the gradient through the reparameterised actions and the learned dynamics
-    actor_grad   "auto" (default) follows DreamerV3's 2023 recipe: dynamics for continuous
-                 actions, reinforce for discrete ones (`resolve_actor_grad`)
+    actor_grad   "reinforce" (default) as the cited DreamerV3 (2024 code, journal version) for
+                 every action space; "auto" is its 2023 recipe: dynamics for continuous actions,
+                 reinforce for discrete ones (`resolve_actor_grad`; docs/dreamerv3.md)
 
 `ActorCritic` owns its actor and critic optimisers; `update(...)` is the whole behaviour step
 (imagine, both losses, both clipped steps, the slow critic), called alike by the task
@@ -138,7 +139,7 @@ class ActorCritic(nn.Module):
                  device="cpu", discrete: bool = False):
         super().__init__()
         b = self.cfg = behavior
-        # every action space of this project is a continuous box, so auto -> dynamics here
+        # every action space of this project is a continuous box: auto -> dynamics here
         self.actor_grad = resolve_actor_grad(b.actor_grad, discrete)
         units, layers = b.units or units, b.layers or layers
         self.actor = Actor(feat, action, units, layers, b.min_std, b.max_std, b.act, b.actor_dist)

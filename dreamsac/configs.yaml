@@ -129,8 +129,9 @@ defaults:
     horizon: 15
     discount: 0.997          # 1 - 1/333
     lam: 0.95
-    actor_grad: auto         # auto (DreamerV3 2023: dynamics for continuous actions, reinforce for
-                             # discrete) | dynamics (backprop through the world model) | reinforce
+    actor_grad: reinforce    # reinforce (DreamerV3 2024 / journal, which the paper cites: every action space) |
+                             # dynamics (backprop through the world model) | auto (DreamerV3 2023: dynamics for
+                             # continuous actions, reinforce for discrete); docs/dreamerv3.md
     entropy: 3.0e-4
     min_std: 0.1
     max_std: 1.0

@@ -180,7 +180,7 @@ def test_first_order_imagination_keeps_the_forward_pass_and_the_world_model_loss
     data = batch()
     out = {}
     for second in ("true", "false"):
-        agent = make([f"dreamsac.imag_second_order={second}"])
+        agent = make([f"dreamsac.imag_second_order={second}", "behavior.actor_grad=dynamics"])
         d = agent.to_torch(data)
         loss, post, _ = agent.wm.loss(d)
         wm_grads = torch.autograd.grad(loss, [p for p in agent.wm.parameters() if p.requires_grad],
