@@ -23,6 +23,7 @@ import copy
 import torch
 from torch import nn
 
+from dreamsac.config import CHOICES
 from dreamsac.errors import ConfigError
 from dreamsac.nets import TanhNormal, TwoHot, activation, mlp, to_autocast_dtype, zero_init_last
 from dreamsac.optim import adamw_factory, clipped_step, frozen, phase
@@ -53,7 +54,7 @@ class Actor(nn.Module):
     Either is a distribution with event shape (A,); its `mode` is the greedy action (tanh(mu),
     tanh of the base mean for tanh_normal)."""
 
-    DISTS = ("normal", "tanh_normal")  # behavior.actor_dist
+    DISTS = CHOICES["behavior.actor_dist"]  # the names config validates
 
     def __init__(self, feat: int, action: int, units: int, layers: int, min_std: float, max_std: float,
                  act: str = "silu", dist: str = "normal"):

@@ -171,8 +171,8 @@ RANGES: dict[str, str] = {
 }
 # Settings that name one of a few options, checked with the ranges (one line naming the valid ones).
 CHOICES: dict[str, tuple[str, ...]] = {
-    "behavior.act": ("silu", "elu"),                      # nets.ACTIVATIONS
-    "behavior.actor_dist": ("normal", "tanh_normal"),     # behavior.Actor.DISTS
+    "behavior.act": ("silu", "elu"),                      # the keys of nets.ACTIVATIONS (tested)
+    "behavior.actor_dist": ("normal", "tanh_normal"),     # behavior.Actor.DISTS reads these
 }
 PRECISIONS = ("float32", "bfloat16", "auto")  # auto: agent.resolve_precision
 _RANGE_TEXT = {"pos": "> 0", "nonneg": ">= 0", "prob": "in [0, 1]"}

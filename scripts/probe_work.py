@@ -19,6 +19,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from dreamsac.envs import env_kwargs, make_env
 from dreamsac.logger import print_json
@@ -60,8 +61,6 @@ def agent_policy(agent):
         batch["is_first"] = np.array([first])
         action, state["s"] = agent.policy(batch, state["s"], explore=True)
         if agent.random_behavior:
-            import torch
-
             action = rng.uniform(-1, 1, action.shape).astype(np.float32)
             state["s"] = (state["s"][0], torch.as_tensor(action))
         return action[0]

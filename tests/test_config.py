@@ -155,3 +155,14 @@ def test_behavior_network_keys_are_checked():
             load_config([], [f"{key}={bad}"])
     cfg = load_config(["12m"], ["behavior.act=elu", "behavior.actor_dist=tanh_normal", "behavior.units=0"])
     assert (cfg.behavior.act, cfg.behavior.actor_dist, cfg.behavior.units) == ("elu", "tanh_normal", 0)
+
+
+def test_choice_names_are_the_ones_the_code_builds():
+    """config.CHOICES is what validation accepts; the activations and actor distributions the
+    networks can build must be exactly those names."""
+    from dreamsac.behavior import Actor
+    from dreamsac.config import CHOICES
+    from dreamsac.nets import ACTIVATIONS
+
+    assert set(ACTIVATIONS) == set(CHOICES["behavior.act"])
+    assert tuple(Actor.DISTS) == tuple(CHOICES["behavior.actor_dist"])

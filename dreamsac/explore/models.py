@@ -113,8 +113,8 @@ class SymmetryCuriosity(nn.Module):
     s_W is the running root mean square of W (the stream keeps it and passes it as
     `work_scale`): the work term is measured in units of its own size before lambda_s applies,
     so that lambda_s = `smooth` (0.01, Supp. Table 7) weighs smoothness against a unit-scale
-    work term. (W >= 0, so its RMS, unlike its std, is zero only when no action does work.) Eq. 6 subtracts lambda_s ||Delta a||^2 from the raw |Delta H|, but H's scale is
-    arbitrary: at g(q)'s 1e-3 initialisation W is ~1e-5, the penalty ~1e-2, and the raw
+    work term. (W >= 0, so its RMS, unlike its std, is zero only when no action does work.)
+    Eq. 6 subtracts lambda_s ||Delta a||^2 from the raw |Delta H|, but H's scale is arbitrary: at g(q)'s 1e-3 initialisation W is ~1e-5, the penalty ~1e-2, and the raw
     difference pays only for constant actions (docs/exploration.md). H_target is a frozen copy
     of H_phi moved towards it by `update_target`: target <- (1 - ema) target + ema source.
     Z = [q, p] on the last axis. Only the target is a submodule (the source is passed to

@@ -132,7 +132,7 @@ class SymmetryStream(RNDStream):
                  target_ema: float = 0.01, **rnd):
         super().__init__(feat_dim, image_size, units, layers, **rnd)
         self.sym = SymmetryCuriosity(hamiltonian, smooth, target_ema)
-        self.sym_std = RunningStd(eps=1e-24)   # s_W: W at g(q)'s 1e-3 start is ~1e-5 (rms below 1e-8's eps)
+        self.sym_std = RunningStd(eps=1e-24)   # s_W; W starts ~1e-5 (g's 1e-3 init): W^2 is below the 1e-8 default eps
         self._source = (hamiltonian,)     # a tuple: nn.Module does not register what it holds
         self.flow = flow                  # Phi(Z, a) -> mean next Z
         self.deter, self.num_slots, self.t_anneal = deter, slots, t_anneal
