@@ -27,21 +27,12 @@ from dreamsac import checkpoint as ckpt
 from dreamsac.checkpoint import atomic_write_text
 from dreamsac.config import source_checkpoint
 from dreamsac.errors import ConfigError, DreamsacError
+from dreamsac.agent import wm_param_groups
 from dreamsac.optim import adamw_factory
-from dreamsac.world_model.ssm import GROUPS
+from dreamsac.world_model.ssm import GROUPS, group_of  # noqa: F401  (group_of: part of this module's API)
 
 MODES = ("zero-shot", "finetune", "finetune-h", "finetune-wm")
 FINETUNE_MODES = MODES[1:]           # the modes that train the dynamics (`fit --from`, grid stages)
-
-
-def group_of(name: str, groups: dict[str, tuple[str, ...]]) -> str:
-    """World-model parameter name (without 'wm.') -> its adaptation group, from the world
-    model's `param_groups()` (the encoder, the prior's dynamics: H_phi and g for dreamsac,
-    the RSSM prior for dreamerv3, the GRU, the prior's std and initial slots, ...)."""
-    for group, prefixes in groups.items():
-        if prefixes and name.startswith(prefixes):
-            return group
-    raise ValueError(f"world-model parameter '{name}' has no adaptation group")
 
 
 def plan(mode: str, model_lr: float, hamiltonian_lr: float) -> dict[str, float | None]:
@@ -91,7 +82,8 @@ def transfer(agent, state: dict, cfg) -> None:
 
 
 def freeze(agent, cfg) -> list[dict]:
-    """Apply requires_grad and rebuild the world-model optimiser with one group per LR."""
+    """Apply requires_grad and rebuild the world-model optimiser with the plan's rates, through
+    the same parameter-group function as training (`agent.wm_param_groups`)."""
     lrs = plan(cfg.adapt.mode, cfg.model.lr, cfg.adapt.hamiltonian_lr)
     groups: dict[str, list] = {g: [] for g in GROUPS}
     prefixes = agent.wm.param_groups()
@@ -100,8 +92,8 @@ def freeze(agent, cfg) -> list[dict]:
         param.requires_grad_(lrs[group] is not None)
         groups[group].append(param)
     m = cfg.model
-    param_groups = [{"params": ps, "lr": lrs[g], "name": g} for g, ps in groups.items() if ps and lrs[g] is not None]
-    agent.wm_opt = adamw_factory(agent.device)(param_groups, m.lr, eps=m.eps, weight_decay=m.weight_decay)
+    agent.wm_opt = adamw_factory(agent.device)(wm_param_groups(agent.wm, cfg, lrs), m.lr, eps=m.eps,
+                                               weight_decay=m.weight_decay)
     rows = []
     for g, ps in groups.items():
         if ps:

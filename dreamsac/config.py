@@ -81,7 +81,8 @@ def merge(base: dict, update: dict, prefix: str = "") -> dict:
     for key, value in update.items():
         path = f"{prefix}{key}"
         if key not in out:
-            raise ConfigError(f"unknown config key '{path}'; valid keys here: {sorted(out)}")
+            hint = f" ({path} is now {MOVED[path]}; docs/research.md)" if path in MOVED else ""
+            raise ConfigError(f"unknown config key '{path}'{hint}; valid keys here: {sorted(out)}")
         if isinstance(out[key], dict) and isinstance(value, dict):
             out[key] = merge(out[key], value, path + ".")
         else:
@@ -150,16 +151,16 @@ RANGES: dict[str, str] = {
     "env.size": "pos", "env.repeat": "nonneg", "env.time_limit": "nonneg", "env.num_envs": "pos",
     **{f"model.{k}": "pos" for k in ("deter", "hidden", "stoch", "classes", "depth", "units", "bins",
                                        "lr", "eps", "clip")},
-    "model.layers": "nonneg", "model.kl_free": "nonneg", "model.weight_decay": "nonneg", "model.overshoot": "nonneg",
-    "model.latent_overshoot": "nonneg", "model.overshoot_starts": "nonneg",
-    "model.unimix": "prob",
-    **{f"model.loss_scales.{k}": "nonneg" for k in ("image", "vector", "reward", "cont", "dyn", "rep", "vr",
-                                                     "overshoot", "latent_overshoot", "hill")},
+    "model.layers": "nonneg", "model.kl_free": "nonneg", "model.weight_decay": "nonneg",
+    "model.unimix": "prob", "model.group_lr.prior_std": "nonneg", "model.group_lr.dynamics": "nonneg",
+    **{f"model.loss_scales.{k}": "nonneg" for k in ("image", "vector", "reward", "cont", "dyn", "rep", "vr")},
     **{f"dreamsac.{k}": "pos" for k in ("slots", "coord_dim", "slot_dim", "slot_iters", "backbone_width",
                                           "post_min_std", "h_layers", "h_heads", "h_width", "g_hidden", "dt",
                                           "prior_init_std", "prior_min_std", "vr_temperature", "vr_dim")},
-    "dreamsac.energy_metrics_every": "nonneg", "dreamsac.vr_frames": "pos", "dreamsac.prior_std_lr": "nonneg",
-    "dreamsac.dynamics_lr": "nonneg", "dreamsac.prior_noise": "nonneg",
+    "dreamsac.energy_metrics_every": "nonneg", "dreamsac.vr_frames": "pos",
+    "research.prior_noise.sigma": "nonneg", "research.hill.scale": "nonneg", "research.hill.states": "pos",
+    **{f"research.{v}.{k}": kind for v in ("overshoot", "latent_overshoot")
+       for k, kind in (("steps", "pos"), ("starts", "nonneg"), ("scale", "nonneg"))},
     "explore.t_anneal": "nonneg", "explore.smooth": "nonneg", "explore.target_ema": "prob",
     **{f"explore.{k}": "pos" for k in ("rnd_feat", "rnd_width", "rnd_frames", "members", "lr")},
     "adapt.hamiltonian_lr": "pos",
@@ -173,6 +174,7 @@ RANGES: dict[str, str] = {
 CHOICES: dict[str, tuple[str, ...]] = {
     "behavior.act": ("silu", "elu"),                      # the keys of nets.ACTIVATIONS (tested)
     "behavior.actor_dist": ("normal", "tanh_normal"),     # behavior.Actor.DISTS reads these
+    "research.prior_noise.dirs": ("all", "across"),       # research.dynamics.PriorNoise.DIRS (tested)
 }
 PRECISIONS = ("float32", "bfloat16", "auto")  # auto: agent.resolve_precision
 _RANGE_TEXT = {"pos": "> 0", "nonneg": ">= 0", "prob": "in [0, 1]"}
@@ -212,10 +214,14 @@ def validate(cfg: dict, source: str = "the configuration") -> dict:
     if isinstance(size, int) and (size < 16 or size & (size - 1)):
         raise ConfigError(f"'env.size' must be a power of two >= 16 (the encoders halve it down to 4x4), "
                           f"got {size} (in {source})")
-    bound = _get(cfg, "dreamsac.metric_bound")
+    bound = _get(cfg, "research.metric_kinetic.metric_bound")
     if isinstance(bound, (int, float)) and not isinstance(bound, bool) and not 0 <= bound < 1:
-        raise ConfigError(f"'dreamsac.metric_bound' must be in [0, 1) (0: an unbounded mass), got {bound!r} "
-                          f"(in {source}); set it with --set dreamsac.metric_bound=...")
+        raise ConfigError(f"'research.metric_kinetic.metric_bound' must be in [0, 1) (0: an unbounded mass), "
+                          f"got {bound!r} (in {source}); set it with --set research.metric_kinetic.metric_bound=...")
+    variants = _get(cfg, "research.variants")
+    if variants is not None and not (isinstance(variants, list) and all(isinstance(v, str) for v in variants)):
+        raise ConfigError(f"'research.variants' must be a list of variant names, got {variants!r} (in {source}); "
+                          f"set it with --set research.variants=[name,...] (docs/research.md)")
     b = cfg.get("behavior", {})
     if isinstance(b.get("min_std"), (int, float)) and isinstance(b.get("max_std"), (int, float)) \
             and b["min_std"] > b["max_std"]:
@@ -239,16 +245,87 @@ def load_saved(path: str | os.PathLike) -> Config:
         raise ConfigError(f"{path} is not valid YAML ({str(err).splitlines()[0]}); restore it or start a new run") from err
     if not isinstance(data, dict):
         raise ConfigError(f"{path} does not hold a configuration (a YAML mapping); restore it or start a new run")
-    for dotted, value in LEGACY.items():  # a setting added later, with a new default
-        section, key = dotted.split(".")
-        if isinstance(data.get(section), dict) and key not in data[section]:
-            data[section][key] = value
-    return Config(validate(merge(read_file()["defaults"], data), str(path)))
+    return Config(validate(merge(read_file()["defaults"], upgrade_legacy(data, saved=True)), str(path)))
 
 
-# A saved config without one of these keys comes from before it existed, and ran as its value
-# here, not as today's default (so an old checkpoint loads as the model it trained).
-LEGACY = {"dreamsac.first_prior": "step"}
+# ----------------------------------------------------------------------------- old run directories
+# Runs saved before the research variants moved out of the core hold them as flat keys of
+# `dreamsac` and `model`. `upgrade_legacy` maps such a config onto `research.variants`, so that
+# an old run resumes, evaluates and adapts as the model it trained; `MOVED` names each key's new
+# place for the one line that refuses an old key in --set.
+MOVED = {
+    "dreamsac.kinetic": "research.variants=[quadratic_kinetic|residual_kinetic|metric_kinetic]",
+    "dreamsac.metric_bound": "research.metric_kinetic.metric_bound",
+    "dreamsac.momentum": "research.variants=[velocity] (or black_box_velocity)",
+    "dreamsac.dynamics": "research.variants=[black_box]",
+    "dreamsac.prior_from": "research.variants=[mean_start]",
+    "dreamsac.first_prior": "research.variants=[integrated_first_prior] for 'step'; 'initial' is the default",
+    "dreamsac.prior_noise": "research.variants=[prior_noise] with research.prior_noise.sigma",
+    "dreamsac.prior_noise_dirs": "research.prior_noise.dirs",
+    "dreamsac.hill_margin": "research.hill.margin",
+    "dreamsac.decoder_input": "research.variants=[slot_decoder] for 'slots'",
+    "dreamsac.prior_std_lr": "model.group_lr.prior_std",
+    "dreamsac.dynamics_lr": "model.group_lr.dynamics",
+    "model.overshoot": "research.variants=[overshoot] with research.overshoot.steps",
+    "model.latent_overshoot": "research.variants=[latent_overshoot] with research.latent_overshoot.steps",
+    "model.overshoot_starts": "research.overshoot.starts and research.latent_overshoot.starts",
+    "model.loss_scales.overshoot": "research.overshoot.scale",
+    "model.loss_scales.latent_overshoot": "research.latent_overshoot.scale",
+    "model.loss_scales.hill": "research.variants=[hill] with research.hill.scale",
+}
+
+
+def upgrade_legacy(data: dict, saved: bool = False) -> dict:
+    """A config tree (a saved run's, or overrides) in the flat keys of before the research
+    variants -> the same model in today's keys. A tree with a `research` section, or (if not
+    `saved`) with none of the old keys, is returned as it is. A saved run (`saved`) without
+    `dreamsac.first_prior` comes from before that key existed and ran its first step through H
+    (`integrated_first_prior`)."""
+    d, m = dict(data.get("dreamsac") or {}), dict(data.get("model") or {})
+    scales = dict(m.get("loss_scales") or {})
+    old = [k for k in MOVED if _get({"dreamsac": d, "model": {**m, "loss_scales": scales}}, k) is not None]
+    if "research" in data or not (old or saved):
+        return data
+    out = copy.deepcopy(data)
+    for key in MOVED:
+        section, *rest = key.split(".")
+        node = out.get(section, {})
+        for part in rest[:-1]:
+            node = node.get(part, {})
+        node.pop(rest[-1], None)
+    names, research = [], {}
+    dreamsac = data.get("method", "dreamerv3") == "dreamsac"
+    if dreamsac:
+        if d.get("dynamics") == "mlp":
+            names.append("black_box_velocity" if d.get("momentum") == "velocity" else "black_box")
+        elif d.get("momentum") == "velocity":
+            names.append("velocity")
+        elif d.get("kinetic", "learned") != "learned":
+            names.append(f"{d['kinetic']}_kinetic")
+            if d["kinetic"] == "metric":
+                research["metric_kinetic"] = {"metric_bound": d.get("metric_bound", 0.5)}
+        if d.get("prior_from") == "mean":
+            names.append("mean_start")
+        if d.get("first_prior", "step" if saved else "initial") == "step":
+            names.append("integrated_first_prior")
+        if d.get("prior_noise", 0) > 0:
+            names.append("prior_noise")
+            research["prior_noise"] = {"sigma": d["prior_noise"], "dirs": d.get("prior_noise_dirs", "all")}
+        if d.get("decoder_input") == "slots":
+            names.append("slot_decoder")
+        if d.get("prior_std_lr") or d.get("dynamics_lr"):
+            out.setdefault("model", {})["group_lr"] = {"prior_std": d.get("prior_std_lr", 0.0),
+                                                       "dynamics": d.get("dynamics_lr", 0.0)}
+    for name in ("overshoot", "latent_overshoot"):
+        if m.get(name, 0) > 0:
+            names.append(name)
+            research[name] = {"steps": m[name], "starts": m.get("overshoot_starts", 1),
+                              "scale": scales.get(name, 1.0 if name == "overshoot" else 0.5)}
+    if dreamsac and scales.get("hill", 0) > 0:
+        names.append("hill")
+        research["hill"] = {"margin": d.get("hill_margin", 0.0), "scale": scales["hill"]}
+    out["research"] = {"variants": names, **research}
+    return out
 
 
 def known_presets(path: str | os.PathLike = CONFIG_FILE) -> list[str]:

@@ -34,20 +34,15 @@ defaults:
     bins: 255                # twohot bins for reward and critic
     kl_free: 1.0             # free bits (nats), per time step after summing over latents
     loss_scales: {image: 1.0, vector: 1.0, reward: 1.0, cont: 1.0, dyn: 0.5, rep: 0.1,
-                  vr: 1.0, overshoot: 1.0, latent_overshoot: 0.5, hill: 0.0}   # vr = gamma of L_vr (dreamsac
-                             # only; 0 = "w/o L_vr"); latent_overshoot is dyn's 0.5: at K = 1 it is the
-                             # dynamics KL again; hill: the penalty on V's hills across the motion (dreamsac,
-                             # kinetic: quadratic; not in the paper; 0 = off; docs/dreamsac.md)
-    overshoot: 0             # K: an open-loop image loss over K prior steps (not in the paper; 0 = off;
-                             # docs/dreamsac.md)
-    latent_overshoot: 0      # K: the open-loop prior's KL to the posterior over K steps (PlaNet's latent
-                             # overshooting; not in the paper; 0 = off; docs/dreamsac.md)
-    overshoot_starts: 1      # S: windows per sequence of both overshootings, starts drawn without
-                             # replacement (0 = every start in [0, T - K)); image overshooting decodes S K frames
+                  vr: 1.0}   # vr = gamma of L_vr (dreamsac only; 0 = the "w/o L_vr" ablation)
     lr: 1.0e-4
     eps: 1.0e-8
     clip: 1000.0             # global grad-norm clip of the world model
     weight_decay: 0.0
+    group_lr: {prior_std: 0.0, dynamics: 0.0}   # learning rates of two parameter groups alone
+                             # (0 = model.lr): prior_std = Sigma_phi (dreamsac) |
+                             # dynamics = H_phi and g(q) (dreamsac) or the RSSM prior (dreamerv3);
+                             # not in the paper (docs/research.md). Adaptation uses the same groups.
 
   # The DreamSAC world model (method: dreamsac); paper Supp. C.2, SPEC section 2.
   dreamsac:
@@ -59,17 +54,8 @@ defaults:
     backbone_width: 64       # truncated ResNet-18 stem width (stage 2 has twice this)
     checkpoint_backbone: false  # recompute the backbone in backward: 0.78x memory, ~+10% time (estimate; docs/performance.md)
     post_min_std: 0.1
-    decoder_input: full      # full: p(x | Z, h), the paper's | slots: p(x | Z), so that only the slots
-                             # (and hence H) can carry a predicted frame (docs/dreamsac.md)
-    dynamics: hamiltonian    # hamiltonian | mlp (a black-box prior, for comparison)
     hamiltonian: lie         # lie (SE(3)-invariant Lie Transformer) | mlp ("w/o H_phi" ablation)
-    separable: false         # H = K(p) + V(q) (leapfrog is symplectic only then)
-    kinetic: learned         # learned: K is part of the learned H (the paper) | quadratic: H = |p|^2/2 + V(q),
-                             # so that dq/dt = p from the start | residual: H = |p|^2/2 + H_phi(q, p), not
-                             # separable | metric: H = p^T M(q)^-1 p / 2 + V(q), a mass that depends on q,
-                             # unit at the start (lie H only) (quadratic, residual, metric: not in the paper;
-                             # docs/dreamsac.md)
-    metric_bound: 0.5        # kinetic metric: |L(q) - I| < b, the inverse mass within ((1-b)^2, (1+b)^2); 0: unbounded
+    separable: false         # H = K(p) + V(q), both invariant (leapfrog is symplectic only then; not in the paper)
     h_layers: 4
     h_heads: 4
     h_width: 128
@@ -81,28 +67,30 @@ defaults:
                              # false: dH terms are constants to it, ~2x cheaper imagination (docs/performance.md)
     energy_metrics_every: 10   # log dyn/* energy metrics every N updates (they cost ~4% of an update)
     prior_init_std: 1.0      # initial value of the learned prior std Sigma_phi
-    prior_std_lr: 0.0        # learning rate of Sigma_phi alone; 0 = model.lr (docs/dreamsac.md)
-    dynamics_lr: 0.0         # learning rate of H_phi and g(q) (or dynamics: mlp) alone; 0 = model.lr
     prior_min_std: 0.01
-    prior_from: sample       # the filter's prior step starts from the previous posterior's sample (the
-                             # paper's) | mean (not in the paper; docs/dreamsac.md, regression dilution)
-    momentum: free           # free: the encoder gives q_t and p_t (the paper's) | velocity: it gives q_t,
-                             # and p_t = (q_t - q_{t-1}) / dt, the canonical momentum of kinetic: quadratic
-                             # stepped by symplectic_euler (both required; not in the paper; docs/dreamsac.md);
-                             # with dynamics: mlp the black box gives the kick p_{t+1} - p_t from (q, p, a)
-    first_prior: initial     # initial: an episode's first slots have the prior N(z_0, Sigma_0), learned | step:
-                             # H integrated from the learned z_0, a transition no data has (runs saved before
-                             # this option; not in the paper; docs/dreamsac.md)
-    prior_noise: 0.0         # sigma: in training, the KLs' prior is stepped from the previous posterior with
-                             # its positions moved by sigma noise, toward the clean posterior (a learned
-                             # simulator's noise injection; not in the paper; 0 = off; docs/dreamsac.md)
-    prior_noise_dirs: all    # all: prior_noise moves q in every direction | across: only across each state's
-                             # velocity p (needs kinetic: quadratic; not in the paper; docs/dreamsac.md)
-    hill_margin: 0.0         # m of model.loss_scales.hill: every eigenvalue of dt^2 d2V/dq2 across the motion
-                             # below m is hinged (0: hills only; not in the paper; docs/dreamsac.md)
     vr_frames: 32            # K replay frames per update for L_vr (two augmented views each)
     vr_temperature: 0.07     # InfoNCE temperature tau
     vr_dim: 128              # projection-head width of the slot embedding
+
+  # Research variants of the world model: experiments that are not the paper's method
+  # (dreamsac/research/, docs/research.md). `variants` names the ones applied, in order; each
+  # subtree below is that variant's keyword arguments, read only when it is named.
+  research:
+    variants: []             # e.g. [velocity, mean_start, latent_overshoot]; [] = the paper's world model
+    quadratic_kinetic: {}    # H = |p|^2/2 + V(q): dq/dt = p from the start
+    residual_kinetic: {}     # H = |p|^2/2 + H_phi(q, p)
+    metric_kinetic: {metric_bound: 0.5}   # H = p^T M(q)^-1 p / 2 + V(q), |L(q) - I| < b (0: unbounded); lie H
+    velocity: {}             # p_t = (q_t - q_{t-1}) / dt, H = |p|^2/2 + V(q), symplectic Euler in training
+    black_box: {}            # mu = Z + MLP(Z, a) in place of H and g (a control)
+    black_box_velocity: {}   # velocity momenta, the black box gives the kick
+    mean_start: {}           # the filter's prior step starts from the posterior mean (regression dilution)
+    integrated_first_prior: {}  # the first prior is H integrated from z_0 (runs saved before N(z_0, Sigma_0))
+    prior_noise: {sigma: 0.1, dirs: all}  # the KLs' prior is stepped from q + sigma eps; dirs: all | across
+    slot_decoder: {}         # p(x | Z): the decoder reads the slots alone (dreamsac)
+    overshoot: {steps: 16, starts: 1, scale: 1.0}   # open-loop image loss over K steps; starts S per
+                             # sequence (0 = every start)
+    latent_overshoot: {steps: 16, starts: 1, scale: 0.5}   # PlaNet's latent overshooting (both methods)
+    hill: {margin: 0.0, scale: 1.0, states: 32}   # penalty on V's hills across the motion (unit-mass H)
 
   # Unsupervised pretraining (`dreamsac pretrain`); paper section 3.3, Supp. B.4, SPEC section 4.
   explore:
@@ -160,6 +148,7 @@ defaults:
 
   train:
     steps: 1000000           # agent (policy) steps; environment frames = steps x action repeat
+    updates: 0               # `dreamsac fit`: world-model updates (0 = train.steps, as fits counted before this key)
     prefill: 5000            # random-policy agent steps before training starts
     train_ratio: 512         # replayed steps per agent step (DreamerV3's definition)
     log_every: 1000
@@ -182,12 +171,22 @@ sizes:
   # NM512/dreamerv3-torch's default model (benchmarks/bench_update.py --match dreamerv3-torch)
   dv3torch: {deter: 512, hidden: 512, depth: 32, units: 512, layers: 2}  # 15.7M
 
+# Blocks that several presets share, written once (YAML anchors; the loader reads only
+# `defaults`, `sizes` and `presets`).
+blocks:
+  tiny_model: &tiny_model {size: tiny, stoch: 8, classes: 8, bins: 63}
+  tiny_slots: &tiny_slots {slots: 3, coord_dim: 16, slot_dim: 32, backbone_width: 8, h_layers: 1, h_heads: 2,
+                           h_width: 32, g_hidden: 32}
+  # a ~2.5M-parameter DreamerV3 for CPU learning checks and the probe study
+  cpu_model: &cpu_model {size: small, deter: 256, hidden: 128, stoch: 16, classes: 16, depth: 16, units: 128,
+                         layers: 1}
+  cpu_run: &cpu_run {shadows: false, num_envs: 1}
+
 presets:
   # Tiny everything: CPU tests and the README demo. Not expected to learn much.
   tiny:
-    model: {size: tiny, stoch: 8, classes: 8, bins: 63}
-    dreamsac: {slots: 3, coord_dim: 16, slot_dim: 32, backbone_width: 8, h_layers: 1, h_heads: 2,
-               h_width: 32, g_hidden: 32}
+    model: *tiny_model
+    dreamsac: *tiny_slots
     replay: {batch: 4, length: 16}
     train: {prefill: 100, train_ratio: 64, log_every: 100, eval_every: 0, eval_episodes: 1,
             save_every: 0}
@@ -195,9 +194,8 @@ presets:
 
   # The README demo (`make demo`: DreamSAC on probe:pendulum): about three minutes on 2 CPU cores.
   demo:
-    model: {size: tiny, stoch: 8, classes: 8, bins: 63}
-    dreamsac: {slots: 3, coord_dim: 16, slot_dim: 32, backbone_width: 8, h_layers: 1, h_heads: 2,
-               h_width: 32, g_hidden: 32, vr_frames: 16}
+    model: *tiny_model
+    dreamsac: {<<: *tiny_slots, vr_frames: 16}
     replay: {batch: 8, length: 32}
     train: {steps: 800, prefill: 300, train_ratio: 32, log_every: 200, eval_every: 0,
             eval_episodes: 1, save_every: 400}
@@ -206,15 +204,22 @@ presets:
   # The offline physics-probe study (`dreamsac sweep probe`, docs/results/probe/): the
   # cpu_learn_fast DreamerV3 model and the tiny DreamSAC slots/H, one learning rate for all.
   probe:
-    model: {size: small, deter: 256, hidden: 128, stoch: 16, classes: 16, depth: 16, units: 128,
-            layers: 1, lr: 3.0e-4}
-    dreamsac: {slots: 3, coord_dim: 16, slot_dim: 32, backbone_width: 8, h_layers: 1, h_heads: 2,
-               h_width: 32, g_hidden: 32, vr_frames: 16}
+    model: {<<: *cpu_model, lr: 3.0e-4}
+    dreamsac: {<<: *tiny_slots, vr_frames: 16}
     replay: {batch: 16, length: 32}
     train: {steps: 600, log_every: 100, save_every: 200, eval_every: 0}
     env: {shadows: false}
     precision: auto           # bf16 where it is fast (AMX or AVX-512 BF16 CPU, bf16 GPU), else fp32
     threads: 1
+
+  # The staged recipe of the probe study (docs/research.md): NOT the paper's method. A black-box
+  # prior with velocity momenta, Delta t 1, a CNN encoder, a narrow prior started from the posterior
+  # mean and the decoder reading the slots alone, fitted one step at a time; the grid
+  # `probe_staged` then trains its open loop in two more stages. Add `--set
+  # research.variants=[velocity,mean_start,slot_decoder]` for the same recipe with H_phi.
+  staged:
+    dreamsac: {dt: 1.0, encoder: cnn, imag_integrator: symplectic_euler, prior_init_std: 0.1}
+    research: {variants: [black_box_velocity, mean_start, slot_decoder]}
 
   # DreamerV3 12M-parameter model with the paper's batch; for a GPU.
   12m:
@@ -226,11 +231,12 @@ presets:
   # Not the method (the baselines share these settings) nor the adaptation's 5e5 steps
   # (`dreamsac finetune ... --set train.steps=5e5`).
   paper:
-    model: {lr: 1.0e-4, clip: 100.0,
+    model: {lr: 1.0e-4, clip: 100.0, group_lr: {prior_std: 0.0, dynamics: 0.0},
             loss_scales: {image: 1.0, vector: 1.0, reward: 1.0, cont: 1.0, dyn: 0.5, rep: 0.1, vr: 1.0}}
-    dreamsac: {slots: 6, slot_iters: 3, slot_dim: 128, coord_dim: 64, encoder: savi, dynamics: hamiltonian,
-               hamiltonian: lie, h_layers: 4, h_heads: 4, h_width: 128, g_hidden: 128, dt: 0.1,
-               train_integrator: euler, imag_integrator: leapfrog, decoder_input: full, vr_temperature: 0.07}
+    dreamsac: {slots: 6, slot_iters: 3, slot_dim: 128, coord_dim: 64, encoder: savi, hamiltonian: lie,
+               h_layers: 4, h_heads: 4, h_width: 128, g_hidden: 128, dt: 0.1,
+               train_integrator: euler, imag_integrator: leapfrog, vr_temperature: 0.07}
+    research: {variants: []}   # the paper's world model: no research variant
     explore: {smooth: 0.01, t_anneal: 0.0}
     adapt: {hamiltonian_lr: 1.0e-5}
     behavior: {actor_lr: 3.0e-5, critic_lr: 3.0e-5, clip: 100.0, units: 256, layers: 4, act: elu,
@@ -240,12 +246,11 @@ presets:
 
   # CPU learning check (docs/results): a ~2.5M-parameter model, 1 update per 8 agent steps.
   cpu_learn:
-    model: {size: small, deter: 256, hidden: 128, stoch: 16, classes: 16, depth: 16, units: 128,
-            layers: 1}
+    model: *cpu_model
     replay: {batch: 16, length: 32}
     train: {steps: 50000, prefill: 2500, train_ratio: 64, log_every: 1000, eval_every: 5000,
             eval_episodes: 5, save_every: 5000}
-    env: {shadows: false, num_envs: 1}
+    env: *cpu_run
     precision: auto           # bf16 where it is fast (AMX or AVX-512 BF16 CPU, bf16 GPU), else fp32
     threads: 1
 
@@ -254,12 +259,11 @@ presets:
   # `--set env.repeat=8 train.train_ratio=512` it learns cartpole swingup (greedy 311 vs random
   # 116 after 5k updates); with the default action repeat 2 it did not (docs/results/README.md).
   cpu_learn_fast:
-    model: {size: small, deter: 256, hidden: 128, stoch: 16, classes: 16, depth: 16, units: 128,
-            layers: 1, lr: 3.0e-4}
+    model: {<<: *cpu_model, lr: 3.0e-4}
     behavior: {actor_lr: 2.0e-4, critic_lr: 2.0e-4, discount: 0.99}
     replay: {batch: 16, length: 32}
     train: {steps: 20000, prefill: 2500, train_ratio: 256, log_every: 500, eval_every: 2500,
             eval_episodes: 3, save_every: 2500}
-    env: {shadows: false, num_envs: 1}
+    env: *cpu_run
     precision: auto           # bf16 where it is fast (AMX or AVX-512 BF16 CPU, bf16 GPU), else fp32
     threads: 1

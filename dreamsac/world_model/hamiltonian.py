@@ -18,7 +18,6 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dreamsac.errors import ConfigError
 from dreamsac.nets import SecondOrderSiLU, mlp
 from dreamsac.world_model.se3 import FRAME_EPS, SlotLayout, lift, relative
 
@@ -152,16 +151,6 @@ class LieTransformer(nn.Module):
         return self.head(x.mean(dim=-2)).squeeze(-1)
 
 
-def quadratic_kinetic(p: torch.Tensor) -> torch.Tensor:
-    """K(p) = 1/2 |p|^2 summed over slots (unit mass; `dreamsac.kinetic: quadratic`): (B, N, D) -> (B,).
-
-    Then dq/dt = dH/dp = p, so the momentum *is* the velocity of the coordinates, from the
-    first update on. SE(3) invariant (a sum of squared norms of p's vectors and scalars; p
-    carries no translation) and permutation invariant. A unit mass loses nothing: the encoder
-    sets the scale of p, and V(q) is learned."""
-    return 0.5 * p.pow(2).sum((-2, -1))
-
-
 class MomentumEnergy(nn.Module):
     """Invariant kinetic term K(p) = sum_i MLP(Gram(pi^i, p vectors^i), scalars^i) (separable H).
 
@@ -185,23 +174,6 @@ class MomentumEnergy(nn.Module):
         return self.net(torch.cat((gram, ps), dim=-1)).squeeze(-1).sum(-1)  # (B,)
 
 
-def metric_kinetic(p: torch.Tensor, frames: torch.Tensor, factor: torch.Tensor, layout: SlotLayout) -> torch.Tensor:
-    """K(q, p) = 1/2 |p|^2 + 1/2 sum_i (|L_i(q) p~_i|^2 - |p~_i|^2) (`dreamsac.kinetic: metric`):
-    a position-dependent inverse mass M^-1(q)_i = L_i^T L_i acting on p~_i, slot i's momentum in
-    its own frame (R_i^T on pi^i and p's k vectors; scalars as they are). p (B, N, D), frames
-    (B, N, 3, 3), factor L (B, N, D, D) -> (B,).
-
-    Where R_i is orthogonal it is 1/2 sum_i |L_i p~_i|^2. Written as a correction to 1/2 |p|^2 so
-    that L = I gives the unit mass exactly, also where the smooth Gram-Schmidt shrinks a frame
-    (se3.canonical_frame). Then dq/dt = dH/dp = R_i L^T L p~ and the force -dH/dq gains
-    -1/2 p~^T d(L^T L)/dq p~: quadratic in the velocity, as the centripetal force of a bob whose
-    coordinates draw a curve (results/README.md 7i). SE(3) invariant: L depends on invariant
-    features of q alone, p~ is invariant, and p carries no translation."""
-    p_frame = torch.cat((momentum_in_frame(p, frames, layout), layout.split(p)[2]), dim=-1)  # (B, N, D)
-    mapped = (factor @ p_frame.unsqueeze(-1)).squeeze(-1)  # (B, N, D)
-    return quadratic_kinetic(p) + 0.5 * (mapped.pow(2) - p_frame.pow(2)).sum((-2, -1))
-
-
 # ----------------------------------------------------------------------------- Hamiltonians
 class InvariantHamiltonian(nn.Module):
     """H_phi(q, p): SE(3)- and permutation-invariant Lie Transformer (paper Eq. 2, Supp. C.2).
@@ -210,15 +182,11 @@ class InvariantHamiltonian(nn.Module):
     D = 64, k = 4 vector channels per q^i and p^i (se3.SlotLayout).
     separable=False: H(q, p) = LieTransformer(content(q, p), pair(q))           (paper)
     separable=True:  H(q, p) = K(p) + V(q), K = MomentumEnergy, V = LieTransformer(content(q), pair(q)),
-                     for which the leapfrog step is symplectic (SPEC §2 notes).
-    kinetic="quadratic": H(q, p) = 1/2 |p|^2 + V(q) (implies separable; docs/dreamsac.md).
-    kinetic="residual":  H(q, p) = 1/2 |p|^2 + LieTransformer(content(q, p), pair(q)) (not separable):
-                     dq/dt = p + ..., as with "quadratic", and a force that may depend on p.
-    kinetic="metric":    H(q, p) = 1/2 sum_i |L_i(q) p~_i|^2 + V(q) (not separable; metric_kinetic): one
-                     Lie Transformer on q gives V (pooled) and, per slot, L_i = I + a bounded
-                     map of its output (mass_factor), zero at initialisation, so the start is
-                     "quadratic"; metric_bound b keeps the inverse mass in ((1 - b)^2, (1 + b)^2).
+                     for which the leapfrog step is symplectic (docs/decisions.md).
     (B, N, D), (B, N, D) -> (B,). num_slots is not a constraint: any N works.
+
+    Other forms of H (a unit-mass kinetic energy, a metric) subclass it in dreamsac/research/:
+    `potential_reads_p` and `make_kinetic` say what the Lie Transformer reads and what K(p) is.
     """
 
     def __init__(
@@ -229,51 +197,32 @@ class InvariantHamiltonian(nn.Module):
         heads: int = 4,
         width: int = 128,
         separable: bool = False,
-        kinetic: str = "learned",
         *,
-        metric_bound: float = 0.5,
         num_vectors: int = 4,
         frame_eps: float = FRAME_EPS,
     ):
         super().__init__()
         self.num_slots = num_slots
         self.layout = SlotLayout(dim, num_vectors)
-        check_kinetic(kinetic, separable)
-        self.separable = separable = separable or kinetic == "quadratic"
-        self.residual = kinetic == "residual"
+        self.separable, self.width = separable, width
         self.frame_eps = frame_eps
-        if not 0 <= metric_bound < 1:
-            raise ConfigError(f"dreamsac.metric_bound must be in [0, 1) (0: unbounded), got {metric_bound}")
-        self.metric_bound = metric_bound
-        with_p = not (separable or kinetic == "metric")
-        self.potential = LieTransformer(content_dim(self.layout, with_p), width, layers, heads)
-        self.kinetic = MomentumEnergy(self.layout, width) if separable and kinetic == "learned" else None
-        self.metric = None  # L_i - I, zero at the start; made without drawing from torch's generator,
-        if kinetic == "metric":  # so every other weight is drawn as with kinetic="quadratic" (a paired A/B)
-            self.metric = nn.Linear(width, dim * dim, device="meta").to_empty(device="cpu")
-            nn.init.zeros_(self.metric.weight)
-            nn.init.zeros_(self.metric.bias)
+        self.potential = LieTransformer(content_dim(self.layout, self.potential_reads_p()), width, layers, heads)
+        self.kinetic = self.make_kinetic(width)
+
+    def potential_reads_p(self) -> bool:
+        """Whether the Lie Transformer's content features include p (a non-separable H)."""
+        return not self.separable
+
+    def make_kinetic(self, width: int) -> nn.Module | None:
+        """K(p) of a separable H: the invariant MomentumEnergy; None for a non-separable one."""
+        return MomentumEnergy(self.layout, width) if self.separable else None
 
     def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         if self.separable:
             return self.kinetic_energy(p) + self.potential_energy(q)  # (B,)
         frames, points = lift(q, self.layout, self.frame_eps)  # (B, N, 3, 3), (B, N, 3)
         pair = pair_features(frames, points)  # (B, N, N, 12)
-        if exists(self.metric):
-            x = self.potential.encode(content_features(q, None, frames, self.layout), pair)  # (B, N, W)
-            return self.potential.readout(x) + metric_kinetic(p, frames, self.mass_factor(x), self.layout)  # (B,)
-        h = self.potential(content_features(q, p, frames, self.layout), pair)  # (B,)
-        return h + quadratic_kinetic(p) if self.residual else h
-
-    def mass_factor(self, x: torch.Tensor) -> torch.Tensor:
-        """L_i = I + b W_i / sqrt(1 + |W_i|_F^2), W_i a linear map of slot i's features x_i, b the
-        metric_bound: |L_i - I|_2 < b, so L_i's singular values lie in (1 - b, 1 + b) and the
-        inverse mass L^T L in ((1 - b)^2, (1 + b)^2). Unbounded, the mass grew without limit
-        (L^T L -> 0: a prior that holds still; results/README.md 7j). (B, N, W) -> (B, N, D, D)."""
-        d = self.layout.dim
-        w = self.metric(x).unflatten(-1, (d, d))  # (B, N, D, D)
-        w = w * torch.rsqrt(1 + w.pow(2).sum((-2, -1), keepdim=True)) if self.metric_bound else w
-        return torch.eye(d, dtype=x.dtype, device=x.device) + (self.metric_bound or 1.0) * w
+        return self.potential(content_features(q, p, frames, self.layout), pair)  # (B,)
 
     def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
         """V(q) of a separable H: the Lie Transformer on q alone. (B, N, D) -> (B,)."""
@@ -283,60 +232,29 @@ class InvariantHamiltonian(nn.Module):
         return self.potential(content_features(q, None, frames, self.layout), pair_features(frames, points))
 
     def kinetic_energy(self, p: torch.Tensor) -> torch.Tensor:
-        """K(p) of a separable H (MomentumEnergy, or 1/2 |p|^2). (B, N, D) -> (B,)."""
+        """K(p) of a separable H. (B, N, D) -> (B,)."""
         if not self.separable:
             raise RuntimeError("kinetic_energy is defined only for separable=True")
-        return self.kinetic(p) if exists(self.kinetic) else quadratic_kinetic(p)
+        return self.kinetic(p)
 
 
 class MLPHamiltonian(nn.Module):
     """Unconstrained H(q, p) = MLP(flatten(q, p)) for the "w/o H_phi" ablation (not invariant).
 
     `layers` hidden layers of `width` units with SiLU. (B, N, D), (B, N, D) -> (B,).
-    kinetic="quadratic": H(q, p) = 1/2 |p|^2 + MLP(flatten(q)) (separable).
-    kinetic="residual":  H(q, p) = 1/2 |p|^2 + MLP(flatten(q, p)) (not separable).
+    `inputs`: how many of (q, p) the MLP reads, 2 here; a subclass whose MLP is V(q) alone sets 1.
     """
 
-    def __init__(self, num_slots: int = 6, dim: int = 64, width: int = 512, layers: int = 3,
-                 kinetic: str = "learned"):
+    inputs = 2
+
+    def __init__(self, num_slots: int = 6, dim: int = 64, width: int = 512, layers: int = 3):
         super().__init__()
-        check_kinetic(kinetic)
-        if kinetic == "metric":
-            raise ConfigError("dreamsac.kinetic 'metric' needs dreamsac.hamiltonian 'lie' (its mass is per slot, "
-                              "in the slot's frame); use 'quadratic' or 'residual' with the MLP H")
-        self.separable = kinetic == "quadratic"
-        self.residual = kinetic == "residual"
-        self.net = mlp((1 if self.separable else 2) * num_slots * dim, width, layers, 1, norm=False, act=SecondOrderSiLU)
+        self.separable = False
+        self.net = mlp(self.inputs * num_slots * dim, width, layers, 1, norm=False, act=SecondOrderSiLU)
 
     def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-        if self.separable:
-            return self.kinetic_energy(p) + self.potential_energy(q)
         z = torch.cat((q, p), dim=-1).flatten(-2)  # (B, N * 2D)
-        h = self.net(z).squeeze(-1)  # (B,)
-        return h + quadratic_kinetic(p) if self.residual else h
-
-    def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
-        """V(q) = MLP(flatten(q)) with kinetic="quadratic". (B, N, D) -> (B,)."""
-        if not self.separable:
-            raise RuntimeError("potential_energy is defined only for kinetic='quadratic'")
-        return self.net(q.flatten(-2)).squeeze(-1)
-
-    def kinetic_energy(self, p: torch.Tensor) -> torch.Tensor:
-        if not self.separable:
-            raise RuntimeError("kinetic_energy is defined only for kinetic='quadratic'")
-        return quadratic_kinetic(p)
-
-
-KINETICS = ("learned", "quadratic", "residual", "metric")
-
-
-def check_kinetic(kinetic: str, separable: bool = False) -> None:
-    if kinetic not in KINETICS:
-        raise ConfigError(f"unknown dreamsac.kinetic '{kinetic}'; valid: {list(KINETICS)}")
-    if kinetic in ("residual", "metric") and separable:
-        raise ConfigError(f"dreamsac.kinetic '{kinetic}' is a non-separable H (its kinetic energy depends on q "
-                          "or its force on p); set dreamsac.separable=false, or use kinetic 'quadratic' "
-                          "for a separable one")
+        return self.net(z).squeeze(-1)  # (B,)
 
 
 class InputMatrix(nn.Module):

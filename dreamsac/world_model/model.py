@@ -19,11 +19,8 @@ from dreamsac.world_model.ssm import GROUPS, State
 
 METHODS = ("dreamerv3", "dreamsac")
 # the `dreamsac` settings that HamiltonianSSM takes (the others are the encoder's and L_vr's)
-HSSM_KEYS = ("slots", "coord_dim", "dynamics", "hamiltonian", "separable", "kinetic", "metric_bound",
-             "h_layers", "h_heads", "h_width",
-             "g_hidden", "dt", "train_integrator", "imag_integrator", "imag_second_order", "prior_init_std",
-             "prior_min_std", "prior_from", "momentum", "first_prior", "prior_noise",
-             "prior_noise_dirs", "hill_margin")
+HSSM_KEYS = ("slots", "coord_dim", "hamiltonian", "separable", "h_layers", "h_heads", "h_width", "g_hidden",
+             "dt", "train_integrator", "imag_integrator", "imag_second_order", "prior_init_std", "prior_min_std")
 
 
 class WorldModel(nn.Module):
@@ -31,20 +28,22 @@ class WorldModel(nn.Module):
 
     dreamerv3: CNN encoder -> categorical RSSM.
     dreamsac:  SAVi (or CNN, `dreamsac.encoder: cnn`) slots -> Hamiltonian state-space model.
+
+    ssm_class, ssm_kwargs: the dreamsac dynamics' class (HamiltonianSSM or a subclass) and any
+    keywords beyond the `dreamsac` config's; losses: extra loss terms, `term(wm, post, batch)`
+    with a `scale`. Research variants come in through these (dreamsac/research/, which builds
+    the world model with them); this module knows none of them.
     """
 
-    def __init__(self, obs_space: dict[str, tuple], action_dim: int, cfg):
+    def __init__(self, obs_space: dict[str, tuple], action_dim: int, cfg, *,
+                 ssm_class: type = HamiltonianSSM, ssm_kwargs: dict | None = None, losses: tuple = ()):
         super().__init__()
         if cfg.method not in METHODS:
             raise ConfigError(f"unknown method '{cfg.method}'; valid methods: {list(METHODS)}")
         m = cfg.model
         self.cfg, self.method, self.action_dim = m, cfg.method, action_dim
-        self.decoder_input = "full"  # what the image decoder sees; dreamsac may set "slots"
         self.vr_head = None          # L_vr's projection head (dreamsac with loss_scales.vr > 0)
-        self.overshoot = m.overshoot  # K open-loop steps of the overshooting image loss (0 = off)
-        self.latent_overshoot = m.latent_overshoot  # K open-loop steps of latent overshooting (0 = off)
-        self.overshoot_starts = m.overshoot_starts  # windows per sequence of both overshootings (0 = all)
-        self.hill = m.loss_scales.hill > 0   # the penalty on V's hills across the motion (dreamsac only)
+        self.extra_losses = tuple(losses)
         # reward-free pretraining (paper §3.3): no task reward reaches any parameter, so the
         # reward head is not trained (its loss is still logged); `explore.train_task_actor`
         # asks for the task reward and so keeps it
@@ -72,28 +71,21 @@ class WorldModel(nn.Module):
                                               d.post_min_std, size)
             else:
                 raise ConfigError(f"unknown dreamsac.encoder '{d.encoder}'; valid: ['cnn', 'savi']")
-            self.dynamics = HamiltonianSSM(self.encoder.posterior, action_dim, m.deter, m.hidden, m.units,
-                                           **{k: d[k] for k in HSSM_KEYS})
+            self.dynamics = ssm_class(self.encoder.posterior, action_dim, m.deter, m.hidden, m.units,
+                                      **{k: d[k] for k in HSSM_KEYS}, **(ssm_kwargs or {}))
             act = "elu"
-            if d.decoder_input not in ("full", "slots"):
-                raise ConfigError(f"unknown dreamsac.decoder_input '{d.decoder_input}'; valid: ['full', 'slots']")
-            self.decoder_input = d.decoder_input
             if m.loss_scales.vr > 0:  # L_vr (gamma = 0 is the "w/o L_vr" ablation)
                 self.augment = ViewAugment(size)
                 self.vr_head = SlotProjection(zdim, d.vr_dim)
                 self.vr_frames, self.vr_temperature = d.vr_frames, d.vr_temperature
-        if self.hill and (cfg.method != "dreamsac" or cfg.dreamsac.dynamics != "hamiltonian"
-                          or cfg.dreamsac.kinetic != "quadratic"):
-            raise ConfigError("model.loss_scales.hill > 0 penalises the curvature of V(q) across the velocity "
-                              "dq/dt = p, which needs H = |p|^2/2 + V(q): use method=dreamsac with "
-                              "dreamsac.dynamics=hamiltonian and dreamsac.kinetic=quadratic (docs/dreamsac.md)")
         feat = self.dynamics.feat_dim
-        dec_in = self.dynamics.slots * self.dynamics.zdim if self.decoder_input == "slots" else feat
-        self.decoder = ConvDecoder(dec_in, m.depth, size, act=act)
+        self.decoder = ConvDecoder(self.decoder_input_dim(), m.depth, size, act=act)
         if vec_dim:
             self.vector_decoder = mlp(feat, m.units, m.layers, vec_dim)
         self.reward_head = zero_init_last(mlp(feat, m.units, m.layers, m.bins))
         self.cont_head = mlp(feat, m.units, m.layers, 1)
+        for term in self.extra_losses:
+            term.check(self)
 
     def param_groups(self) -> dict[str, tuple[str, ...]]:
         """Adaptation group (ssm.GROUPS) -> prefixes of this module's parameter names: the
@@ -123,14 +115,13 @@ class WorldModel(nn.Module):
     def _vector(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         return torch.cat([obs[k].float() for k in self.vector_keys], -1)
 
-    def decode(self, state: State) -> torch.Tensor:
-        """Mean of p(x_t | s_t): states (B, [T,] ...) -> images (B, [T,] H, W, 3) in [0, 1].
+    def decoder_input_dim(self) -> int:
+        """The size of what the image decoder reads: feat = (h, latent)."""
+        return self.dynamics.feat_dim
 
-        The decoder reads feat = (h, Z) (`decoder_input: full`, the paper's), or the slots Z
-        alone (`slots`), so that a predicted frame can only come from the Hamiltonian's flow."""
-        if self.decoder_input == "slots":
-            z = state["stoch"]
-            return self.decoder(z.reshape(*z.shape[:-2], -1))
+    def decode(self, state: State) -> torch.Tensor:
+        """Mean of p(x_t | s_t): states (B, [T,] ...) -> images (B, [T,] H, W, 3) in [0, 1]; the
+        decoder reads feat = (h, latent)."""
         return self.decoder(self.dynamics.feat(state))
 
     def reward(self, feat: torch.Tensor) -> TwoHot:
@@ -149,6 +140,7 @@ class WorldModel(nn.Module):
         """
         scales = self.cfg.loss_scales
         losses, post, prior, dyn = self.loss_terms(batch)
+        scales = {**scales, **{t.variant_name: t.scale for t in self.extra_losses}}
         total = sum(scales[k] * v.mean() for k, v in losses.items() if not (k == "reward" and self.reward_free))
         metrics = {f"wm/{k}_loss": v.mean().detach() for k, v in losses.items()}
         metrics.update({"wm/kl": dyn.mean().detach(), "wm/loss": total.detach(),
@@ -157,7 +149,7 @@ class WorldModel(nn.Module):
         return total, post, metrics
 
     def loss_terms(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], State, State, torch.Tensor]:
-        """The unscaled terms of `loss`, each (B, T) but vr, the overshoot and hill terms, the
+        """The unscaled terms of `loss`, each (B, T) but vr and the extra terms (scalars), the
         posterior and prior states, and the KL before its free bits (B, T)."""
         m = self.cfg
         B, T = batch["action"].shape[:2]
@@ -185,12 +177,8 @@ class WorldModel(nn.Module):
 
         if self.vr_head is not None:
             losses["vr"] = self.view_loss(batch)
-        if self.overshoot:
-            losses["overshoot"] = self.overshoot_loss(post, batch)
-        if self.latent_overshoot:
-            losses["latent_overshoot"] = self.latent_overshoot_loss(post, batch)
-        if self.hill:
-            losses["hill"] = self.dynamics.hill_loss(post)
+        for term in self.extra_losses:
+            losses[term.variant_name] = term(self, post, batch)
 
         # L_dyn = max(1, KL[sg(q) || p]),  L_rep = max(1, KL[q || sg(p)])   (free bits)
         dyn = self.dynamics.kl(_sg(post), prior)
@@ -198,67 +186,10 @@ class WorldModel(nn.Module):
         losses["dyn"] = dyn.clamp(min=m.kl_free)
         losses["rep"] = rep.clamp(min=m.kl_free)
 
-        assert all(v.shape == (B, T) for k, v in losses.items() if k not in ("vr", "overshoot", "latent_overshoot", "hill")), \
+        scalars = ("vr", *(t.variant_name for t in self.extra_losses))
+        assert all(v.shape == (B, T) for k, v in losses.items() if k not in scalars), \
             {k: tuple(v.shape) for k, v in losses.items()}
         return losses, post, prior, dyn
-
-    def overshoot_windows(self, post: State, batch: dict[str, torch.Tensor], K: int):
-        """K-step open-loop windows of the overshooting losses (K at most T - 1): S starts s_t
-        per sequence (S = model.overshoot_starts, 0 = every start), t drawn uniformly without
-        replacement from [0, T - K); W = B S windows. Returns the K prior states rolled from the
-        starts with the recorded actions (mode transitions with the imagination step, as in
-        `predict_video`; K x (W, ...)), their steps t+1..t+K (W, K) with the rows (W,) to index
-        the batch, and valid (W, K): 0 at and after an is_first inside the window."""
-        B, T = batch["action"].shape[:2]
-        K = min(K, T - 1)
-        S = min(self.overshoot_starts or T - K, T - K)
-        device = batch["action"].device
-        if S == 1:  # one start per sequence (the draw of runs before overshoot_starts)
-            t0 = torch.randint(0, T - K, (B,), device=device)                   # (W,) = (B,)
-        else:
-            t0 = torch.rand(B, T - K, device=device).argsort(-1)[:, :S].reshape(-1)  # (W,)
-        rows = torch.arange(B, device=device).repeat_interleave(S)                   # (W,)
-        state = {k: v[rows, t0] for k, v in post.items()}                      # (W, ...)
-        steps = t0[:, None] + torch.arange(1, K + 1, device=device)            # (W, K)
-        valid = torch.cumprod((~batch["is_first"][rows[:, None], steps]).float(), 1)   # (W, K)
-        states = self.dynamics.rollout(state, batch["action"][rows[:, None], steps])    # K x (W, ...)
-        return states, rows, steps, valid
-
-    def overshoot_loss(self, post: State, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Open-loop image loss over K = model.overshoot steps (not in the paper; off by
-        default; docs/dreamsac.md). Over the windows of `overshoot_windows` (W K frames decoded), the rolled prior
-        means are decoded against the frames that follow:
-
-            L_os = mean over valid (b, k) of || decode(s^prior_{t+k}) - x_{t+k} ||^2,  k = 1..K
-
-        summed over pixels like the image loss. The one-step KL reaches H_phi only through the
-        prior mean, divided by Sigma_phi^2; this term asks the dynamics to predict frames
-        several steps ahead."""
-        states, rows, steps, valid = self.overshoot_windows(post, batch, self.overshoot)
-        target = batch["image"][rows[:, None], steps].float() / 255.0          # (B, K, H, W, 3)
-        err = torch.stack([((self.decode(s) - target[:, k]) ** 2).sum((-3, -2, -1))
-                           for k, s in enumerate(states)], 1)                   # (B, K)
-        return (err * valid).sum() / valid.sum().clamp(min=1.0)
-
-    def latent_overshoot_loss(self, post: State, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Latent overshooting over K = model.latent_overshoot steps (after PlaNet, Hafner et al.
-        2019, §4; not in the DreamSAC paper; off by default; docs/dreamsac.md). Over the windows
-        of `overshoot_windows`, rolled from the stopped posterior s_t, the K-step open-loop
-        prior is scored against the stopped posterior:
-
-            L_lo = mean over valid (b, k) of KL[ sg(q(s_{t+k})) || p(s_{t+k} | sg(s_t), a_{t:t+k}) ]
-
-        with the dynamics' `open_loop_kl` (for the HSSM, Sigma_phi is held, so that the open
-        loop's larger error cannot widen the one-step prior). Only the prior's dynamics learns
-        from it, as only the prior learns from L_dyn. (PlaNet lets the start's gradient reach
-        the posterior; on the pendulum that shrank the slots' motion per step fourfold against
-        Sigma_phi, and the prior fell below copy: results/README.md §7h.) No decoder is
-        involved, so unlike `overshoot_loss` a blur cannot lower it."""
-        post = _sg(post)
-        states, rows, steps, valid = self.overshoot_windows(post, batch, self.latent_overshoot)
-        kl = torch.stack([self.dynamics.open_loop_kl({k: v[rows, steps[:, i]] for k, v in post.items()}, s)
-                          for i, s in enumerate(states)], 1)                    # (B, K)
-        return (kl * valid).sum() / valid.sum().clamp(min=1.0)
 
     def view_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """L_vr (paper Eq. 4, Supp. B.3): InfoNCE between two augmented views of K replay frames.
@@ -288,15 +219,13 @@ class WorldModel(nn.Module):
 
     def view_seed(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The frame-independent start of L_vr's views: prior mean (n, N, Z) and h (n, D) of a
-        first frame: with `first_prior: step` one training-integrator step from the learned initial
-        state with no action, with `initial` the initial slots (exactly what `obs_step` seeds the
-        posterior with where is_first is set)."""
+        first frame, exactly what `obs_step` seeds the posterior with where is_first is set (the
+        learned initial slots, `HamiltonianSSM.first_step_prior`)."""
         d = self.dynamics
         device = d.initial_deter.device
         prior = d.img_step(d.initial(1), torch.zeros(1, self.action_dim, device=device), mode=True,
                            integrator=d.train_integrator)
-        if d.first_prior == "initial":  # the learned initial slots themselves (HamiltonianSSM.first_step_prior)
-            prior = d.first_step_prior(prior, torch.ones(1, dtype=torch.bool, device=device))
+        prior = d.first_step_prior(prior, torch.ones(1, dtype=torch.bool, device=device))
         return prior["mean"].expand(n, -1, -1), prior["deter"].expand(n, -1)
 
     # ------------------------------------------------------------------ open-loop prediction

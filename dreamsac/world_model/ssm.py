@@ -37,6 +37,16 @@ State = dict[str, torch.Tensor]
 GROUPS = ("encoder", "dynamics", "deter", "prior", "decoder", "cont", "reward")
 
 
+def group_of(name: str, groups: dict[str, tuple[str, ...]]) -> str:
+    """A parameter name -> its adaptation group, from a model's `param_groups()` prefixes (the
+    encoder, the prior's dynamics: H_phi and g for dreamsac, the RSSM prior for dreamerv3, the
+    GRU, the prior's std and initial slots, ...)."""
+    for group, prefixes in groups.items():
+        if prefixes and name.startswith(prefixes):
+            return group
+    raise ValueError(f"world-model parameter '{name}' has no adaptation group")
+
+
 class StateSpaceModel(nn.Module, abc.ABC):
     deter: int
     feat_dim: int

@@ -1,0 +1,136 @@
+method: dreamsac
+seed: 0
+device: auto
+precision: float32
+threads: 0
+env:
+  name: probe:pendulum
+  size: 64
+  repeat: 0
+  time_limit: 0
+  shadows: false
+  num_envs: 1
+  reward_type: sparse
+  variant: ''
+  split: train
+model:
+  size: tiny
+  deter: 64
+  hidden: 64
+  stoch: 8
+  classes: 8
+  unimix: 0.01
+  depth: 8
+  units: 64
+  layers: 1
+  bins: 63
+  kl_free: 1.0
+  loss_scales:
+    image: 1.0
+    vector: 1.0
+    reward: 1.0
+    cont: 1.0
+    dyn: 0.5
+    rep: 0.1
+    vr: 1.0
+    overshoot: 1.0
+    latent_overshoot: 1.0
+    hill: 0.0
+  overshoot: 0
+  latent_overshoot: 8
+  overshoot_starts: 0
+  lr: 0.0001
+  eps: 1.0e-08
+  clip: 1000.0
+  weight_decay: 0.0
+dreamsac:
+  slots: 3
+  coord_dim: 16
+  slot_dim: 32
+  slot_iters: 3
+  encoder: savi
+  backbone_width: 8
+  checkpoint_backbone: false
+  post_min_std: 0.1
+  decoder_input: slots
+  dynamics: hamiltonian
+  hamiltonian: lie
+  separable: false
+  kinetic: quadratic
+  metric_bound: 0.5
+  h_layers: 1
+  h_heads: 2
+  h_width: 32
+  g_hidden: 32
+  dt: 0.1
+  train_integrator: symplectic_euler
+  imag_integrator: symplectic_euler
+  imag_second_order: true
+  energy_metrics_every: 10
+  prior_init_std: 1.0
+  prior_std_lr: 0.001
+  dynamics_lr: 0.0
+  prior_min_std: 0.01
+  prior_from: mean
+  momentum: velocity
+  first_prior: initial
+  prior_noise: 0.05
+  prior_noise_dirs: all
+  hill_margin: 0.0
+  vr_frames: 32
+  vr_temperature: 0.07
+  vr_dim: 128
+explore:
+  kind: none
+  t_anneal: 0.0
+  smooth: 0.01
+  target_ema: 0.01
+  rnd_feat: 64
+  rnd_width: 32
+  rnd_frames: 64
+  members: 5
+  lr: 0.0001
+  train_task_actor: false
+adapt:
+  mode: none
+  source: ''
+  hamiltonian_lr: 1.0e-05
+behavior:
+  horizon: 15
+  discount: 0.997
+  lam: 0.95
+  actor_grad: reinforce
+  entropy: 0.0003
+  min_std: 0.1
+  max_std: 1.0
+  retnorm_decay: 0.99
+  retnorm_limit: 1.0
+  retnorm_lo: 0.05
+  retnorm_hi: 0.95
+  slow_critic_fraction: 0.02
+  slow_critic_every: 1
+  slow_reg: 1.0
+  actor_lr: 3.0e-05
+  critic_lr: 3.0e-05
+  eps: 1.0e-05
+  clip: 100.0
+  units: 0
+  layers: 0
+  act: silu
+  actor_dist: normal
+replay:
+  capacity: 1000000
+  batch: 4
+  length: 16
+train:
+  steps: 1000000
+  prefill: 100
+  train_ratio: 64
+  log_every: 100
+  eval_every: 0
+  eval_episodes: 1
+  save_every: 0
+  video_every: 0
+  curve_every: 0
+  max_nonfinite: 10
+  progress: true
