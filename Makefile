@@ -1,5 +1,5 @@
 # The two commands a new user needs:  `make demo`  and  `make test`  (each sets up .venv first).
-.PHONY: setup demo test bench
+.PHONY: setup demo test test-fast bench
 PY := .venv/bin/python
 RUN ?= runs/demo-$(shell date +%Y%m%d-%H%M%S)
 
@@ -10,8 +10,11 @@ demo: setup  ## a ~3-minute CPU run of DreamSAC on the pendulum probe: writes $(
 	.venv/bin/dreamsac train --env probe:pendulum --method dreamsac --preset demo --logdir $(RUN)
 	.venv/bin/dreamsac evaluate $(RUN) --episodes 2 --max-steps 120 --windows 8 --no-tsne
 
-test: setup  ## the whole test suite (CI runs exactly this)
-	$(PY) -m pytest -q
+test: setup  ## the whole test suite (CI runs exactly this), then its 15 slowest tests
+	$(PY) -m pytest -q --durations=15
+
+test-fast: setup  ## the fast tier while editing: every test not marked slow (under 2 minutes on 2 cores)
+	$(PY) -m pytest -q -m "not slow"
 
 bench: setup  ## benchmark scripts (print JSON)
 	$(PY) benchmarks/bench_update.py --preset tiny --sizes tiny --rounds 3 \

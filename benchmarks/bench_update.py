@@ -136,7 +136,7 @@ def run_variant(variant: str, size: str, precision: str, B: int, T: int, warmup:
     out["achieved_tflops"] = out["gflop_per_update"] / 1e3 / out["sec_per_update_median"]
     out["dense_matmul_tflops"] = dense_matmul_tflops(device, precision)
     out["share_of_dense_matmul"] = out["achieved_tflops"] / out["dense_matmul_tflops"]
-    if method == "dreamsac" and cfg.dreamsac.dynamics == "hamiltonian":
+    if agent.wm.dynamics.hamiltonian is not None:
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             start = time.perf_counter()
             agent.train_step(batch)

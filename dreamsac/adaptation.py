@@ -12,7 +12,7 @@
     finetune-wm           the encoder frozen, H_phi and g at adapt.hamiltonian_lr, and the rest
                           of the world model (GRU, prior variance, decoder, continue head) at the
                           world-model LR: a reading of Option B that names only what the paper
-                          names frozen and slow (the `finetune` of runs before issue 39)
+                          names frozen and slow
 The intrinsic actor-critic and exploration models of the pretrained run are discarded. Freezing
 is `requires_grad = False` plus optimiser parameter groups; the table of what is frozen,
 trainable or re-initialised (and at which LR) is printed and written to RUN/adaptation.json.
@@ -54,8 +54,8 @@ def plan(mode: str, model_lr: float, hamiltonian_lr: float) -> dict[str, float |
 def transfer(agent, state: dict, cfg) -> None:
     """Copy the pretrained world model into `agent`, except the reward head (re-initialised).
     Parameters the source lacks are refused, except the world model's neutral extensions
-    (`WorldModel.neutral_extensions`: e.g. `dreamsac.kinetic: metric`'s mass factor, which starts
-    at the unit mass), so a `kinetic: quadratic` run can be adapted with a learned mass."""
+    (`WorldModel.neutral_extensions`: e.g. the `metric_kinetic` variant's mass factor, which starts
+    at the unit mass), so a `quadratic_kinetic` run can be adapted with a learned mass."""
     if state.get("method") != cfg.method:
         raise DreamsacError(f"the checkpoint is of method '{state.get('method')}', not '{cfg.method}'; "
                          f"adapt a checkpoint with the method it was trained with")
@@ -100,9 +100,11 @@ def freeze(agent, cfg) -> list[dict]:
             status = "re-initialised" if g == "reward" else ("frozen" if lrs[g] is None else "fine-tuned")
             rows.append({"module": f"wm/{g}", "status": status, "lr": lrs[g], "params": sum(p.numel() for p in ps)})
     b = cfg.behavior
-    for name, mod, lr in (("actor", agent.ac.actor, b.actor_lr), ("critic", agent.ac.critic, b.critic_lr)):
-        rows.append({"module": name, "status": "re-initialised", "lr": lr,
-                     "params": sum(p.numel() for p in mod.parameters())})
+    ac = getattr(agent, "ac", None)  # none in `dreamsac fit --from`, which trains the world model alone
+    for name, mod, lr in (("actor", ac and ac.actor, b.actor_lr), ("critic", ac and ac.critic, b.critic_lr)):
+        if mod is not None:
+            rows.append({"module": name, "status": "re-initialised", "lr": lr,
+                         "params": sum(p.numel() for p in mod.parameters())})
     return rows
 
 

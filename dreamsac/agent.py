@@ -18,8 +18,10 @@ from dreamsac.behavior import ActorCritic
 from dreamsac.errors import ConfigError
 from dreamsac.explore import intrinsic_behavior
 from dreamsac.optim import adamw_factory, clipped_step, phase
-from dreamsac.rundir import NonFiniteError
-from dreamsac.world_model.model import METHODS, WorldModel
+from dreamsac.errors import NonFiniteError
+from dreamsac.research import build_world_model
+from dreamsac.world_model.model import METHODS
+from dreamsac.world_model.ssm import group_of
 
 
 def obs_shapes(space) -> dict[str, tuple]:
@@ -35,8 +37,7 @@ def resolve_device(name: str) -> torch.device:
 
 def cpu_has_fast_bf16() -> bool:
     """True on a CPU with native bf16 matmuls: AMX tiles, or AVX-512 BF16 (VDPBF16PS). Without
-    either, oneDNN emulates bf16 and autocast is several times slower than fp32 (docs/performance.md,
-    sessions 12 and 21). torch's checks are private, hence the fallbacks."""
+    either, oneDNN emulates bf16 and autocast is several times slower than fp32 (docs/performance.md). torch's checks are private, hence the fallbacks."""
     return any(getattr(torch.cpu, name, lambda: False)()
                for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
 
@@ -49,7 +50,7 @@ def resolve_precision(name: str, device: torch.device) -> str:
     if name != "auto":
         if name == "bfloat16" and device.type == "cpu" and not cpu_has_fast_bf16():
             warnings.warn("precision=bfloat16 on a CPU without AMX or AVX-512 BF16 emulates bf16, several times "
-                          "slower than float32 (docs/performance.md, session 12); set precision=auto to pick "
+                          "slower than float32 (docs/performance.md); set precision=auto to pick "
                           "the fast one", stacklevel=2)
         return name
     if device.type == "cuda":  # native bf16 from Ampere (compute capability 8) on; older cards emulate it
@@ -57,7 +58,12 @@ def resolve_precision(name: str, device: torch.device) -> str:
     return "bfloat16" if device.type == "cpu" and cpu_has_fast_bf16() else "float32"
 
 
-class Agent(nn.Module):
+class WorldModelLearner(nn.Module):
+    """A world model and its optimiser: what `dreamsac fit` trains, and the first half of an
+    `Agent`. `wm` is cfg's world model (`research.build_world_model`), `wm_opt` its AdamW on
+    `wm_param_groups`; the state_dict is the `wm.*` keys, so a fit's checkpoint loads wherever an
+    agent's world model does (evaluate, fit --from, finetune --from)."""
+
     def __init__(self, obs_space: dict[str, tuple], action_dim: int, cfg, device="cpu"):
         super().__init__()
         if cfg.method not in METHODS:
@@ -65,27 +71,19 @@ class Agent(nn.Module):
         self.cfg, self.action_dim = cfg, action_dim
         self.device = torch.device(device)
         self.precision = resolve_precision(cfg.precision, self.device)  # float32 | bfloat16
-        self.wm = WorldModel(obs_space, action_dim, cfg)
-        m, b = cfg.model, cfg.behavior
-        self.ac = ActorCritic(self.wm.dynamics.feat_dim, action_dim, b, m.units, m.layers, m.bins, self.device)
-        self.updates = 0  # updates of this process (not checkpointed): paces occasional metrics
-        # unsupervised pretraining (dreamsac pretrain): a reward stream and its own actor-critic
-        self.explorer = intrinsic_behavior(self.wm, action_dim, cfg, self.device) if cfg.explore.kind != "none" else None
+        self.wm = build_world_model(obs_space, action_dim, cfg)
+        self.build_behavior(obs_space, action_dim, cfg)
         self.to(self.device)
+        m = cfg.model
         self.wm_opt = adamw_factory(self.device)(wm_param_groups(self.wm, cfg), m.lr, eps=m.eps,
                                                  weight_decay=m.weight_decay)
 
+    def build_behavior(self, obs_space: dict[str, tuple], action_dim: int, cfg) -> None:
+        """What learns on top of the world model: nothing here (the Agent's actor-critic)."""
+
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         """Every optimiser by name (checkpointed together)."""
-        out = {"wm_opt": self.wm_opt, **self.ac.optimizers()}
-        if self.explorer is not None:
-            out.update(self.explorer.optimizers())
-        return out
-
-    @property
-    def random_behavior(self) -> bool:
-        """explore.kind=random: the behaviour policy is uniform noise throughout."""
-        return self.cfg.explore.kind == "random"
+        return {"wm_opt": self.wm_opt}
 
     def autocast(self):
         if self.precision == "bfloat16":
@@ -93,8 +91,8 @@ class Agent(nn.Module):
         return contextlib.nullcontext()
 
     def to_torch(self, data: dict[str, np.ndarray], pin: bool = False) -> dict[str, torch.Tensor]:
-        """numpy arrays -> tensors on the agent's device; pin=True (training batches) stages
-        them in page-locked memory on CUDA so the copy can overlap compute."""
+        """numpy arrays -> tensors on the device; pin=True (training batches) stages them in
+        page-locked memory on CUDA so the copy can overlap compute."""
         out = {}
         for k, v in data.items():
             t = torch.as_tensor(v)
@@ -104,6 +102,44 @@ class Agent(nn.Module):
                 t = t.pin_memory()
             out[k] = t.to(self.device, non_blocking=True)
         return out
+
+    def world_model_step(self, data: dict[str, torch.Tensor]) -> tuple[dict | None, dict]:
+        """One world-model update on a (B, T) batch of tensors: (posterior states, metrics).
+
+        Non-finite guard: a non-finite loss steps nothing and moves no running statistic, and
+        the posterior comes back as None; the trainer counts such updates and stops the run
+        after train.max_nonfinite in a row.
+        """
+        with self.autocast(), phase("wm/forward"):
+            wm_loss, post, metrics = self.wm.loss(data)
+        if not torch.isfinite(wm_loss):
+            return None, {"wm/loss": wm_loss.detach(), "train/nonfinite": torch.tensor(1.0),
+                          "train/skipped_steps": torch.tensor(1.0)}
+        with phase("wm/backward_step"):
+            metrics["wm/grad_norm"] = clipped_step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
+        return post, metrics
+
+
+class Agent(WorldModelLearner):
+    """The world model, the task actor-critic and, while pretraining, the explorer."""
+
+    def build_behavior(self, obs_space: dict[str, tuple], action_dim: int, cfg) -> None:
+        m, b = cfg.model, cfg.behavior
+        self.ac = ActorCritic(self.wm.dynamics.feat_dim, action_dim, b, m.units, m.layers, m.bins, self.device)
+        self.updates = 0  # updates of this process (not checkpointed): paces occasional metrics
+        # unsupervised pretraining (dreamsac pretrain): a reward stream and its own actor-critic
+        self.explorer = intrinsic_behavior(self.wm, action_dim, cfg, self.device) if cfg.explore.kind != "none" else None
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        out = {**super().optimizers(), **self.ac.optimizers()}
+        if self.explorer is not None:
+            out.update(self.explorer.optimizers())
+        return out
+
+    @property
+    def random_behavior(self) -> bool:
+        """explore.kind=random: the behaviour policy is uniform noise throughout."""
+        return self.cfg.explore.kind == "random"
 
     # ------------------------------------------------------------------ update
     def train_step(self, batch: dict[str, np.ndarray], env_step: int = 0) -> dict[str, float]:
@@ -136,22 +172,6 @@ class Agent(nn.Module):
         metrics["train/nonfinite"] = float(skipped > 0)
         return {k: float(v) for k, v in metrics.items()}
 
-    def world_model_step(self, data: dict[str, torch.Tensor]) -> tuple[dict | None, dict]:
-        """One world-model update on a (B, T) batch of tensors: (posterior states, metrics).
-
-        Non-finite guard: a non-finite loss steps nothing and moves no running statistic, and
-        the posterior comes back as None; the trainer counts such updates and stops the run
-        after train.max_nonfinite in a row. (Used alone by `dreamsac fit`.)
-        """
-        with self.autocast(), phase("wm/forward"):
-            wm_loss, post, metrics = self.wm.loss(data)
-        if not torch.isfinite(wm_loss):
-            return None, {"wm/loss": wm_loss.detach(), "train/nonfinite": torch.tensor(1.0),
-                          "train/skipped_steps": torch.tensor(1.0)}
-        with phase("wm/backward_step"):
-            metrics["wm/grad_norm"] = clipped_step(self.wm_opt, wm_loss, self.wm.parameters(), self.cfg.model.clip)
-        return post, metrics
-
     # ------------------------------------------------------------------ acting
     @property
     def behavior_actor(self) -> nn.Module:
@@ -183,24 +203,44 @@ class Agent(nn.Module):
         return action.cpu().numpy(), (latent, action)
 
 
-def wm_param_groups(wm: nn.Module, cfg) -> list[dict]:
-    """The world model's optimiser groups: one at model.lr, plus, when dreamsac.prior_std_lr >
-    0, the prior std Sigma_phi alone at that rate, and when dreamsac.dynamics_lr > 0, H_phi and
-    g(q) (or the black-box MLP) at that rate. (Adam moves a parameter by about its lr per
-    update: Sigma_phi, one softplus parameter per dimension, takes thousands of updates to
-    shrink from its initial 1.0 at lr 3e-4 (docs/results/README.md section 7b), and V(q) as
-    slowly grows the curvature of a restoring force (section 7g).)"""
-    d = cfg.dreamsac
-    std_lr, dyn_lr = (d.prior_std_lr, d.dynamics_lr) if cfg.method == "dreamsac" else (0, 0)
-    rest, std, dyn = [], [], []
-    # the prior's dynamics, as adaptation groups them: H_phi and g(q), or the black-box MLP
-    dynamics = tuple("dynamics." + k for k in wm.dynamics.param_groups()["dynamics"]) if dyn_lr else ()
+def wm_param_groups(wm: nn.Module, cfg, plan: dict[str, float | None] | None = None) -> list[dict]:
+    """The world model's optimiser groups, for training and adaptation alike.
+
+    Training (plan None): one group at model.lr, plus `model.group_lr`'s own rates where they
+    are > 0: `prior_std` for the prior std Sigma_phi alone, `dynamics` for the prior's dynamics
+    (H_phi and g(q), a black box, or the RSSM prior: the "dynamics" group of `param_groups()`).
+    Adam moves a parameter by about its lr per update, so a softplus Sigma_phi takes thousands of
+    updates at lr 3e-4 to shrink from 1.0, and V(q) as slowly grows the curvature of a restoring
+    force; a group of their own lets them move at their own pace (not in the paper).
+    Adaptation (plan: adaptation group -> lr, None = frozen; adaptation.plan): one group per
+    adaptation group at the plan's rate, frozen groups left out; where the plan gives model.lr,
+    model.group_lr's rates still hold for their parameters."""
+    m = cfg.model
+    std_lr, dyn_lr = m.group_lr.prior_std, m.group_lr.dynamics
+    dynamics = tuple("dynamics." + k for k in wm.dynamics.param_groups()["dynamics"])
+
+    def own_rate(name: str) -> tuple[str, float] | None:  # model.group_lr's groups
+        if std_lr and name == "dynamics.prior_std_raw":
+            return "prior_std", std_lr
+        if dyn_lr and name.startswith(dynamics):
+            return "dynamics_lr", dyn_lr
+        return None
+
+    if plan is None:
+        rest, std, dyn = [], [], []
+        for n, p in wm.named_parameters():
+            special = own_rate(n)
+            (rest if special is None else std if special[0] == "prior_std" else dyn).append(p)
+        return [{"params": rest}] + ([{"params": std, "lr": std_lr}] if std else []) + \
+            ([{"params": dyn, "lr": dyn_lr}] if dyn else [])
+    groups: dict[tuple[str, float], list] = {}
+    prefixes = wm.param_groups()
     for n, p in wm.named_parameters():
-        if std_lr and n == "dynamics.prior_std_raw":
-            std.append(p)
-        elif dyn_lr and n.startswith(dynamics):
-            dyn.append(p)
-        else:
-            rest.append(p)
-    return [{"params": rest}] + ([{"params": std, "lr": std_lr}] if std else []) + \
-        ([{"params": dyn, "lr": dyn_lr}] if dyn else [])
+        group = group_of(n, prefixes)
+        lr = plan[group]
+        if lr is None:
+            continue
+        special = own_rate(n) if lr == m.lr else None
+        key = (f"{group}/{special[0]}", special[1]) if special else (group, lr)
+        groups.setdefault(key, []).append(p)
+    return [{"params": ps, "lr": lr, "name": name} for (name, lr), ps in groups.items()]

@@ -39,7 +39,11 @@ def _umask() -> int:
     return mask
 
 
-def _atomic(path: str | os.PathLike, write: Callable[[str], None]) -> None:
+def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> None:
+    """Write `path` atomically: `write(tmp)` fills a temporary file in the same folder (made
+    with the parents), which then gets the usual mode and replaces `path`. On any error the
+    temporary file is removed and `path` keeps its old content; a full disk raises `DiskFull`.
+    The primitive behind the `atomic_*` writers below; figures and images use it directly."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -97,7 +101,7 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
             f.flush()
             os.fsync(f.fileno())
 
-    _atomic(path, write)
+    atomic_write(path, write)
 
 
 def atomic_save_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
@@ -107,7 +111,7 @@ def atomic_save_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> N
             f.flush()
             os.fsync(f.fileno())
 
-    _atomic(path, write)
+    atomic_write(path, write)
 
 
 def atomic_torch_save(path: str | os.PathLike, obj: Any) -> None:
@@ -117,7 +121,7 @@ def atomic_torch_save(path: str | os.PathLike, obj: Any) -> None:
             f.flush()
             os.fsync(f.fileno())
 
-    _atomic(path, write)
+    atomic_write(path, write)
 
 
 def previous_path(path: str | os.PathLike) -> Path:

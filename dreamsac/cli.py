@@ -132,9 +132,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("fit", help="train a world model alone on a fixed dataset (no env, no actor-critic)",
                        description="Offline world-model training (docs/evaluation.md): every method sees the "
-                                   "same episodes of DATA and an update costs the world model alone. "
-                                   "train.steps counts world-model updates. LOGDIR is an ordinary run "
-                                   "directory that `dreamsac evaluate` scores.")
+                                   "same episodes of DATA and an update costs the world model alone "
+                                   "(no actor-critic is built). --set train.updates=N sets the number of "
+                                   "world-model updates (0, the default: train.steps, as fits counted "
+                                   "before). LOGDIR is an ordinary run directory that `dreamsac evaluate` "
+                                   "scores.")
     p.add_argument("--data", type=Path, help="folder of episodes (from `dreamsac collect`; required)")
     p.add_argument("--from", dest="source", help="adapt this run's world model offline (needs --mode)")
     p.add_argument("--mode", choices=FINETUNE_MODES,

@@ -44,7 +44,7 @@ defaults:
                              # dynamics = H_phi and g(q) (dreamsac) or the RSSM prior (dreamerv3);
                              # not in the paper (docs/research.md). Adaptation uses the same groups.
 
-  # The DreamSAC world model (method: dreamsac); paper Supp. C.2, SPEC section 2.
+  # The DreamSAC world model (method: dreamsac); paper Supp. C.2; choices where it is silent: docs/decisions.md.
   dreamsac:
     slots: 6                 # N object slots
     coord_dim: 64            # q and p each; a slot is z = [q, p] of 2 x coord_dim
@@ -92,10 +92,10 @@ defaults:
     latent_overshoot: {steps: 16, starts: 1, scale: 0.5}   # PlaNet's latent overshooting (both methods)
     hill: {margin: 0.0, scale: 1.0, states: 32}   # penalty on V's hills across the motion (unit-mass H)
 
-  # Unsupervised pretraining (`dreamsac pretrain`); paper section 3.3, Supp. B.4, SPEC section 4.
+  # Unsupervised pretraining (`dreamsac pretrain`); paper section 3.3, Supp. B.4; docs/exploration.md.
   explore:
     kind: none               # none (task reward) | symmetry | rnd | icm | plan2explore | random
-    t_anneal: 0.0            # env steps of the RND -> r_sym annealing; 0 = the task's SPEC value
+    t_anneal: 0.0            # env steps of the RND -> r_sym annealing; 0 = the task's default (docs/exploration.md)
     smooth: 0.01             # lambda_s of the action-smoothness penalty in r_sym, against the work term in units
                              # of its running RMS (docs/exploration.md)
     target_ema: 0.01         # H_target <- (1 - rate) H_target + rate H_phi, every update
@@ -106,7 +106,7 @@ defaults:
     lr: 1.0e-4               # RND predictor, RND value head, ICM and ensemble
     train_task_actor: false  # also train the task actor-critic during pretraining
 
-  # Downstream adaptation (`dreamsac finetune`); paper section 3.4, Supp. C.5, SPEC section 5.
+  # Downstream adaptation (`dreamsac finetune`); paper section 3.4, Supp. C.5; docs/adaptation.md.
   adapt:
     mode: none               # none | zero-shot (Option A) | finetune (Option B, the paper's loop: only H, g) |
                              # finetune-h (and the continue head) | finetune-wm (all but the encoder; docs/adaptation.md)
@@ -257,7 +257,7 @@ presets:
   # The same model with larger learning rates, a shorter discount and one update per 2 agent
   # steps: a deviation from DreamerV3's defaults so that it learns within 2 CPU hours. With
   # `--set env.repeat=8 train.train_ratio=512` it learns cartpole swingup (greedy 311 vs random
-  # 116 after 5k updates); with the default action repeat 2 it did not (docs/results/README.md).
+  # 116 after 5k updates); with the default action repeat 2 it did not (docs/results/notebook/01-cartpole-learning-check.md).
   cpu_learn_fast:
     model: {<<: *cpu_model, lr: 3.0e-4}
     behavior: {actor_lr: 2.0e-4, critic_lr: 2.0e-4, discount: 0.99}

@@ -15,9 +15,9 @@ state) or `uniform(rng, shape)`.
 (the reset observation), exactly the replay steps with `is_first`: the policy restarts its state
 there from the initial state and no previous action, as the world model does in training
 (DreamerV3 does the same). The action taken on an episode's last observation is ignored by the
-env (the autoreset step comes next). Until session 7 the flag was set one step early, on the
-observation that ended the episode, so the first latent of every later training episode was
-filtered from the previous episode's last frame and a discarded action.
+env (the autoreset step comes next). Setting the flag one step early, on the observation that
+ends an episode, would filter the first latent of every later training episode from the previous
+episode's last frame and a discarded action.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
-"""The project's own error type. Anything raised as a `DreamsacError` is caused by input the
-user controls (a setting, a file, a run directory, a dataset) and says what to do; the CLI
-prints it as one line. Every other exception is a bug or a resource problem and is shown in
-full (docs/reliability.md)."""
+"""The project's own error types, at the bottom of the import graph so that every layer can
+raise them. Anything raised as a `DreamsacError` is caused by input the user controls (a
+setting, a file, a run directory, a dataset) and says what to do; the CLI prints it as one
+line. Every other exception is a bug or a resource problem and is shown in full
+(docs/reliability.md)."""
 
 
 class DreamsacError(Exception):
@@ -10,3 +11,9 @@ class DreamsacError(Exception):
 
 class ConfigError(DreamsacError, ValueError):
     """A preset, key or value that the configuration does not know or cannot use."""
+
+
+class NonFiniteError(DreamsacError, RuntimeError):
+    """A run's numbers stopped being finite: a streak of skipped updates (`train.max_nonfinite`),
+    or non-finite outputs while acting. The last finite checkpoint is kept; the message says
+    what to change before resuming."""

@@ -1,23 +1,29 @@
-"""Offline world models (issue 15): fixed datasets, and world-model training on them alone.
+"""Offline world models: fixed datasets, and world-model training on them alone.
 
     dreamsac collect --env probe:pendulum --episodes 40 --out data/pendulum_random --seed 0
     dreamsac fit --data data/pendulum_random --env probe:pendulum --method dreamsac \\
-        --logdir runs/fit_sac --preset tiny --set train.steps=600
+        --logdir runs/fit_sac --preset tiny --set train.updates=600
 
 `collect` writes episodes of one environment to a folder in the replay format (one
 `<id>.npz` per episode, the true state kept as `state` on the probes), acting with a
 uniform-random policy or with a pretrained run's behaviour (`--policy RUN`, e.g. the
 symmetry explorer), from a fixed seed. `fit` trains a method's world model on such a folder
 with no environment and no actor-critic: every method sees the same data, and an update
-costs the world model alone. For `fit`, `train.steps` counts world-model updates
-(`train.log_every`, `train.save_every` too).
+costs the world model alone. `fit` builds only the world model and its optimiser
+(`WorldModelLearner`) and saves only their state (the agent's `wm.*` keys and `wm_opt`).
+
+Counting: `fit` runs `train.updates` world-model updates; `train.log_every`, `train.save_every`
+and `train.curve_every` count updates too. `train.updates: 0` (the default) means `train.steps`:
+that is what a fit counted before `train.updates` existed, so a run directory fitted then (its
+config.yaml has `train.steps` and no `train.updates`) resumes to the same number, and
+`--resume --set train.steps=N` still extends it (`fit_updates`).
 
 `fit --from RUN --mode finetune|finetune-h` adapts a fitted (or trained) world model offline,
 with the freezing of `dreamsac finetune` (docs/adaptation.md), e.g. to a dataset of the
 `gravity` variant. With `train.curve_every` > 0, every that many updates (and at update 0) the
 model is scored on fresh episodes of the config's env (variant and split included) and one row
 is appended to `LOGDIR/curve.jsonl`: foreground MSE, probe position error and state read-out
-error at horizons 16 and 50 (`progress_scores`). The run directory is an ordinary one
+error at horizons 16 and 50 (`ProgressScores`). The run directory is an ordinary one
 (`config.yaml`, `checkpoint.pt`, `metrics.jsonl`), so `dreamsac evaluate` scores it; the
 data folder is only read. Resume, signals, the lock and the non-finite guard work as in
 `dreamsac train` (docs/reliability.md).
@@ -36,15 +42,16 @@ import torch
 
 from dreamsac import checkpoint as ckpt
 from dreamsac.adaptation import prepare
-from dreamsac.agent import Agent, resolve_device
+from dreamsac.agent import WorldModelLearner, resolve_device
 from dreamsac.config import Config, save_config
 from dreamsac.driver import AgentPolicy, Driver, single, uniform
 from dreamsac.envs import env_kwargs, make_env
+from dreamsac.errors import ConfigError, NonFiniteError
 from dreamsac.evaluation import evaluate as E
 from dreamsac.logger import Logger
 from dreamsac.optim import load_optimizer_state
-from dreamsac.replay import KEYS, Replay, ReplayError, read_episode
-from dreamsac.rundir import NonFiniteError, RunError, RunLock, open_run
+from dreamsac.replay import KEYS, Replay, ReplayError, read_episode, windows
+from dreamsac.rundir import RunError, RunLock, open_run
 from dreamsac.runs import load_run
 
 
@@ -60,11 +67,22 @@ def data_shapes(data_dir: Path) -> tuple[dict[str, tuple], int]:
     return obs, int(steps["action"].shape[-1])
 
 
+def fit_updates(cfg: Config) -> int:
+    """The world-model updates a fit runs: `train.updates`, or `train.steps` where it is 0 (a
+    run directory fitted before `train.updates` existed counted those)."""
+    t = cfg.train
+    if t.updates < 0:
+        raise ConfigError(f"'train.updates' must be >= 0 (0: train.steps), got {t.updates}; "
+                          f"set it with --set train.updates=...")
+    return t.updates or t.steps
+
+
 def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = False,
         overwrite: bool = False) -> dict:
-    """Train cfg's world model on the episodes in `data_dir` for `train.steps` updates.
+    """Train cfg's world model on the episodes in `data_dir` for `fit_updates(cfg)` updates.
     Returns the last logged row, plus "interrupted" (a signal number) when a signal stopped it."""
     data_dir, logdir = Path(data_dir), Path(logdir)
+    total = fit_updates(cfg)
     with RunLock(logdir):
         state, _ = open_run(logdir, resume, overwrite)  # the checkpoint's step counts updates here
         obs, action_dim = data_shapes(data_dir)
@@ -75,18 +93,18 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
-        agent = Agent(obs, action_dim, cfg, resolve_device(cfg.device))
+        model = WorldModelLearner(obs, action_dim, cfg, resolve_device(cfg.device))
         if cfg.adapt.mode != "none":  # fit --from: load the source world model, freeze per mode
-            prepare(agent, cfg, logdir, load_source=state is None)
+            prepare(model, cfg, logdir, load_source=state is None)
         replay = Replay.from_folder(data_dir, cfg.replay.capacity, cfg.seed, obs["image"])
         steps = len(replay)
         if steps < cfg.replay.length:
             raise ReplayError(f"{data_dir} holds {steps} steps, fewer than one chunk of replay.length={cfg.replay.length}")
         updates = 0
         if state is not None:
-            agent.load_state_dict(state["agent"])
-            for name, opt in agent.optimizers().items():
-                load_optimizer_state(opt, state["optimizers"][name])
+            # the world model's keys: a fit before WorldModelLearner saved a whole agent
+            model.load_state_dict({k: v for k, v in state["agent"].items() if k.startswith("wm.")})
+            load_optimizer_state(model.wm_opt, state["optimizers"]["wm_opt"])
             updates = state["counters"]["updates"]
             ckpt.set_rng_state(state["rng"])
             replay.rng.bit_generator.state = state["replay"]["rng"]
@@ -95,8 +113,8 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
 
         def save() -> None:
             state = {"format": "dreamsac-1", "method": cfg.method, "config": cfg.to_dict(), "explore": "none",
-                     "offline_data": str(data_dir.resolve()), "agent": agent.state_dict(),
-                     "optimizers": {k: o.state_dict() for k, o in agent.optimizers().items()},
+                     "offline_data": str(data_dir.resolve()), "agent": model.state_dict(),
+                     "optimizers": {k: o.state_dict() for k, o in model.optimizers().items()},
                      "counters": {"step": updates, "updates": updates, "episodes": 0, "credit": 0.0},
                      "rng": ckpt.rng_state(), "replay": {"rng": replay.rng.bit_generator.state, "total_added": 0}}
             why = ckpt.nonfinite_message(state)
@@ -117,7 +135,7 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
         def score() -> None:
             nonlocal start
             began = time.time()
-            scores = scorer(agent, logdir / "curve")
+            scores = scorer(model, logdir / "curve")
             with open(logdir / "curve.jsonl", "a") as fh:
                 fh.write(json.dumps({"updates": updates, **scores}) + "\n")
             start += time.time() - began  # perf/updates_per_s counts updates, not scoring
@@ -125,20 +143,20 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
         try:
             if scorer is not None and state is None:
                 score()
-            while updates < t.steps and stop["signal"] is None:
-                batch = agent.to_torch(replay.sample(cfg.replay.batch, cfg.replay.length), pin=True)
-                post, metrics = agent.world_model_step(batch)
+            while updates < total and stop["signal"] is None:
+                batch = model.to_torch(replay.sample(cfg.replay.batch, cfg.replay.length), pin=True)
+                post, metrics = model.world_model_step(batch)
                 updates += 1
                 logger.add({k: float(v) for k, v in metrics.items()})
                 streak = streak + 1 if post is None else 0
                 if t.max_nonfinite and streak >= t.max_nonfinite:
                     raise NonFiniteError(f"{streak} updates in a row had a non-finite loss (skipped); check {data_dir} "
                                          f"and the learning rates, then resume")
-                if updates % t.log_every == 0 or updates == t.steps:
+                if updates % t.log_every == 0 or updates == total:
                     dt = max(time.time() - start, 1e-9)
                     row = logger.write(updates, {"perf/updates_per_s": (updates - last) / dt})
                     start, last = time.time(), updates
-                if scorer is not None and (updates % t.curve_every == 0 or updates == t.steps):
+                if scorer is not None and (updates % t.curve_every == 0 or updates == total):
                     score()
                 if t.save_every and updates % t.save_every == 0:
                     save()
@@ -191,17 +209,18 @@ class ProgressScores:
         self.context = 5 if self.probe else 1
 
     @torch.no_grad()
-    def __call__(self, agent, out: Path) -> dict:
-        if self.episodes is None:  # random actions: the agent does not act
-            self.episodes = E.collect(self.env, agent, self.opts)
+    def __call__(self, model, out: Path) -> dict:
+        """Score `model`'s world model (`model.wm`: a `WorldModelLearner` or an agent)."""
+        if self.episodes is None:  # random actions: the model does not act
+            self.episodes = E.collect(self.env, model, self.opts)
         out.mkdir(parents=True, exist_ok=True)
-        was_training = agent.wm.training
-        agent.wm.eval()
+        was_training = model.wm.training
+        model.wm.eval()
         try:
-            win = E.windows(self.episodes, max(self.horizons), self.windows, np.random.default_rng(self.seed),
-                            self.context)
+            win = windows(self.episodes, max(self.horizons), self.windows, np.random.default_rng(self.seed),
+                          self.context)
             frames = np.concatenate([ep["image"] for ep in self.episodes])
-            pred = E.evaluate_prediction(agent.wm, win, self.horizons, out, 1, frames, self.env if self.probe else None,
+            pred = E.evaluate_prediction(model.wm, win, self.horizons, out, 1, frames, self.env if self.probe else None,
                                          use_context=self.context > 1)
             row = {}
             for h in map(str, self.horizons):
@@ -210,12 +229,12 @@ class ProgressScores:
                         row[f"{key}_h{h}"] = pred[key][h]
                         row[f"copy/{key}_h{h}"] = pred["references"]["copy"][key][h]
             if self.probe:
-                ro = E.evaluate_readout(agent.wm, self.env, self.episodes, self.horizons, self.windows, self.seed)
+                ro = E.evaluate_readout(model.wm, self.env, self.episodes, self.horizons, self.windows, self.seed)
                 for h in map(str, self.horizons):
                     row[f"state_rmse_h{h}"] = ro["model"][h]
                     row[f"copy/state_rmse_h{h}"] = ro["copy"][h]
         finally:
-            agent.wm.train(was_training)
+            model.wm.train(was_training)
         return row
 
     def close(self) -> None:

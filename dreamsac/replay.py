@@ -17,6 +17,9 @@ what the checkpoint counts; episode files written after the checkpoint (`since`)
 start new episodes after a resume (simulator state is not checkpointed). Every file read is
 checked (keys, lengths, uint8 images of the expected shape, finite rewards); a bad one raises
 `ReplayError` naming it.
+
+`windows` cuts open-loop prediction windows out of whole episodes (`dreamsac evaluate` and the
+learning curves of `dreamsac fit`).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from dreamsac.checkpoint import atomic_save_npz
-from dreamsac.errors import DreamsacError
+from dreamsac.errors import ConfigError, DreamsacError
 
 Step = dict[str, np.ndarray]
 KEYS = ("image", "action", "reward", "is_first", "is_terminal")
@@ -244,3 +247,30 @@ def _stack(steps: dict[str, list]) -> dict[str, np.ndarray]:
 
 def _length(episode: dict) -> int:
     return len(episode["steps"]["is_first"])
+
+
+def windows(episodes: list[dict], horizon: int, count: int, rng: np.random.Generator, context: int = 1) -> dict:
+    """`count` prediction windows of 1 + horizon frames drawn without replacement from whole
+    episodes ({key: (L+1, ...)}, action (L, A), as `evaluation.evaluate.collect` returns them):
+    obs0 {key: (K, ...)}, actions (K, H, A), truth (K, H, ...) images; with context C > 1 also
+    `context`: the C observations ending at obs0 and the action leading into each (zeros
+    for the first);
+    with a `state` key (the probes) `states` (K, H, d), the true state of each predicted frame.
+    Too short episodes raise `ConfigError`."""
+    valid = [(e, t) for e, ep in enumerate(episodes) for t in range(context - 1, len(ep["action"]) - horizon + 1)]
+    if not valid:
+        raise ConfigError(f"no episode is longer than the horizon {horizon}; raise --max-steps")
+    pick = [valid[i] for i in rng.choice(len(valid), size=min(count, len(valid)), replace=False)]
+    keys = [k for k in episodes[0] if k not in ("action", "energy", "state")]
+    obs0 = {k: np.stack([episodes[e][k][t] for e, t in pick]) for k in keys}
+    actions = np.stack([episodes[e]["action"][t:t + horizon] for e, t in pick])
+    truth = np.stack([episodes[e]["image"][t + 1:t + 1 + horizon] for e, t in pick])
+    out = {"obs0": obs0, "actions": actions, "truth": truth}
+    if context > 1:
+        out["context"] = {"obs": {k: np.stack([episodes[e][k][t - context + 1:t + 1] for e, t in pick]) for k in keys},
+                          "prev_actions": np.stack([np.concatenate([np.zeros((1, actions.shape[-1]), np.float32),
+                                                                    episodes[e]["action"][t - context + 1:t]])
+                                                    for e, t in pick])}
+    if "state" in episodes[0]:  # probes: the true (q, p) of the predicted frames
+        out["states"] = np.stack([episodes[e]["state"][t + 1:t + 1 + horizon] for e, t in pick])
+    return out

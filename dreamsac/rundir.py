@@ -11,6 +11,7 @@
                         rolled back to) or fresh (refuse a reused DIR unless overwrite)
 
 The replay's own rollback (episodes finished after the checkpoint) is `Replay.load`'s.
+`NonFiniteError` lives in `dreamsac.errors` (the agent raises it too) and is re-exported here.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import shutil
 from pathlib import Path
 
 from dreamsac import checkpoint as ckpt
-from dreamsac.errors import DreamsacError
+from dreamsac.errors import DreamsacError, NonFiniteError  # noqa: F401 (NonFiniteError: re-exported)
 
 RUN_FILES = ("config.yaml", "checkpoint.pt", "checkpoint.prev.pt", "metrics.jsonl", "adaptation.json",
              "job.json", "offline.json")
@@ -34,10 +35,6 @@ class RunError(DreamsacError, RuntimeError):
 
 class RunInUse(RunError):
     pass
-
-
-class NonFiniteError(RunError):
-    """The run's numbers stopped being finite (a streak of skipped updates, or acting)."""
 
 
 class RunLock:

@@ -17,7 +17,12 @@ written so far resumes, so they are never renamed):
     counters {step (agent steps), updates, episodes, credit (fractional updates owed)},
     rng (`checkpoint.rng_state`),
     replay {rng (bit generator state), total_added, episodes (listing), saved_at (time.time())}
-`offline.fit` writes the same keys (counting updates as steps) plus `offline_data`.
+`offline.fit` writes the same keys (counting updates as steps) plus `offline_data`; its
+`agent` holds the world model's `wm.*` keys alone (`load_weights` loads either kind).
+
+`task_config(cfg)` fills in the settings whose 0 means "the task's value" from the env
+registry (`explore.t_anneal`: `envs.t_anneal_for`); the trainer and `load_run` apply it before
+they build an agent, so the layers below (the exploration streams) never look envs up.
 """
 
 from __future__ import annotations
@@ -31,13 +36,34 @@ import torch
 from dreamsac import checkpoint as ckpt
 from dreamsac.agent import Agent, obs_shapes
 from dreamsac.config import Config, eval_config, load_saved
-from dreamsac.envs import env_kwargs, make_env
+from dreamsac.envs import env_kwargs, make_env, t_anneal_for
 from dreamsac.optim import load_optimizer_state
 from dreamsac.replay import Replay
 from dreamsac.rundir import RunError
 
 FORMAT = "dreamsac-1"
 COUNTERS = ("step", "updates", "episodes", "credit")
+
+
+def task_config(cfg: Config) -> Config:
+    """cfg with `explore.t_anneal: 0` (the task's) replaced by the task's T_anneal
+    (`envs.t_anneal_for(env.name)`) when the run explores; otherwise cfg itself. A copy: the
+    given cfg is not changed."""
+    if cfg.explore.kind == "none" or cfg.explore.t_anneal:
+        return cfg
+    out = Config(cfg.to_dict())
+    out.explore["t_anneal"] = t_anneal_for(cfg.env.name)
+    return out
+
+
+def load_weights(agent, weights: dict) -> None:
+    """A checkpoint's `agent` state into `agent`: a whole agent's, or a world model's alone
+    (`dreamsac fit` saves only the `wm.*` keys; the rest of the agent keeps its initialisation).
+    A state that does not fit raises torch's RuntimeError naming the keys."""
+    if weights and all(k.startswith("wm.") for k in weights):
+        agent.wm.load_state_dict({k[len("wm."):]: v for k, v in weights.items()})
+    else:
+        agent.load_state_dict(weights)
 
 
 def payload(cfg: Config, agent, counters: dict, replay: Replay, saved_at: float) -> dict:
@@ -84,6 +110,7 @@ def load_run(run: str | os.PathLike, fresh: bool = False, overrides: Iterable[st
     cfg = load_saved(run / "config.yaml")
     if overrides:
         cfg = eval_config(cfg, overrides, str(run / "config.yaml"))
+    cfg = task_config(cfg)
     env = make_env(cfg.env.name, **env_kwargs(cfg))
     obs, action_dim = obs_shapes(env.observation_space), int(env.action_space.shape[0])
     env.close()
@@ -91,5 +118,5 @@ def load_run(run: str | os.PathLike, fresh: bool = False, overrides: Iterable[st
     torch.manual_seed(cfg.seed)
     agent = Agent(obs, action_dim, cfg, "cpu")
     if not fresh:
-        agent.load_state_dict(state["agent"])
+        load_weights(agent, state["agent"])
     return cfg, agent.eval(), state["counters"]

@@ -215,12 +215,12 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
 
         collect: {episodes: 60, seed: 0, size: 64}          # random actions, one dataset per task
                                                             # (steps: N caps the episode length)
-        fit:     {set: [train.steps=1000]}                  # world-model updates
+        fit:     {set: [train.updates=1000]}                # world-model updates
         adapt:   {tasks: [probe:pendulum], variant: gravity,
                   methods: {DreamSAC: [finetune, finetune-wm], DreamerV3: [finetune-wm]},
-                  set: [train.steps=400, train.curve_every=50]}
+                  set: [train.updates=400, train.curve_every=50]}
 
-    A method may be fitted in `stages` (docs/results/README.md 7r's recipe): its `fit` job is
+    A method may be fitted in `stages` (dreamsac/grids/probe_staged.yaml): its `fit` job is
     followed by `fit --from PREV --mode MODE` on the same dataset, one per stage, with the
     method's and the stage's overrides; the last stage is the method's fit (evaluated, adapted,
     reported), the earlier ones are phase "stage" and left out of the report:
@@ -228,10 +228,10 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
         methods:
           DreamSAC black box, staged:
             method: dreamsac
-            set: [dreamsac.dynamics=mlp, train.steps=1000]
+            set: [dreamsac.dynamics=mlp, train.updates=1000]
             stages:
-              - {mode: finetune-h, set: [train.steps=600, model.latent_overshoot=16]}
-              - {mode: finetune-wm, set: [train.steps=200, model.overshoot=16]}
+              - {mode: finetune-h, set: [train.updates=600, model.latent_overshoot=16]}
+              - {mode: finetune-wm, set: [train.updates=200, model.overshoot=16]}
     """
     phases = set(grid.get("phases", ONLINE))
     common = [*(["--preset", *grid["preset"]] if grid.get("preset") else [])]

@@ -36,9 +36,10 @@ from dreamsac.agent import Agent, obs_shapes, resolve_device
 from dreamsac.config import Config, save_config
 from dreamsac.driver import AgentPolicy, Driver, uniform
 from dreamsac.envs import action_repeat, from_config
+from dreamsac.errors import NonFiniteError
 from dreamsac.logger import Logger
 from dreamsac.replay import Replay
-from dreamsac.rundir import NonFiniteError, RunLock, clear_run, open_run
+from dreamsac.rundir import RunLock, clear_run, open_run
 from dreamsac.schedules import Every, Ratio
 from dreamsac.visualize import prediction_strip, save_png
 
@@ -52,12 +53,13 @@ class Trainer:
     `make_envs(cfg, num_envs, seed)` builds the training envs (and, with one env, each
     evaluation's), `make_agent(obs_shapes, action_dim, cfg, device)` the agent; tests pass
     dummies. The loop reads `step`, `updates`, `episodes`, `train_ratio.credit` (checkpointed)
-    and `repeat`, the envs' action repeat.
+    and `repeat`, the envs' action repeat. `cfg` is taken through `runs.task_config` (a
+    pretraining run's `explore.t_anneal: 0` becomes the task's), and config.yaml records that.
     """
 
     def __init__(self, cfg: Config, logdir: str | Path, resume: bool = False, overwrite: bool = False, *,
                  make_envs: EnvFactory = from_config, make_agent: AgentFactory = Agent):
-        self.cfg, self.dir = cfg, Path(logdir)
+        self.cfg, self.dir = runs.task_config(cfg), Path(logdir)   # explore.t_anneal: 0 -> the task's
         self.make_envs, self.make_agent = make_envs, make_agent
         self.lock = RunLock(self.dir)            # before anything in the directory is touched
         try:

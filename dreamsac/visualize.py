@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from dreamsac.checkpoint import _atomic
+from dreamsac.checkpoint import atomic_write
 
 
 def prediction_strip(truth: np.ndarray, pred: np.ndarray, context: int, every: int = 0) -> np.ndarray:
@@ -35,4 +35,4 @@ def prediction_strip(truth: np.ndarray, pred: np.ndarray, context: int, every: i
 
 def save_png(path: str | os.PathLike, image: np.ndarray) -> None:
     path = Path(path)
-    _atomic(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG"))
+    atomic_write(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG"))

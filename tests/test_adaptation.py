@@ -11,7 +11,7 @@ from dreamsac.agent import Agent
 from dreamsac.cli import main
 from dreamsac.config import Config, load_config
 from dreamsac.errors import DreamsacError
-from dreamsac.world_model import WorldModel
+from dreamsac.research import build_world_model
 
 pytestmark = pytest.mark.slow
 COMMON = ["--preset", "tiny", "--set", "train.progress=false", "train.log_every=50"]
@@ -50,7 +50,7 @@ def test_freezing_is_exact(pretrained, tmp_path, mode):
     new = out["agent"]
     assert out["counters"]["updates"] == 9 and out["config"]["adapt"]["mode"] == mode
     lrs = plan(mode, 1e-4, 1e-5)
-    groups = WorldModel({"image": (64, 64, 3)}, 1, Config(out["config"])).param_groups()
+    groups = build_world_model({"image": (64, 64, 3)}, 1, Config(out["config"])).param_groups()
     for k, v in new.items():
         if not k.startswith("wm.") or "augment" in k:
             continue
@@ -130,13 +130,13 @@ def test_finetune_on_a_variant_uses_its_test_split(pretrained, tmp_path, capsys)
 
 
 def test_a_quadratic_run_adapts_into_a_learned_mass_and_nothing_else_may_be_missing(capsys):
-    """`fit --from QUADRATIC_RUN --set dreamsac.kinetic=metric`: the mass factor is the one
+    """`fit --from QUADRATIC_RUN --set research.variants=[metric_kinetic]`: the mass factor is the one
     parameter the source may lack (it starts at L = I), so the adapted model's H and prior step
     are the source's; a source lacking any other weight is still refused."""
     torch.manual_seed(0)
     space = {"image": (64, 64, 3)}
-    src = Agent(space, 2, load_config(["tiny"], ["method=dreamsac", "dreamsac.kinetic=quadratic"]))
-    cfg = load_config(["tiny"], ["method=dreamsac", "dreamsac.kinetic=metric"])
+    src = Agent(space, 2, load_config(["tiny"], ["method=dreamsac", "research.variants=[quadratic_kinetic]"]))
+    cfg = load_config(["tiny"], ["method=dreamsac", "research.variants=[metric_kinetic]"])
     dst = Agent(space, 2, cfg)
     state = {"method": "dreamsac", "agent": src.state_dict()}
     assert not any(".metric." in k for k in state["agent"])
@@ -157,6 +157,6 @@ def test_a_quadratic_run_adapts_into_a_learned_mass_and_nothing_else_may_be_miss
     del state["agent"][other]
     with pytest.raises(DreamsacError, match="missing"):
         transfer(Agent(space, 2, cfg), state, cfg)
-    quadratic = load_config(["tiny"], ["method=dreamsac", "dreamsac.kinetic=quadratic"])
+    quadratic = load_config(["tiny"], ["method=dreamsac", "research.variants=[quadratic_kinetic]"])
     with pytest.raises(DreamsacError, match="missing"):           # nor into a model with no such extension
         transfer(Agent(space, 2, quadratic), state, quadratic)

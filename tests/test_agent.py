@@ -28,6 +28,7 @@ def make(overrides=()):
     return Agent({"image": (64, 64, 3)}, 2, load_config(["tiny"], list(overrides)))
 
 
+@pytest.mark.slow
 def test_world_model_fits_a_fixed_batch():
     agent, data = make(["model.lr=1e-3"]), batch()
     first = agent.train_step(data)
@@ -116,6 +117,7 @@ def _train_on_toy(actor_grad: str, blocked: bool, updates: int = 200) -> tuple[f
     return before, mean_action()
 
 
+@pytest.mark.slow
 def test_backprop_actor_reaches_the_known_best_action_through_the_model_only():
     """behavior.actor_grad=dynamics: the actor's greedy action moves to the reward's optimum, 0.5,
     by the gradient through the imagined states; with that gradient blocked it stays put (so the
@@ -127,6 +129,7 @@ def test_backprop_actor_reaches_the_known_best_action_through_the_model_only():
     assert abs(after_blocked - before_blocked) < 0.1 and abs(after_blocked - 0.5) > 0.3, (before_blocked, after_blocked)
 
 
+@pytest.mark.slow
 def test_reinforce_actor_reaches_the_known_best_action_without_the_models_gradient():
     """behavior.actor_grad=reinforce: the same optimum with the model's gradient blocked, where
     the backprop estimator cannot move (test above): the score-function gradient alone found it."""

@@ -80,6 +80,7 @@ class _ToyWorldModel(torch.nn.Module):
         return torch.full(feat.shape[:-1], 10.0)
 
 
+@pytest.mark.slow
 def test_reinforce_actor_learns_a_known_imagined_reward(one_thread):
     """End to end through ActorCritic.loss: REINFORCE with normalised advantages moves the policy
     mean to the reward's optimum and the critic's value toward the return."""
@@ -194,6 +195,7 @@ def test_actor_distribution_contract_for_both_options():
     assert torch.allclose(dist.mode, torch.tanh(dist.base_dist.mean))    # greedy: tanh of the base mean
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("actor_grad", ["reinforce", "dynamics"])
 def test_tanh_normal_actor_learns_by_reinforce_and_by_backprop(one_thread, actor_grad):
     """ActorCritic.update with actor_dist: tanh_normal (and ELU MLPs) on the toy world model,

@@ -54,9 +54,9 @@ def test_type_errors_and_bad_syntax():
         parse_overrides(["train.steps"])
     assert parse_overrides(["a.b=1", "a.c=x", "d=[1, 2]"]) == {"a": {"b": 1, "c": "x"}, "d": [1, 2]}
     for bad in ("1.0", "-0.1"):  # the mass bound is a fraction of the unit inverse mass
-        with pytest.raises(ConfigError, match=r"'dreamsac.metric_bound' must be in \[0, 1\)"):
-            load_config([], [f"dreamsac.metric_bound={bad}"])
-    assert load_config([], ["dreamsac.metric_bound=0"]).dreamsac.metric_bound == 0
+        with pytest.raises(ConfigError, match=r"'research.metric_kinetic.metric_bound' must be in \[0, 1\)"):
+            load_config([], [f"research.metric_kinetic.metric_bound={bad}"])
+    assert load_config([], ["research.metric_kinetic.metric_bound=0"]).research.metric_kinetic.metric_bound == 0
 
 
 def test_precision_is_checked_and_auto_follows_the_hardware(monkeypatch):
@@ -101,11 +101,11 @@ PAPER = {
     "dreamsac.dt": 0.1,                                                             # Table 7
     "dreamsac.encoder": "savi", "dreamsac.slots": 6, "dreamsac.slot_iters": 3,      # C.2 SAVi
     "dreamsac.slot_dim": 128, "dreamsac.coord_dim": 64,
-    "dreamsac.dynamics": "hamiltonian", "dreamsac.hamiltonian": "lie",              # C.2 Lie Transformer
+    "research.variants": [], "dreamsac.hamiltonian": "lie",                         # C.2 and 3.2: H_phi, no variant
     "dreamsac.h_layers": 4, "dreamsac.h_heads": 4, "dreamsac.h_width": 128,
     "dreamsac.g_hidden": 128,                                                       # C.2 input matrix
     "dreamsac.train_integrator": "euler", "dreamsac.imag_integrator": "leapfrog",   # B.2
-    "dreamsac.decoder_input": "full",                                               # C.2 decoder
+    "model.group_lr.prior_std": 0.0, "model.group_lr.dynamics": 0.0,               # Table 7: one world-model lr
     "behavior.units": 256, "behavior.layers": 4, "behavior.act": "elu",             # C.2 actor & critic
     "behavior.actor_dist": "tanh_normal",
     "adapt.hamiltonian_lr": 1e-5,                                                   # C, pseudocode

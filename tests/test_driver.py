@@ -20,8 +20,8 @@ from dreamsac import checkpoint as ckpt
 from dreamsac.config import load_config
 from dreamsac.driver import Driver, single, uniform
 from dreamsac.envs import action_repeat
+from dreamsac.errors import NonFiniteError
 from dreamsac.evaluation.evaluate import EvalOptions, collect
-from dreamsac.rundir import NonFiniteError
 from dreamsac.schedules import Every, Ratio
 from dreamsac.train import Trainer
 

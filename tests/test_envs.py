@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run from anywhere without installing the package
 
 from dreamsac.envs import (  # noqa: E402
-    RendererUnavailable, ensure_gl, known_envs, make_env, make_vector_env)
+    T_ANNEAL, RendererUnavailable, ensure_gl, known_envs, make_env, make_vector_env, t_anneal_for)
 from dreamsac.envs import gl  # noqa: E402
 from dreamsac.envs.wrappers import rescale_action  # noqa: E402
 
@@ -34,6 +34,36 @@ def run(env, actions):
 
 
 # --- names --------------------------------------------------------------------------
+
+def test_t_anneal_for_table():
+    """The paper's annealing duration by task (Supp. B.4): Fetch by name, DMC by domain."""
+    assert t_anneal_for("dmc:walker_walk") == 5e5
+    assert t_anneal_for("dmc:walker_run") == 5e5
+    assert t_anneal_for("dmc:acrobot_swingup") == 2e5
+    assert t_anneal_for("dmc:acrobot_swingup_sparse") == 2e5
+    assert t_anneal_for("dmc:quadruped_escape") == 1e6
+    assert t_anneal_for("dmc:humanoid_walk") == 1e6
+    assert t_anneal_for("fetch:reach") == 2e5
+    assert t_anneal_for("fetch:slide") == 1e6
+    assert t_anneal_for("dmc:cartpole_swingup") == 5e5  # not in the table -> default
+    assert t_anneal_for("dmc:humanoid_CMU_run", default=3.0) == 3.0  # a different domain
+    assert t_anneal_for("unknown", default=123.0) == 123.0
+    assert len(T_ANNEAL) == 10
+
+
+def test_a_run_explores_with_the_tasks_t_anneal():
+    """`explore.t_anneal: 0` means the task's: the runs layer fills it in (a copy), only for a
+    run that explores; an explicit value and a run without exploration are left as they are."""
+    from dreamsac.config import load_config
+    from dreamsac.runs import task_config
+
+    cfg = load_config(["tiny"], ["env.name=fetch:slide", "explore.kind=symmetry", "method=dreamsac"])
+    filled = task_config(cfg)
+    assert filled.explore.t_anneal == 1e6 and cfg.explore.t_anneal == 0.0
+    assert task_config(load_config([], ["env.name=fetch:slide", "explore.kind=rnd", "explore.t_anneal=7"])
+                       ).explore.t_anneal == 7.0
+    plain = load_config([], ["env.name=fetch:slide"])
+    assert task_config(plain) is plain
 
 def test_known_envs_cover_suite_and_required_names():
     ensure_gl()
@@ -104,6 +134,7 @@ def test_rescale_action():
     np.testing.assert_allclose(rescale_action([7, -9, 3], low, high), [1, -2, 1])  # clipped
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:`in1d` is deprecated:DeprecationWarning")  # dm_control quadruped
 def test_out_of_range_actions_are_clipped(make):
     a, b = make(DMC, seed=1), make(DMC, seed=1)
@@ -148,6 +179,7 @@ def test_default_time_limits(make):
     assert make(DMC, time_limit=7).time_limit == 7
 
 
+@pytest.mark.slow
 def test_dmc_truncates_at_500_steps_with_episode_stats(make):
     env = make(DMC)
     env.reset(seed=0)
@@ -171,6 +203,7 @@ def test_time_limit_override_and_stats_reset(make):
         assert steps[-1][4]["episode_return"] == pytest.approx(sum(rewards))
 
 
+@pytest.mark.slow
 def test_fetch_success_info(make):
     env = make("fetch:reach", time_limit=30)
     raw = env.unwrapped._env
@@ -188,6 +221,7 @@ def test_fetch_success_info(make):
 
 # --- seeding, shadows -----------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_seeding_is_deterministic(make):
     def first_image(seed, **kw):
         return make("dmc:reacher_easy", seed=seed, **kw).reset()[0]["image"]
@@ -204,6 +238,7 @@ def test_seeding_is_deterministic(make):
     assert np.array_equal(goal(5), goal(5)) and not np.array_equal(goal(5), goal(6))
 
 
+@pytest.mark.slow
 def test_shadows_change_dmc_images(make):
     on = make("dmc:walker_walk", shadows=True).reset()[0]["image"]
     off = make("dmc:walker_walk", shadows=False).reset()[0]["image"]
@@ -241,6 +276,7 @@ def test_ensure_gl_uses_cache(monkeypatch):
         ensure_gl()
 
 
+@pytest.mark.slow
 def test_no_egl_noise_at_exit_without_close():
     code = ("from dreamsac.envs import make_env\n"
             "for name in ['dmc:cartpole_swingup', 'fetch:reach']:\n"
@@ -253,6 +289,7 @@ def test_no_egl_noise_at_exit_without_close():
 
 # --- vector envs --------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_vector_env_parallel_autoreset_next_step():
     venv = make_vector_env("fetch:reach", 2, seed=10, time_limit=3, shadows=False)
     try:

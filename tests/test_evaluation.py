@@ -129,6 +129,7 @@ def runs(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_evaluate_writes_every_applicable_metric(runs):
     sac = json.loads((runs / "sac" / "eval" / "metrics.json").read_text())
     assert set(sac["prediction"]["horizons"]) == {"4", "16"} and len(sac["prediction"]["curve"]) == 16
@@ -187,6 +188,7 @@ def test_evaluate_writes_every_applicable_metric(runs):
     assert v3["options"] == v3b["options"]
 
 
+@pytest.mark.slow
 def test_evaluate_set_steps_the_model_differently_and_keeps_the_runs_own_eval(runs, capsys):
     sac = runs / "sac"
     before = (sac / "eval" / "metrics.json").read_bytes()
@@ -208,6 +210,7 @@ def test_evaluate_set_steps_the_model_differently_and_keeps_the_runs_own_eval(ru
     assert (sac / "eval_x" / "metrics.json").exists() and not (runs / "x").exists()   # a safe folder name
 
 
+@pytest.mark.slow
 def test_report_tables_from_real_runs(runs, tmp_path):
     out = tmp_path / "report"
     assert main(["report", str(runs), "--out", str(out)]) == 0
@@ -244,6 +247,7 @@ def _chrome():
     return None
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(_chrome() is None or shutil.which("chromedriver") is None,
                     reason="needs chromium and chromedriver (scripts/setup.sh installs them as root)")
 def test_report_page_renders_in_a_headless_browser(runs, tmp_path):
@@ -295,6 +299,7 @@ def _sweep(grid, root, local=True):
     return res, "\n".join(lines)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("local", [True, False], ids=["local", "ray"])
 def test_sweep_two_jobs_one_failing_and_skip_on_rerun(tmp_path, local):
     if not local:

@@ -8,14 +8,12 @@ from dreamsac.explore import (
     EXPLORATIONS,
     ICM,
     RND,
-    T_ANNEAL,
     Plan2Explore,
     RunningStd,
     SymmetryCuriosity,
     anneal_weight,
     combine,
     slots_from_feat,
-    t_anneal_for,
 )
 from dreamsac.world_model.hamiltonian import InvariantHamiltonian
 
@@ -58,21 +56,6 @@ def test_combine_and_names():
     assert torch.equal(combine(r_rnd, r_sym, 1.0), r_sym)
     assert torch.allclose(combine(r_rnd, r_sym, 0.25), torch.tensor([1.5, 1.25]))
     assert EXPLORATIONS == ("symmetry", "rnd", "icm", "plan2explore", "random")
-
-
-def test_t_anneal_for_table():
-    assert t_anneal_for("dmc:walker_walk") == 5e5
-    assert t_anneal_for("dmc:walker_run") == 5e5
-    assert t_anneal_for("dmc:acrobot_swingup") == 2e5
-    assert t_anneal_for("dmc:acrobot_swingup_sparse") == 2e5
-    assert t_anneal_for("dmc:quadruped_escape") == 1e6
-    assert t_anneal_for("dmc:humanoid_walk") == 1e6
-    assert t_anneal_for("fetch:reach") == 2e5
-    assert t_anneal_for("fetch:slide") == 1e6
-    assert t_anneal_for("dmc:cartpole_swingup") == 5e5  # not in the table -> default
-    assert t_anneal_for("dmc:humanoid_CMU_run", default=3.0) == 3.0  # a different domain
-    assert t_anneal_for("unknown", default=123.0) == 123.0
-    assert len(T_ANNEAL) == 10
 
 
 # ----------------------------------------------------------------------------- running std
@@ -395,6 +378,7 @@ class PushWorldModel(nn.Module):
         return feat.new_full(feat.shape[:-1], 10.0)          # never ends
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task_estimator", ["dynamics", "reinforce"])
 def test_intrinsic_actor_learns_to_do_the_most_work(task_estimator):
     """The symmetry explorer's actor, built as pretraining builds it, on a fixed toy H and g:

@@ -1,4 +1,5 @@
-"""Hamiltonian world-model core: SE(3) layout and action, invariant H, integrators.
+"""Hamiltonian world-model core: SE(3) layout and action, invariant H, integrators. (The research
+forms of H, with a fixed or structured kinetic energy, are tested in tests/test_research.py.)
 
 Fast (tiny float64 tensors); see docs/hamiltonian.md for what each property means.
 """
@@ -25,7 +26,6 @@ from dreamsac.world_model import (
     rollout,
     symplectic_euler_step,
 )
-from dreamsac.errors import ConfigError
 from dreamsac.world_model.se3 import canonical_frame
 
 f64 = torch.float64
@@ -127,16 +127,7 @@ CONFIGS = {
     "small": dict(num_slots=3, layers=1, heads=2, width=32),
     "separable": dict(separable=True),
     "separable-small": dict(num_slots=3, layers=2, heads=2, width=32, separable=True),
-    "quadratic-kinetic": dict(num_slots=3, layers=1, heads=2, width=32, kinetic="quadratic"),
-    "residual-kinetic": dict(num_slots=3, layers=1, heads=2, width=32, kinetic="residual"),
-    "metric-kinetic": dict(num_slots=3, layers=1, heads=2, width=32, kinetic="metric"),
-}
-
-
-def perturb_metric(model: InvariantHamiltonian, seed: int = 0, scale: float = 0.05) -> None:
-    """Give a metric H a non-trivial L_i(q) (it starts at the identity)."""
-    with torch.no_grad():
-        model.metric.weight.copy_(scale * torch.randn(model.metric.weight.shape, generator=gen(seed), dtype=f64))
+}  # the research forms of H (quadratic, residual, metric kinetic energy): tests/test_research.py
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
@@ -145,8 +136,6 @@ def test_invariant_hamiltonian_is_se3_and_permutation_invariant(name):
     kwargs = CONFIGS[name]
     n = kwargs.get("num_slots", 6)
     model = InvariantHamiltonian(**kwargs).double()
-    if model.metric is not None:
-        perturb_metric(model)
     q, p = slots(4, n, seed=8)
     energy = model(q, p)
     assert energy.shape == (4,)
@@ -276,7 +265,7 @@ def test_leapfrog_is_symplectic_for_separable_h():
 
 
 def test_symplectic_euler_is_symplectic_and_position_verlet():
-    """symplectic_euler_step (dreamsac.momentum: velocity): symplectic for a separable H, not an
+    """symplectic_euler_step (the `velocity` variant's step): symplectic for a separable H, not an
     explicit Euler; with H = |p|^2/2 + V(q) its p_{t+1} is (q_{t+1} - q_t) / dt, and a p_t that
     is the last displacement over dt gives q_{t+1} - 2 q_t + q_{t-1} = dt^2 (-dV/dq(q_t) + g a)."""
     def separable(q, p):
@@ -474,113 +463,6 @@ def test_separable_h_differentiates_only_the_needed_term():
     handle.remove()
     with pytest.raises(RuntimeError, match="separable"):
         InvariantHamiltonian(num_slots=2, dim=16, layers=1, heads=2, width=16).kinetic_energy(p[:, :2])
-
-
-@pytest.mark.parametrize("kind", ["lie", "mlp"])
-def test_quadratic_kinetic_makes_momentum_the_velocity(kind):
-    """kinetic="quadratic": H = |p|^2 / 2 + V(q), so dH/dp = p exactly, whatever V is; V is
-    learned (dH/dq depends on q and on the parameters), and the leapfrog step is symplectic."""
-    torch.manual_seed(4)
-    if kind == "lie":
-        model = InvariantHamiltonian(num_slots=3, dim=16, layers=1, heads=2, width=16, kinetic="quadratic")
-    else:
-        model = MLPHamiltonian(num_slots=3, dim=16, width=16, layers=1, kinetic="quadratic")
-    model = model.double()
-    q, p = slots(2, 3, dim=16, seed=21)
-    dh_dq, dh_dp = hamiltonian_grads(model, q, p)
-    torch.testing.assert_close(dh_dp, p, rtol=0, atol=1e-14)
-    assert dh_dq.abs().max() > 1e-6  # the potential is not trivial
-    dh_dq2, _ = hamiltonian_grads(model, q + 0.3, p)
-    assert (dh_dq2 - dh_dq).abs().max() > 1e-6
-    torch.testing.assert_close(model(q, p), 0.5 * p.pow(2).sum((-2, -1)) + model.potential_energy(q))
-    assert symplectic_defect(leapfrog_step, model, q[:1], p[:1]) < 1e-10
-    with pytest.raises(ConfigError, match="dreamsac.kinetic"):
-        MLPHamiltonian(num_slots=3, dim=16, kinetic="cubic")
-
-
-@pytest.mark.parametrize("kind", ["lie", "mlp"])
-def test_residual_kinetic_adds_unit_mass_to_the_full_learned_h(kind):
-    """kinetic="residual": H = |p|^2 / 2 + H_phi(q, p), with H_phi the paper's non-separable
-    network: it is exactly the learned H (same parameters) plus the unit-mass kinetic energy, so
-    dH/dp = p + dH_phi/dp, and its force dH/dq depends on p, which no separable H can do."""
-    torch.manual_seed(4)
-    kw = dict(num_slots=3, dim=16, width=16, layers=1) | (dict(heads=2) if kind == "lie" else {})
-    cls = InvariantHamiltonian if kind == "lie" else MLPHamiltonian
-    model, learned = cls(**kw, kinetic="residual").double(), cls(**kw).double()
-    learned.load_state_dict(model.state_dict())
-    q, p = slots(2, 3, dim=16, seed=21)
-    torch.testing.assert_close(model(q, p), learned(q, p) + 0.5 * p.pow(2).sum((-2, -1)))
-    dh_dq, dh_dp = hamiltonian_grads(model, q, p)
-    assert (dh_dp - p).abs().max() > 1e-6                           # the learned part reaches dq/dt
-    dh_dq2, _ = hamiltonian_grads(model, q, 2 * p)
-    assert (dh_dq2 - dh_dq).abs().max() > 1e-6                      # the force depends on p
-    if kind == "lie":
-        with pytest.raises(ConfigError, match="separable"):
-            cls(**kw, kinetic="residual", separable=True)
-
-
-def test_metric_kinetic_starts_as_unit_mass_and_learns_a_velocity_squared_force():
-    """kinetic="metric": H = 1/2 sum_i |L_i(q) p~_i|^2 + V(q) with L_i = I at initialisation, so it
-    starts as kinetic="quadratic" (same V, dH/dp = p). Once L depends on q, the kinetic energy
-    stays exactly quadratic in p (K(q, s p) = s^2 K(q, p)), dq/dt is no longer p, and the force
-    -dH/dq gains a part quadratic in p: the centripetal kind no separable H can give."""
-    kw = dict(num_slots=3, dim=16, layers=1, heads=2, width=16)
-    torch.manual_seed(4)
-    model, after = InvariantHamiltonian(**kw, kinetic="metric").double(), torch.rand(3)
-    torch.manual_seed(4)
-    quadratic, after_quadratic = InvariantHamiltonian(**kw, kinetic="quadratic").double(), torch.rand(3)
-    # the zero L_i - I draws nothing: every weight, and what is drawn next, are as with "quadratic"
-    torch.testing.assert_close(after, after_quadratic, rtol=0, atol=0)
-    assert set(model.state_dict()) - set(quadratic.state_dict()) == {"metric.weight", "metric.bias"}
-    for name, value in quadratic.state_dict().items():
-        torch.testing.assert_close(model.state_dict()[name], value, rtol=0, atol=0)
-    q, p = slots(2, 3, dim=16, seed=21)
-    torch.testing.assert_close(model(q, p), quadratic(q, p))
-    dh_dq, dh_dp = hamiltonian_grads(model, q, p)
-    torch.testing.assert_close(dh_dp, p, rtol=0, atol=1e-12)
-    torch.testing.assert_close(dh_dq, hamiltonian_grads(quadratic, q, p)[0])
-    perturb_metric(model, seed=1)
-    potential = quadratic.potential_energy(q)
-    kinetic = model(q, p) - potential
-    assert kinetic.min() > 0
-    torch.testing.assert_close(model(q, 3 * p) - potential, 9 * kinetic)   # homogeneous of degree 2
-    dh_dq, dh_dp = hamiltonian_grads(model, q, p)
-    assert (dh_dp - p).abs().max() > 1e-4                               # a mass that depends on q
-    force = lambda s: hamiltonian_grads(model, q, s * p)[0] - hamiltonian_grads(model, q, 0 * p)[0]
-    torch.testing.assert_close(force(2.0), 4 * force(1.0))              # quadratic in the velocity
-    assert force(1.0).abs().max() > 1e-4
-    with pytest.raises(ConfigError, match="separable"):
-        InvariantHamiltonian(**kw, kinetic="metric", separable=True)
-    with pytest.raises(ConfigError, match="lie"):
-        MLPHamiltonian(num_slots=3, dim=16, kinetic="metric")
-
-
-@pytest.mark.parametrize("bound", [0.5, 0.9, 0.0])
-def test_metric_bound_keeps_the_inverse_mass_in_its_interval(bound):
-    """mass_factor: |L_i - I|_2 < b however large the learned map, so the inverse mass L^T L stays in
-    ((1 - b)^2, (1 + b)^2); b = 0 leaves it unbounded (an unbounded fit grew the mass without limit)."""
-    model = InvariantHamiltonian(num_slots=3, dim=16, layers=1, heads=2, width=16, kinetic="metric",
-                                 metric_bound=bound).double()
-    perturb_metric(model, seed=2, scale=10.0)  # far beyond the bound
-    x = torch.randn(4, 3, 16, generator=gen(3), dtype=f64)
-    eig = torch.linalg.eigvalsh(model.mass_factor(x).transpose(-1, -2) @ model.mass_factor(x))  # (4, 3, 16)
-    if not bound:
-        assert eig.max() > 100
-        return
-    assert eig.min() > (1 - bound) ** 2 and eig.max() < (1 + bound) ** 2
-    # the bound is reached, by a large map of rank one (a single direction made heavy or light)
-    u = torch.randn(16, generator=gen(4), dtype=f64)
-    u = u / u.norm()
-    with torch.no_grad():
-        model.metric.weight.zero_()
-        for sign, edge in ((-1, (1 - bound) ** 2), (1, (1 + bound) ** 2)):
-            model.metric.bias.copy_(sign * 1e3 * torch.outer(u, u).flatten())
-            eig = torch.linalg.eigvalsh(model.mass_factor(x).transpose(-1, -2) @ model.mass_factor(x))
-            extreme = eig.min() if sign < 0 else eig.max()
-            torch.testing.assert_close(extreme, torch.tensor(edge, dtype=f64), rtol=1e-3, atol=0)
-            assert (1 - bound) ** 2 < eig.min() and eig.max() < (1 + bound) ** 2
-    with pytest.raises(ConfigError, match="metric_bound"):
-        InvariantHamiltonian(num_slots=3, dim=16, kinetic="metric", metric_bound=1.0)
 
 
 def axis_rotation(angle_deg: float, axis=(0.0, 0.0, 1.0)) -> torch.Tensor:

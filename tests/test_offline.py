@@ -11,8 +11,10 @@ import yaml
 
 from dreamsac import checkpoint as ckpt
 from dreamsac.cli import main
+from dreamsac.config import load_config, load_saved
 
-pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_thread")]
+pytestmark = pytest.mark.usefixtures("one_thread")
+slow = pytest.mark.slow                  # the tests that collect, fit or sweep (seconds to a minute each)
 
 
 @pytest.fixture(scope="module")
@@ -27,6 +29,7 @@ def folder_digest(path):
     return {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted(path.iterdir())}
 
 
+@slow
 def test_collect_writes_episodes_with_the_true_state_and_never_mixes(data, capsys):
     files = sorted(data.glob("*.npz"))
     assert len(files) == 3
@@ -39,25 +42,95 @@ def test_collect_writes_episodes_with_the_true_state_and_never_mixes(data, capsy
 
 
 @pytest.mark.parametrize("method", ["dreamerv3", "dreamsac"])
+def test_the_learner_is_the_agents_world_model_and_optimiser_alone(method):
+    """`fit` builds only what it trains: the same world model (class, keys, shapes) and
+    world-model optimiser groups as an agent's, no actor-critic; its state loads into an agent."""
+    from dreamsac.agent import Agent
+    from dreamsac.offline import WorldModelLearner
+    from dreamsac.runs import load_weights
+
+    cfg = load_config(["tiny"], [f"method={method}", "threads=1"])
+    torch.manual_seed(0)
+    learner = WorldModelLearner({"image": (64, 64, 3)}, 1, cfg)
+    agent = Agent({"image": (64, 64, 3)}, 1, cfg)
+    assert type(learner.wm) is type(agent.wm) and set(learner.optimizers()) == {"wm_opt"}
+    own = learner.state_dict()
+    assert {k: v.shape for k, v in own.items()} == {k: v.shape for k, v in agent.state_dict().items()
+                                                    if k.startswith("wm.")}
+    groups = lambda opt: [(len(g["params"]), g["lr"]) for g in opt.param_groups]
+    assert groups(learner.wm_opt) == groups(agent.wm_opt)
+    assert sum(p.numel() for p in learner.parameters()) < sum(p.numel() for p in agent.parameters())
+    load_weights(agent, own)                                           # a fit's checkpoint in an agent
+    assert all(torch.equal(v, agent.state_dict()[k]) for k, v in own.items())
+
+
+def test_fit_counts_train_updates_or_else_train_steps():
+    """train.updates counts a fit's updates; 0 (the default, and what a run directory fitted
+    before the key existed reads) falls back to train.steps; a negative value is one clear error."""
+    from dreamsac.errors import ConfigError
+    from dreamsac.offline import fit_updates
+
+    assert fit_updates(load_config([], ["train.updates=5", "train.steps=9"])) == 5
+    assert fit_updates(load_config([], ["train.steps=9"])) == 9
+    with pytest.raises(ConfigError, match=r"'train.updates' must be >= 0"):
+        fit_updates(load_config([], ["train.updates=-1"]))
+
+
+@slow
+@pytest.mark.parametrize("method", ["dreamerv3", "dreamsac"])
 def test_fit_trains_the_world_model_alone_and_resumes(data, tmp_path, method):
+    from dreamsac.agent import Agent
+    from dreamsac.runs import load_run
+
     before = folder_digest(data)
     run = tmp_path / method
     assert main(["fit", "--data", str(data), "--env", "probe:pendulum", "--method", method, "--logdir", str(run),
-                 "--preset", "tiny", "--set", "train.steps=6", "train.log_every=3", "threads=1"]) == 0
+                 "--preset", "tiny", "--set", "train.updates=6", "train.log_every=3", "threads=1"]) == 0
     first = ckpt.load_checkpoint(run / "checkpoint.pt")
     assert first["counters"]["updates"] == 6 and first["method"] == method
+    assert all(k.startswith("wm.") for k in first["agent"]) and set(first["optimizers"]) == {"wm_opt"}
     torch.manual_seed(0)
-    from dreamsac.agent import Agent
-    from dreamsac.config import load_saved
     fresh = Agent({"image": (64, 64, 3)}, 1, load_saved(run / "config.yaml")).state_dict()
+    assert set(first["agent"]) == {k for k in fresh if k.startswith("wm.")}
     moved = lambda prefix: any(not torch.equal(first["agent"][k], fresh[k]) for k in fresh if k.startswith(prefix))
     assert moved("wm.decoder") and moved("wm.encoder")
-    assert not moved("ac.actor") and not moved("ac.critic")          # no actor-critic update
-    assert main(["fit", "--logdir", str(run), "--resume", "--set", "train.steps=9"]) == 0
+    _, agent, counters = load_run(run)                                # what `dreamsac evaluate` loads
+    assert counters["updates"] == 6
+    assert all(torch.equal(agent.state_dict()[k], v) for k, v in first["agent"].items())
+    assert main(["fit", "--logdir", str(run), "--resume", "--set", "train.updates=9"]) == 0
     assert ckpt.load_checkpoint(run / "checkpoint.pt")["counters"]["updates"] == 9
     steps = [json.loads(line)["step"] for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert steps == [3, 6, 9]
     assert folder_digest(data) == before                              # the dataset is only read
+
+
+@slow
+def test_a_run_fitted_before_train_updates_resumes_by_train_steps(data, tmp_path):
+    """A run directory from before: config.yaml without train.updates, and a checkpoint of a
+    whole agent (actor, critic and their optimisers). It still loads for evaluation, and a
+    resume counts train.steps, loading the world model and its optimiser alone."""
+    from dreamsac.agent import Agent
+    from dreamsac.runs import load_run
+
+    run = tmp_path / "old"
+    assert main(["fit", "--data", str(data), "--env", "probe:pendulum", "--method", "dreamerv3", "--logdir",
+                 str(run), "--preset", "tiny", "--set", "train.steps=4", "train.log_every=2", "threads=1"]) == 0
+    saved = yaml.safe_load((run / "config.yaml").read_text())
+    del saved["train"]["updates"]
+    (run / "config.yaml").write_text(yaml.safe_dump(saved, sort_keys=False))
+    state = ckpt.load_checkpoint(run / "checkpoint.pt")
+    agent = Agent({"image": (64, 64, 3)}, 1, load_saved(run / "config.yaml"))
+    agent.wm.load_state_dict({k[3:]: v for k, v in state["agent"].items()})
+    agent.wm_opt.load_state_dict(state["optimizers"]["wm_opt"])
+    state["agent"] = agent.state_dict()
+    state["optimizers"] = {k: o.state_dict() for k, o in agent.optimizers().items()}
+    assert any(k.startswith("ac.") for k in state["agent"]) and "actor_opt" in state["optimizers"]
+    ckpt.save_rotating(run / "checkpoint.pt", state)
+    load_run(run)                                                     # the whole agent loads as before
+    assert main(["fit", "--logdir", str(run), "--resume", "--set", "train.steps=6"]) == 0
+    after = ckpt.load_checkpoint(run / "checkpoint.pt")
+    assert after["counters"]["updates"] == 6 and set(after["optimizers"]) == {"wm_opt"}
+    assert [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()] == [2, 4, 6]
 
 
 OFFLINE_GRID = """
@@ -71,16 +144,17 @@ collect: {episodes: 2, seed: 3, size: 64, steps: 70}
 methods:
   DreamSAC: {method: dreamsac}
   DreamerV3: {method: dreamerv3}
-fit: {set: [train.steps=4]}
+fit: {set: [train.updates=4]}
 evaluate: {args: [--episodes, 2, --max-steps, 40, --horizons, 4, 8, --windows, 2, --no-tsne]}
 adapt:
   tasks: [probe:pendulum]
   variant: gravity
   methods: {DreamSAC: [finetune-h], DreamerV3: [finetune]}
-  set: [train.steps=4, train.curve_every=2]
+  set: [train.updates=4, train.curve_every=2]
 """
 
 
+@slow
 def test_offline_sweep_collects_fits_evaluates_adapts_and_reports(tmp_path):
     """The probe study's pipeline end to end at toy size: one dataset per task shared by every
     method, fits of equal updates, evaluations, adaptations on the variant's data with their
@@ -150,14 +224,16 @@ collect: {episodes: 2, seed: 3, size: 64, steps: 40}
 methods:
   DreamSAC staged:
     method: dreamsac
-    set: [dreamsac.dynamics=mlp, train.steps=3]
+    set: ["research.variants=[black_box]", train.updates=3]
     stages:
-      - {mode: finetune-h, set: [train.steps=2, model.latent_overshoot=4, model.overshoot_starts=0]}
-      - {mode: finetune, set: [train.steps=2, model.overshoot=4]}
+      - {mode: finetune-h, set: [train.updates=2, "research.variants=[black_box,latent_overshoot]",
+                                 research.latent_overshoot.steps=4, research.latent_overshoot.starts=0]}
+      - {mode: finetune, set: [train.updates=2, "research.variants=[black_box,latent_overshoot,overshoot]", research.overshoot.steps=4]}
 evaluate: {args: [--episodes, 1, --max-steps, 30, --horizons, 4, --windows, 1, --no-tsne]}
 """
 
 
+@slow
 def test_offline_sweep_fits_a_method_in_stages(tmp_path):
     """A staged method (7r's recipe): each stage is `fit --from` the previous stage on the same
     dataset with its own mode and overrides; only the last stage is the method's fit, evaluated
@@ -185,18 +261,20 @@ def test_offline_sweep_fits_a_method_in_stages(tmp_path):
         plan = json.loads((run / "adaptation.json").read_text())
         assert plan["mode"] == mode and Path(plan["source"]).parent == root / base / source
         cfg = yaml.safe_load((run / "config.yaml").read_text())
-        assert cfg["dreamsac"]["dynamics"] == "mlp" and cfg["model"]["latent_overshoot"] == 4
-    assert cfg["model"]["overshoot"] == 4                       # the last stage's own override
+        assert cfg["research"]["variants"][:2] == ["black_box", "latent_overshoot"]
+        assert cfg["research"]["latent_overshoot"]["steps"] == 4 and cfg["research"]["latent_overshoot"]["starts"] == 0
+    assert "overshoot" in cfg["research"]["variants"] and cfg["research"]["overshoot"]["steps"] == 4   # the last stage's own
     assert not (root / base / "fit" / "eval").exists() and not (root / base / "fit_stage1" / "eval").exists()
     summary = build_probe_report([root], tmp_path / "report")
     text = (tmp_path / "report" / "report.md").read_text()
     assert "DreamSAC staged" in text and summary is not None
     for bad in ("[finetune]", "{mode: train}", "{mode: finetune, lr: 1}"):
-        grid.write_text(STAGED_GRID.replace("{mode: finetune, set: [train.steps=2, model.overshoot=4]}", bad))
+        grid.write_text(STAGED_GRID.replace('{mode: finetune, set: [train.updates=2, "research.variants=[black_box,latent_overshoot,overshoot]", research.overshoot.steps=4]}', bad))
         with pytest.raises(ConfigError, match="stages\\[1\\]"):
             load_grid(grid)
 
 
+@slow
 def test_collect_leaves_no_partial_dataset(tmp_path, monkeypatch):
     """A collection that dies half way leaves nothing under --out, and the next one starts clean."""
     from dreamsac import offline
@@ -232,12 +310,13 @@ def test_a_resumed_fit_keeps_only_the_curve_rows_up_to_its_checkpoint(tmp_path):
     assert f.read_text() == ""
 
 
+@slow
 def test_a_fit_with_a_curve_resumes_without_repeating_rows(data, tmp_path):
     run = tmp_path / "curve"
     common = ["--set", "train.log_every=2", "threads=1"]
     assert main(["fit", "--data", str(data), "--env", "probe:pendulum", "--method", "dreamerv3", "--logdir", str(run),
-                 "--preset", "tiny", *common, "train.steps=4", "train.curve_every=2"]) == 0
-    assert main(["fit", "--logdir", str(run), "--resume", "--set", "train.steps=8"]) == 0
+                 "--preset", "tiny", *common, "train.updates=4", "train.curve_every=2"]) == 0
+    assert main(["fit", "--logdir", str(run), "--resume", "--set", "train.updates=8"]) == 0
     rows = [json.loads(x) for x in (run / "curve.jsonl").read_text().splitlines()]
     assert [r["updates"] for r in rows] == [0, 2, 4, 6, 8]
     assert all(np.isfinite(r["position_error_h16"]) for r in rows)

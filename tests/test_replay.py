@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from dreamsac.replay import Replay
+from dreamsac.errors import ConfigError
+from dreamsac.replay import Replay, windows
 
 
 def step(t, first=False, last=False, ep=0):
@@ -74,3 +75,29 @@ def test_multiple_workers_keep_separate_episodes():
         replay.add(step(100 + t, first=t == 0, ep=1), worker=1)
     eps = {int(e["steps"]["ep"][0]): [int(a[0]) for a in e["steps"]["action"]] for e in replay.episodes}
     assert eps == {0: [0, 1, 2, 3], 1: [100, 101, 102, 103]}
+
+
+def test_windows_cut_prediction_windows_from_whole_episodes():
+    """Each window starts at frame t of one episode: obs0 is frame t, actions t..t+H-1 lead to
+    the truth frames t+1..t+H; with context C the C frames ending at t and the action into each
+    (zeros before the first); the true states of the predicted frames; too short -> ConfigError."""
+    def episode(e, length):  # frame t of episode e holds 10 e + t everywhere
+        t = np.arange(length + 1)
+        return {"image": np.broadcast_to((10 * e + t)[:, None, None, None], (length + 1, 2, 2, 3)).astype(np.uint8),
+                "action": (10 * e + t[:-1, None]).astype(np.float32), "state": (10 * e + t[:, None]).astype(np.float32)}
+
+    eps = [episode(0, 6), episode(1, 8)]
+    win = windows(eps, 3, 4, np.random.default_rng(0), context=2)
+    assert win["obs0"]["image"].shape == (4, 2, 2, 3) and win["actions"].shape == (4, 3, 1)
+    assert win["truth"].shape == (4, 3, 2, 2, 3) and win["states"].shape == (4, 3, 1)
+    start = win["obs0"]["image"][:, 0, 0, 0].astype(np.float32)
+    np.testing.assert_array_equal(win["actions"][..., 0], start[:, None] + np.arange(3))
+    np.testing.assert_array_equal(win["truth"][:, :, 0, 0, 0], start[:, None] + 1 + np.arange(3))
+    np.testing.assert_array_equal(win["states"][..., 0], start[:, None] + 1 + np.arange(3))
+    ctx = win["context"]
+    np.testing.assert_array_equal(ctx["obs"]["image"][:, :, 0, 0, 0], start[:, None] + np.array([-1, 0]))
+    np.testing.assert_array_equal(ctx["prev_actions"][:, 0, 0], 0)          # no action before the context
+    np.testing.assert_array_equal(ctx["prev_actions"][:, 1, 0], start - 1)  # the action into frame t
+    assert len({tuple(x) for x in win["actions"][..., 0]}) == 4               # drawn without replacement
+    with pytest.raises(ConfigError, match="longer than the horizon 9"):
+        windows(eps, 9, 2, np.random.default_rng(0))

@@ -45,6 +45,7 @@ def test_unknown_or_undefined_variant_names_the_valid_ones():
 
 # --- single-parameter shifts -------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["dmc:walker_walk", "fetch:push"])
 def test_gravity_and_friction_scale_only_their_field(make, name):
     plain = arrays(make(name))
@@ -63,6 +64,7 @@ def test_gravity_and_friction_scale_only_their_field(make, name):
     assert plain["opt.gravity"][2] == pytest.approx(-9.81)
 
 
+@pytest.mark.slow
 def test_heavy_block_mass_and_inertia(make):
     mujoco = _mujoco()
     plain = arrays(make("fetch:push"))
@@ -79,6 +81,7 @@ def test_heavy_block_mass_and_inertia(make):
     assert plain["body_mass"][body] == 2.0
 
 
+@pytest.mark.slow
 def test_dist_train_and_test_never_overlap_and_read_back(make):
     mujoco = _mujoco()
     torso = None
@@ -109,6 +112,7 @@ def test_dist_train_and_test_never_overlap_and_read_back(make):
 
 # --- goals, objects, views ---------------------------------------------------------------
 
+@pytest.mark.slow
 def test_reacher_goal_radii_fall_in_their_bands(make):
     for split, (lo, hi) in [("train", (0.05, 0.5 * REACHER_RADIUS)), ("test", (0.8 * REACHER_RADIUS, REACHER_RADIUS))]:
         env = make("dmc:reacher_easy", variant="goal", split=split)
@@ -123,6 +127,7 @@ def test_reacher_goal_radii_fall_in_their_bands(make):
             assert env.unwrapped.physics.finger_to_target_dist() == pytest.approx(np.linalg.norm(finger - xy), abs=1e-6)
 
 
+@pytest.mark.slow
 def test_fetch_reach_goal_radii_and_observed_goal(make):
     for split, (lo, hi) in [("train", (0.0, 0.5 * FETCH_REACH_RADIUS)), ("test", (0.8 * FETCH_REACH_RADIUS, FETCH_REACH_RADIUS))]:
         env = make("fetch:reach", variant="goal", split=split)
@@ -149,6 +154,7 @@ def _visible_blocks(env) -> int:
     return sum(1 for n in names if n and n.startswith("object"))
 
 
+@pytest.mark.slow
 def test_objects_variant_renders_three_blocks(make):
     one = make("fetch:push", variant="objects", split="train")
     three = make("fetch:push", variant="objects", split="test")
@@ -163,6 +169,7 @@ def test_objects_variant_renders_three_blocks(make):
     assert obs3["image"].shape == (64, 64, 3)
 
 
+@pytest.mark.slow
 def test_view_moves_the_camera_and_nothing_else(make):
     train = make("dmc:reacher_easy", variant="view", split="train")
     test = make("dmc:reacher_easy", variant="view", split="test")

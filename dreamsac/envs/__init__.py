@@ -25,6 +25,8 @@ Every env returned by :func:`make_env` (:mod:`dreamsac.envs.registry`) has
 
 :func:`env_kwargs` turns a run's ``cfg.env`` into these keyword arguments and
 :func:`from_config` builds its (vector) environment: the trainer's env factory.
+:func:`t_anneal_for` is the paper's annealing duration of the exploration reward by task
+(``explore.t_anneal: 0`` means this value).
 
 Nothing here imports torch; dm_control and gymnasium_robotics are imported only
 when an env is built, after :func:`ensure_gl` has picked ``MUJOCO_GL``.
@@ -35,12 +37,13 @@ from __future__ import annotations
 import gymnasium as gym
 
 from .gl import RendererUnavailable, ensure_gl
-from .registry import known_envs, make_env
+from .registry import T_ANNEAL, known_envs, make_env, t_anneal_for
 from .variants import SPLITS, VARIANTS, variants_for
 from .vector import make_vector_env
 
 __all__ = ["make_env", "make_vector_env", "known_envs", "ensure_gl", "RendererUnavailable",
-           "VARIANTS", "SPLITS", "variants_for", "env_kwargs", "from_config", "action_repeat"]
+           "VARIANTS", "SPLITS", "variants_for", "env_kwargs", "from_config", "action_repeat", "T_ANNEAL",
+           "t_anneal_for"]
 
 
 def env_kwargs(cfg) -> dict:

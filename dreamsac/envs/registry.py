@@ -1,5 +1,6 @@
-"""The environment registry: every name :func:`make_env` accepts, and building one
-(the contract is in :mod:`dreamsac.envs`)."""
+"""The environment registry: every name :func:`make_env` accepts, building one (the contract
+is in :mod:`dreamsac.envs`), and the per-task constant of the paper that depends on the task
+alone: T_anneal, the duration of the exploration reward's annealing (:func:`t_anneal_for`)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,37 @@ def _registry() -> dict[str, tuple[str, dict]]:
     names.update({f"fetch:{t}": ("fetch", {"task": t}) for t in FETCH_TASKS})
     names.update({f"probe:{t}": ("probe", {"system": t}) for t in PROBES})
     return names
+
+
+# T_anneal in environment steps (paper Supp. B.4, Table "Annealing duration"): Fetch tasks by
+# their exact env name, DMC tasks by domain (every task of a listed domain shares the value).
+T_ANNEAL: dict[str, float] = {
+    "fetch:reach": 2e5,
+    "fetch:push": 5e5,
+    "fetch:slide": 1e6,
+    "acrobot": 2e5,
+    "reacher": 5e5,
+    "hopper": 5e5,
+    "walker": 5e5,
+    "cheetah": 5e5,
+    "quadruped": 1e6,
+    "humanoid": 1e6,
+}
+
+
+def t_anneal_for(env_name: str, default: float = 5e5) -> float:
+    """T_anneal of an env name: exact match first ('fetch:slide'), then the domain of a
+    'dmc:<domain>_<task>' name ('dmc:walker_walk' -> 'walker'); anything else -> `default`.
+    The domain comes from the dm_control task list (:func:`dmc_tasks`), since domains and
+    tasks both contain underscores ('humanoid_CMU_run', 'acrobot_swingup_sparse'). The runs
+    layer fills `explore.t_anneal: 0` in with it (`runs.task_config`)."""
+    if env_name in T_ANNEAL:
+        return float(T_ANNEAL[env_name])
+    if env_name.startswith("dmc:"):
+        domain, _ = dmc_tasks().get(env_name[len("dmc:"):], (None, None))
+        if domain in T_ANNEAL:
+            return float(T_ANNEAL[domain])
+    return float(default)
 
 
 def known_envs() -> list[str]:

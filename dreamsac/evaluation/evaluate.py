@@ -33,6 +33,7 @@ from dreamsac.errors import ConfigError
 from dreamsac.evaluation import metrics as M
 from dreamsac.evaluation import plots
 from dreamsac.evaluation.report import safe_name
+from dreamsac.replay import windows
 from dreamsac.runs import load_run
 
 HORIZONS = {"dmc:humanoid": (5, 10, 16), "dmc": (16, 100), "fetch": (8, 16), "probe": (16, 100)}
@@ -90,28 +91,6 @@ def collect(env, agent, opts: EvalOptions) -> list[dict]:
             out["state"] = np.stack([s["state"] for s in steps])
         episodes.append(out)
     return episodes
-
-
-def windows(episodes: list[dict], horizon: int, count: int, rng: np.random.Generator, context: int = 1) -> dict:
-    """`count` windows of 1 + horizon frames: obs0 (K, ...), actions (K, H, A), truth (K, H, ...);
-    with context C > 1 also the C frames ending at obs0 and their previous actions."""
-    valid = [(e, t) for e, ep in enumerate(episodes) for t in range(context - 1, len(ep["action"]) - horizon + 1)]
-    if not valid:
-        raise ConfigError(f"no episode is longer than the horizon {horizon}; raise --max-steps")
-    pick = [valid[i] for i in rng.choice(len(valid), size=min(count, len(valid)), replace=False)]
-    keys = [k for k in episodes[0] if k not in ("action", "energy", "state")]
-    obs0 = {k: np.stack([episodes[e][k][t] for e, t in pick]) for k in keys}
-    actions = np.stack([episodes[e]["action"][t:t + horizon] for e, t in pick])
-    truth = np.stack([episodes[e]["image"][t + 1:t + 1 + horizon] for e, t in pick])
-    out = {"obs0": obs0, "actions": actions, "truth": truth}
-    if context > 1:
-        out["context"] = {"obs": {k: np.stack([episodes[e][k][t - context + 1:t + 1] for e, t in pick]) for k in keys},
-                          "prev_actions": np.stack([np.concatenate([np.zeros((1, actions.shape[-1]), np.float32),
-                                                                    episodes[e]["action"][t - context + 1:t]])
-                                                    for e, t in pick])}
-    if "state" in episodes[0]:  # probes: the true (q, p) of the predicted frames
-        out["states"] = np.stack([episodes[e]["state"][t + 1:t + 1 + horizon] for e, t in pick])
-    return out
 
 
 def _torch(d: dict) -> dict:
@@ -302,12 +281,12 @@ def evaluate_one_step(wm, episodes: list[dict], env=None) -> dict:
         kl_copy.append(dyn.kl(nxt, dyn.hold(cur, step_prior)).float().numpy())
         pairs.append((nxt, step_prior))
         if dyn.hamiltonian is not None:
-            drift, kick = (dyn.dt * dyn.vector_field(cur["mean"])).split(dyn.half, -1)   # (T-1, N, D) each
+            drift, kick = dyn.split(dyn.autonomous_change(cur["mean"]))                  # (T-1, N, D) each
             seen = nxt["mean"].float() - cur["mean"].float()                             # (T-1, N, Z)
-            dq, dp = seen.split(dyn.half, -1)
+            dq, dp = dyn.split(seen)
             flows.append(torch.stack([drift, kick, dq, dp]).norm(dim=-1).mean(-1))  # (4, T-1)
             # the explicit Euler step's change, action included: [dt dH/dp, dt (-dH/dq + g(q) a)]
-            euler = dyn.step_mean(cur["mean"], action.float(), "euler") - cur["mean"].float()   # recorded a in [-1, 1]
+            euler = dyn.step_change(cur["mean"], action)                                 # recorded a in [-1, 1]
             changes.append((euler.flatten(1), seen.flatten(1)))                          # (T-1, N*Z) each
         if env is not None:
             feats["latent"].append(dyn.latent(mode).numpy()[1:])

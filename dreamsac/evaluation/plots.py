@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dreamsac.checkpoint import _atomic
+from dreamsac.checkpoint import atomic_write
 from dreamsac.visualize import prediction_strip, save_png
 
 
@@ -24,7 +24,7 @@ def _save(fig, path: Path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     _plt().close(fig)
-    _atomic(Path(path), lambda tmp: Path(tmp).write_bytes(buf.getvalue()))
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(buf.getvalue()))
 
 
 def prediction_strip_png(path: Path, truth: np.ndarray, pred: np.ndarray) -> None:

@@ -16,7 +16,8 @@ task, so they have no spread):
     energy      Pearson(H_phi, true energy) and sigma_H with Euler vs leapfrog
     adaptation  the curves' first and last points, and the updates each mode needs to reach
                 DreamerV3's final fine-tuned foreground MSE
-Targets (issue 15) are checked from the same numbers and printed as met / not met.
+The study's targets (`check_targets`) are checked from the same numbers and printed as met /
+not met.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import yaml
 
 from dreamsac.checkpoint import atomic_write_text
 from dreamsac.evaluation.plots import bands_png
-from dreamsac.evaluation.report import CSS, Cell, Run, Table, _img, _label_order, load_runs, md_escape, safe_name
+from dreamsac.evaluation.report import CSS, Cell, Run, Table, img_tag, label_order, load_runs, md_escape, safe_name
 
 SCORES = (("foreground_mse", "fg MSE"), ("position_error", "position error"), ("position_lost", "bodies lost"),
           ("position_error_found", "position error, found bodies"))
@@ -53,7 +54,7 @@ def _by(runs, *keys):
 
 def _by_task_label(runs):
     """[((task, label), runs)], by task and then in the methods' display order."""
-    return sorted(_by(runs, "task", "label").items(), key=lambda kv: (kv[0][0], _label_order(kv[0][1])))
+    return sorted(_by(runs, "task", "label").items(), key=lambda kv: (kv[0][0], label_order(kv[0][1])))
 
 
 def _horizons(runs: list[Run]) -> list[str]:
@@ -66,7 +67,7 @@ def prediction_table(runs: list[Run], task: str, key: str) -> Table | None:
     sel = [r for r in _fits(runs) if r.task == task and key in r.eval]
     if not sel:
         return None
-    labels = sorted({r.label for r in sel}, key=_label_order)
+    labels = sorted({r.label for r in sel}, key=label_order)
     hs = _horizons(sel)
     rows = []
     for score, name in SCORES:
@@ -75,7 +76,7 @@ def prediction_table(runs: list[Run], task: str, key: str) -> Table | None:
         for h in hs:
             cells = [Cell([r.eval[key][score][h] for r in sel if r.label == lab and score in r.eval[key]])
                      for lab in labels]
-            refs = sel[0].eval[key]["references"]   # mean_position: position scores only, from runs since session 18
+            refs = sel[0].eval[key]["references"]   # mean_position: position scores only, absent from older runs
             cells += [Cell([refs[ref][score][h]] if score in refs.get(ref, {}) else []) for ref, _ in REFS]
             rows.append(([name, h], cells))
     ro = [r for r in sel if "state_readout" in r.eval]
@@ -190,7 +191,7 @@ def adaptation_table(curves: dict) -> tuple[Table | None, dict]:
     for (task, variant), by_label in sorted(curves.items()):
         ref = next((e for lab, e in by_label.items() if lab.startswith("DreamerV3")), None)
         target = float(ref["foreground_mse_h16"].mean(0)[-1]) if ref is not None and "foreground_mse_h16" in ref else math.nan
-        for label, e in sorted(by_label.items(), key=lambda kv: _label_order(kv[0])):
+        for label, e in sorted(by_label.items(), key=lambda kv: label_order(kv[0])):
             fg = e.get("foreground_mse_h16")
             st = e.get("state_rmse_h16")
             n = None if fg is None or math.isnan(target) else updates_to_reach(e["updates"], fg, target)
@@ -213,7 +214,7 @@ def adaptation_figures(curves: dict, out: Path) -> list[Path]:
     for (task, variant), by_label in sorted(curves.items()):
         for metric, name in (("foreground_mse_h16", "foreground MSE"), ("state_rmse_h16", "state RMSE")):
             series = {f"{lab} (n={e['seeds']})": (np.array(e["updates"]), e[metric].mean(0), e[metric].std(0))
-                      for lab, e in sorted(by_label.items(), key=lambda kv: _label_order(kv[0])) if metric in e}
+                      for lab, e in sorted(by_label.items(), key=lambda kv: label_order(kv[0])) if metric in e}
             if series:
                 f = out / f"adapt_{safe_name(task)}_{safe_name(variant)}_{metric.split('_h')[0]}.png"
                 bands_png(f, series, f"{task} {variant}: {name} at H = 16 vs fine-tuning updates (mean ± std)",
@@ -230,7 +231,7 @@ def _mean(runs, label, task, get):
 
 
 def check_targets(runs: list[Run], reach: dict, key: str = "prediction_context") -> list[dict]:
-    """Issue 15's targets, each {target, met (bool or None: not measured), detail}."""
+    """The probe study's targets, each {target, met (bool or None: not measured), detail}."""
     fits = _fits(runs)
     out = []
     tasks = sorted({r.task for r in fits})
@@ -253,7 +254,7 @@ def check_targets(runs: list[Run], reach: dict, key: str = "prediction_context")
                     best_ref = min(refs["copy"][score]["16"], refs["mean_frame"][score]["16"])
                     ok &= m < best_ref
                     parts.append(f"{score} {m:.3f} vs best reference {best_ref:.3f}")
-                    if score in refs.get("mean_position", {}):  # not in the issue's target; shown beside it
+                    if score in refs.get("mean_position", {}):  # not part of the target; shown beside it
                         parts.append(f"(mean position {refs['mean_position'][score]['16']:.3f})")
                 out.append({"target": name, "met": bool(ok), "detail": "; ".join(parts)})
         for h in ("100", "200"):
@@ -355,8 +356,8 @@ def build_probe_report(roots: list[Path], out: Path, title: str = "Physics probe
                    for t in targets)
     body = [f"<h1>{html.escape(title)}</h1>", "<h2>Targets</h2><table><thead><tr><th>target</th><th>verdict</th>"
             f"<th>numbers</th></tr></thead><tbody>{rows}</tbody></table>"]
-    body += [t.html() for t in tables] + ["<h2>Adaptation curves</h2>"] + [_img(f) for f in curve_figs]
-    body += ["<h2>Figures (lowest seed of each method)</h2>"] + [f"<h4>{html.escape(c)}</h4>{_img(p)}" for c, p in shown]
+    body += [t.html() for t in tables] + ["<h2>Adaptation curves</h2>"] + [img_tag(f) for f in curve_figs]
+    body += ["<h2>Figures (lowest seed of each method)</h2>"] + [f"<h4>{html.escape(c)}</h4>{img_tag(p)}" for c, p in shown]
     atomic_write_text(out / "report.html", f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
                                            f"</title><style>{CSS}</style></head><body>{''.join(body)}</body></html>")
     summary = {"targets": targets, "tables": [t.title for t in tables],

@@ -34,6 +34,7 @@ import numpy as np
 import yaml
 
 from dreamsac.checkpoint import atomic_write_text
+from dreamsac.config import upgrade_legacy
 from dreamsac.evaluation.plots import bands_png
 
 EXPLORE_LABELS = {"random": "+Random", "rnd": "+RND", "icm": "+ICM", "plan2explore": "+Plan2Explore",
@@ -77,7 +78,8 @@ def describe(cfg: dict, run: Path) -> dict:
     if cfg["method"] == "dreamsac":
         if scales.get("vr", 1) == 0:
             label += " w/o L_vr"
-        if d.get("hamiltonian") == "mlp" or d.get("dynamics") == "mlp":
+        variants = upgrade_legacy(cfg, saved=True).get("research", {}).get("variants", [])
+        if d.get("hamiltonian") == "mlp" or {"black_box", "black_box_velocity"} & set(variants):
             label += " w/o H_phi"
         if d.get("encoder") == "cnn":
             label += " w/o SAVi"
@@ -218,11 +220,12 @@ def _grid(runs, key_fn, value_fn) -> tuple[list, list[str], dict]:
         if k is not None and v is not None and not (isinstance(v, float) and math.isnan(v)):
             cells[(k, r.label)].append(v)
     rows = sorted({k for k, _ in cells})
-    labels = sorted({lab for _, lab in cells}, key=_label_order)
+    labels = sorted({lab for _, lab in cells}, key=label_order)
     return rows, labels, cells
 
 
-def _label_order(label: str):
+def label_order(label: str):
+    """Sort key of method labels: the baselines, then DreamSAC, then its ablations ("w/o ...")."""
     return ("DreamSAC" in label, "w/o" in label, label)
 
 
@@ -230,7 +233,7 @@ def table1(runs: list[Run]) -> Table | None:
     evaluated = [r for r in runs if r.eval and r.phase in ("pretrain", "train")]
     rows = []
     keys = sorted({(r.task, r.variant, int(h)) for r in evaluated for h in r.eval["prediction"]["horizons"]})
-    labels = sorted({r.label for r in evaluated}, key=_label_order)
+    labels = sorted({r.label for r in evaluated}, key=label_order)
     for task, variant, h in keys:
         cells = [Cell([r.eval["prediction"]["horizons"][str(h)] for r in evaluated
                        if (r.task, r.variant, r.label) == (task, variant, lab)
@@ -248,7 +251,7 @@ def table1b(runs: list[Run]) -> Table | None:
     method beside the "copy" and "mean frame" references, which a model has to beat."""
     evaluated = [r for r in runs if r.eval and r.phase in ("pretrain", "train")
                  and "foreground_mse" in r.eval.get("prediction", {})]
-    labels = sorted({r.label for r in evaluated}, key=_label_order)
+    labels = sorted({r.label for r in evaluated}, key=label_order)
     rows = []
     metrics = (("foreground_mse", "fg MSE"), ("position_error", "position error"))
     keys = sorted({(r.task, r.variant, int(h)) for r in evaluated for h in r.eval["prediction"]["foreground_mse"]})
@@ -322,7 +325,7 @@ def learning_curves(runs: list[Run], out: Path) -> list[Path]:
     files = []
     for (task, variant), by_label in sorted(groups.items()):
         series = {}
-        for label, curves in sorted(by_label.items(), key=lambda kv: _label_order(kv[0])):
+        for label, curves in sorted(by_label.items(), key=lambda kv: label_order(kv[0])):
             steps = sorted(set.intersection(*[{s for s, _ in c} for c in curves]))
             if not steps:
                 continue
@@ -345,7 +348,8 @@ def _rel(path: Path, roots: list[Path]) -> str:
     return str(path)
 
 
-def _img(path: Path) -> str:
+def img_tag(path: Path) -> str:
+    """A PNG file as an inline HTML <figure> (base64), captioned with its file name."""
     data = base64.b64encode(path.read_bytes()).decode()
     return f"<figure><img alt='{html.escape(path.name)}' src='data:image/png;base64,{data}'><figcaption>{html.escape(path.name)}</figcaption></figure>"
 
@@ -367,7 +371,7 @@ def build_report(roots: list[Path], out: Path, title: str = "DreamSAC report") -
               if t is not None]
     curves = learning_curves(runs, figs)
     examples = []
-    for label in sorted({r.label for r in runs}, key=_label_order):
+    for label in sorted({r.label for r in runs}, key=label_order):
         r = next((r for r in runs if r.label == label and r.eval), None)
         if r is not None:
             for name in ("prediction.png", "energy.png", "tsne.png", "probe_energy.png"):
@@ -382,9 +386,9 @@ def build_report(roots: list[Path], out: Path, title: str = "DreamSAC report") -
            "|---|---|---|---|---|---|---|", runs_table, ""]
     atomic_write_text(out / "report.md", "\n".join(md) + "\n")
     body = [f"<h1>{html.escape(title)}</h1><p>{len(runs)} runs.</p>"] + [t.html() for t in tables]
-    body += ["<h2>Learning curves</h2>"] + [_img(f) for f in curves]
+    body += ["<h2>Learning curves</h2>"] + [img_tag(f) for f in curves]
     body += ["<h2>Evaluation figures (one run per method)</h2>"]
-    body += [f"<h4>{html.escape(cap)}</h4>{_img(p)}" for cap, p in examples]
+    body += [f"<h4>{html.escape(cap)}</h4>{img_tag(p)}" for cap, p in examples]
     page = f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>{CSS}</style></head><body>{''.join(body)}</body></html>"
     atomic_write_text(out / "report.html", page)
     summary = {"runs": [{"path": str(r.path), "label": r.label, "phase": r.phase, "task": r.task,

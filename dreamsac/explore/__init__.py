@@ -6,11 +6,11 @@ from dreamsac.explore.models import (
     ICM, RND, EnsembleLayerNorm, EnsembleLinear, Plan2Explore, RunningStd, SymmetryCuriosity, slots_from_feat,
 )
 from dreamsac.explore.streams import (
-    EXPLORATIONS, STREAMS, T_ANNEAL, ICMStream, Plan2ExploreStream, RNDStream, Stream, SymmetryStream,
-    anneal_weight, build_stream, combine, t_anneal_for,
+    EXPLORATIONS, STREAMS, ICMStream, Plan2ExploreStream, RNDStream, Stream, SymmetryStream, anneal_weight,
+    build_stream, combine,
 )
 
-__all__ = ["EXPLORATIONS", "ICM", "RND", "STREAMS", "T_ANNEAL", "EnsembleLayerNorm", "EnsembleLinear", "ICMStream",
+__all__ = ["EXPLORATIONS", "ICM", "RND", "STREAMS", "EnsembleLayerNorm", "EnsembleLinear", "ICMStream",
            "IntrinsicBehavior", "Plan2Explore", "Plan2ExploreStream", "RNDStream", "RunningStd", "Stream",
            "SymmetryCuriosity", "SymmetryStream", "anneal_weight", "build_stream", "combine", "intrinsic_behavior",
-           "slots_from_feat", "t_anneal_for"]
+           "slots_from_feat"]

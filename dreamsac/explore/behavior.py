@@ -66,7 +66,7 @@ class IntrinsicBehavior(nn.Module):
         return {**{_explore_name(k): v for k, v in ac_metrics.items()}, **reward_metrics}
 
     def _legacy_keys(self, state_dict, prefix, *args) -> None:
-        """Checkpoints from before the streams (session 7) kept the stream's modules and `step`
+        """Checkpoints written before the reward streams existed kept the stream's modules and `step`
         on this module: explorer.rnd.* is now explorer.stream.rnd.*, and so on (`random`, which
         has no stream now, had only `step`: it is dropped)."""
         for key in [k for k in state_dict if k.startswith(prefix)]:

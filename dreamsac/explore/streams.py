@@ -14,6 +14,11 @@
     plan2explore   ensemble disagreement about Z_{t+1}, over its running std
 `STREAMS` is the registry behind `explore.kind` and `dreamsac pretrain --explore` (plus
 `random`, uniform actions, which has no stream). The reward models are in `models.py`.
+
+T_anneal is `explore.t_anneal` as given. The per-task value of the paper belongs to the
+environments (`envs.t_anneal_for`); the runs layer fills `explore.t_anneal: 0` ("the task's")
+in with it before it builds an agent (`runs.task_config`), so nothing here knows envs. A 0 that
+still arrives here (an agent built by hand) means no annealing: w_t = 1 (`anneal_weight`).
 """
 
 from __future__ import annotations
@@ -23,42 +28,9 @@ import abc
 import torch
 from torch import nn
 
-from dreamsac.envs.dmc import dmc_tasks
 from dreamsac.errors import ConfigError
 from dreamsac.explore.models import ICM, RND, Plan2Explore, RunningStd, SymmetryCuriosity, slots_from_feat
 from dreamsac.nets import mlp
-
-# T_anneal in environment steps (Supp. B.4, Table "Annealing duration"): Fetch tasks by their exact
-# env name, DMC tasks by domain (every task of a listed domain shares the value).
-T_ANNEAL: dict[str, float] = {
-    "fetch:reach": 2e5,
-    "fetch:push": 5e5,
-    "fetch:slide": 1e6,
-    "acrobot": 2e5,
-    "reacher": 5e5,
-    "hopper": 5e5,
-    "walker": 5e5,
-    "cheetah": 5e5,
-    "quadruped": 1e6,
-    "humanoid": 1e6,
-}
-
-
-def t_anneal_for(env_name: str, default: float = 5e5) -> float:
-    """T_anneal for an env name: exact match first ('fetch:slide'), then the domain of a
-    'dmc:<domain>_<task>' name ('dmc:walker_walk' -> 'walker'); anything else -> `default`.
-
-    The domain is read from the env registry (dreamsac.envs.dmc.dmc_tasks), since domains and
-    tasks both contain underscores ('humanoid_CMU_run', 'acrobot_swingup_sparse').
-    """
-    if env_name in T_ANNEAL:
-        return float(T_ANNEAL[env_name])
-    if env_name.startswith("dmc:"):
-        domain, _ = dmc_tasks().get(env_name[len("dmc:"):], (None, None))
-        if domain in T_ANNEAL:
-            return float(T_ANNEAL[domain])
-    return float(default)
-
 
 def anneal_weight(step: float, t_anneal: float) -> float:
     """w_t = clip(t / T_anneal, 0, 1) (Supp. B.4); T_anneal <= 0 means no annealing (w = 1)."""
@@ -227,10 +199,10 @@ def build_stream(kind: str, dynamics, action_dim: int, cfg) -> Stream | None:
         if kind == "rnd":
             return RNDStream(feat, cfg.env.size, m.units, m.layers, **rnd)
         if dynamics.hamiltonian is None:
-            raise ConfigError("explore.kind=symmetry needs a Hamiltonian: use --method dreamsac "
-                             "with dreamsac.dynamics=hamiltonian")
+            raise ConfigError("explore.kind=symmetry needs a Hamiltonian: use --method dreamsac, without a "
+                              "research variant that replaces H_phi by a black box")
         return SymmetryStream(feat, cfg.env.size, m.units, m.layers, dynamics.hamiltonian, dynamics.flow,
-                              m.deter, cfg.dreamsac.slots, e.t_anneal or t_anneal_for(cfg.env.name),
+                              m.deter, cfg.dreamsac.slots, e.t_anneal,
                               e.smooth, e.target_ema, **rnd)
     if kind == "icm":
         return ICMStream(feat, action_dim, m.deter, m.units)

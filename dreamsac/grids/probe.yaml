@@ -16,9 +16,9 @@ collect: {episodes: 40, seed: 0, size: 64}
 methods:
   DreamSAC: {method: dreamsac}
   DreamSAC w/o H_phi: {method: dreamsac, set: [dreamsac.hamiltonian=mlp]}
-  DreamSAC black-box dynamics: {method: dreamsac, set: [dreamsac.dynamics=mlp]}
+  DreamSAC black-box dynamics: {method: dreamsac, set: ["research.variants=[black_box]"]}
   DreamerV3: {method: dreamerv3}
-fit: {set: [train.steps=1000]}
+fit: {set: [train.updates=1000]}
 evaluate: {args: [--episodes, 8, --horizons, 16, 50, 100, 200, --windows, 16, --no-tsne]}
 adapt:
   tasks: [probe:pendulum]
@@ -26,5 +26,5 @@ adapt:
   methods: {DreamSAC: [finetune, finetune-wm], DreamerV3: [finetune-wm]}
   # the same learning rate for H, g and the RSSM prior as for the rest (the paper's 1e-5 moves
   # nothing in a few hundred updates); equal updates for every method and mode
-  set: [train.steps=400, train.curve_every=50, train.save_every=100, adapt.hamiltonian_lr=3.0e-4]
+  set: [train.updates=400, train.curve_every=50, train.save_every=100, adapt.hamiltonian_lr=3.0e-4]
 cpus_per_job: 1

@@ -1,12 +1,13 @@
-# The staged recipe of docs/results/README.md 7r, as a grid: DreamSAC's world model fitted in three
-# stages on the same fixed random-action dataset, against DreamerV3 given the same number of
+# The staged recipe (docs/research.md; NOT the paper's method), as a grid: DreamSAC's world model fitted in three
+# stages on the same fixed random-action dataset (every start of every window: the stage
+# inherits starts=0 from E2), against DreamerV3 given the same number of
 # updates (1000 + 600 + 400 = 2000). Each stage is its own run (fit, fit_stage1, fit_stage2); the
 # last one is evaluated and reported.
 #   E1 `fit`: the one-step fit of 7n's setting (momenta are the velocity, Delta t 1, a CNN encoder,
 #      a narrow prior started from the posterior mean, the decoder from the slots alone);
 #   E2 `finetune-h`: only the dynamics (H_phi and g, or the black box) train, against the frozen
 #      filter, on latent overshooting over 16 open-loop steps from every start;
-#   E3 `finetune`: the decoder learns from the open loop's own states (image overshooting over 16
+#   E3 `finetune-wm`: the decoder learns from the open loop's own states (image overshooting over 16
 #      steps) with the dynamics nearly frozen (lr 1e-5), for 400 updates (7t: at 200 one seed in
 #      three still lost the fading bob in 23% of the frames; at 424, 8-12% on all three).
 # Without E2, E3 learns a blur (7r's control). Cost on 2 cores: about 90 core-minutes per staged
@@ -22,26 +23,35 @@ seeds: [0, 1, 2]
 phases: [collect, fit, evaluate]
 collect: {episodes: 40, seed: 0, size: 64}
 methods:
-  DreamSAC black-box staged: &staged
+  # the `staged` preset's settings (configs.yaml), written out: a grid's presets are every job's
+  DreamSAC staged, black box (not the paper's method): &staged
     method: dreamsac
-    set: [dreamsac.dynamics=mlp, train.steps=1000, dreamsac.dt=1.0, dreamsac.encoder=cnn, dreamsac.kinetic=quadratic,
-          dreamsac.momentum=velocity, dreamsac.train_integrator=symplectic_euler,
-          dreamsac.imag_integrator=symplectic_euler, dreamsac.prior_from=mean, dreamsac.prior_init_std=0.1,
-          dreamsac.decoder_input=slots, dreamsac.first_prior=initial]
+    set: [train.updates=1000, dreamsac.dt=1.0, dreamsac.encoder=cnn, dreamsac.imag_integrator=symplectic_euler,
+          dreamsac.prior_init_std=0.1, "research.variants=[black_box_velocity,mean_start,slot_decoder]"]
     stages:
       - mode: finetune-h
-        set: [train.steps=600, model.latent_overshoot=16, model.overshoot_starts=0,
-              model.loss_scales.latent_overshoot=1.0, adapt.hamiltonian_lr=1.0e-3]
+        set: ["research.variants=[black_box_velocity,mean_start,slot_decoder,latent_overshoot]",
+              train.updates=600, research.latent_overshoot.steps=16, research.latent_overshoot.starts=0,
+              research.latent_overshoot.scale=1.0, adapt.hamiltonian_lr=1.0e-3]
       - mode: finetune-wm
-        set: [train.steps=400, model.latent_overshoot=16, model.loss_scales.latent_overshoot=1.0,
-              model.overshoot=16, model.loss_scales.overshoot=1.0, adapt.hamiltonian_lr=1.0e-5]
-  DreamSAC:    # H_phi (Lie H, quadratic kinetic), staged: labelled as the paper's method, so the
-               # report checks issue 15's DreamSAC targets on it
+        set: ["research.variants=[black_box_velocity,mean_start,slot_decoder,overshoot,latent_overshoot]",
+              train.updates=400, research.latent_overshoot.steps=16, research.latent_overshoot.scale=1.0,
+              research.overshoot.steps=16, research.overshoot.starts=0, research.overshoot.scale=1.0,
+              adapt.hamiltonian_lr=1.0e-5]
+  DreamSAC staged, H_phi (not the paper's method):   # the Lie H with a unit mass in place of the black box
     <<: *staged
-    set: [dreamsac.dynamics=hamiltonian, train.steps=1000, dreamsac.dt=1.0, dreamsac.encoder=cnn,
-          dreamsac.kinetic=quadratic, dreamsac.momentum=velocity, dreamsac.train_integrator=symplectic_euler,
-          dreamsac.imag_integrator=symplectic_euler, dreamsac.prior_from=mean, dreamsac.prior_init_std=0.1,
-          dreamsac.decoder_input=slots, dreamsac.first_prior=initial]
-  DreamerV3: {method: dreamerv3, set: [train.steps=2000]}
+    set: [train.updates=1000, dreamsac.dt=1.0, dreamsac.encoder=cnn, dreamsac.imag_integrator=symplectic_euler,
+          dreamsac.prior_init_std=0.1, "research.variants=[velocity,mean_start,slot_decoder]"]
+    stages:
+      - mode: finetune-h
+        set: ["research.variants=[velocity,mean_start,slot_decoder,latent_overshoot]",
+              train.updates=600, research.latent_overshoot.steps=16, research.latent_overshoot.starts=0,
+              research.latent_overshoot.scale=1.0, adapt.hamiltonian_lr=1.0e-3]
+      - mode: finetune-wm
+        set: ["research.variants=[velocity,mean_start,slot_decoder,overshoot,latent_overshoot]",
+              train.updates=400, research.latent_overshoot.steps=16, research.latent_overshoot.scale=1.0,
+              research.overshoot.steps=16, research.overshoot.starts=0, research.overshoot.scale=1.0,
+              adapt.hamiltonian_lr=1.0e-5]
+  DreamerV3: {method: dreamerv3, set: [train.updates=2000]}
 evaluate: {args: [--episodes, 8, --horizons, 16, 50, 100, 200, --windows, 16, --no-tsne]}
 cpus_per_job: 1

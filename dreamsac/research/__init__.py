@@ -21,8 +21,9 @@ __all__ = ["VARIANTS", "Variant", "build_world_model", "selected"]
 
 
 def selected(cfg) -> list[Variant]:
-    """The variants named in cfg.research.variants, checked: known names, no repeats, and the
-    ssm and world_model kinds only with method dreamsac."""
+    """The variants named in cfg.research.variants, checked: known names, no repeats, at most
+    one that decides the prior's dynamics, and the ssm and world_model kinds only with method
+    dreamsac."""
     names = list(cfg.research.variants)
     unknown = [n for n in names if n not in VARIANTS]
     if unknown:
@@ -30,6 +31,10 @@ def selected(cfg) -> list[Variant]:
     if len(set(names)) < len(names):
         raise ConfigError(f"research.variants names a variant twice: {names}")
     chosen = [VARIANTS[n] for n in names]
+    forms = [v.name for v in chosen if getattr(v.cls, "decides_dynamics", False)]
+    if len(forms) > 1:
+        raise ConfigError(f"research variants {forms} each decide the prior's dynamics (the form of H, or a "
+                          "black box); name one of them (velocity momenta with a black box: black_box_velocity)")
     if cfg.method != "dreamsac":
         only = [v.name for v in chosen if v.kind != "loss"]
         if only:
@@ -61,8 +66,8 @@ def build_world_model(obs_space: dict[str, tuple], action_dim: int, cfg) -> Worl
             raise ConfigError(f"research variant '{v.name}' repeats the keywords {sorted(clash)} of another")
         ssm_kwargs.update(kwargs(v))
     wm_class = compose(WorldModel, [v.cls for v in chosen if v.kind == "world_model"])
-    terms = tuple(v.cls(**kwargs(v)) for v in chosen if v.kind == "loss")
     try:
+        terms = tuple(v.cls(**kwargs(v)) for v in chosen if v.kind == "loss")
         return wm_class(obs_space, action_dim, cfg, ssm_class=compose(HamiltonianSSM, [v.cls for v in ssm]),
                         ssm_kwargs=ssm_kwargs, losses=terms)
     except TypeError as e:  # a keyword in research.<name> that the variant does not take

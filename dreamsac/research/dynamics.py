@@ -32,22 +32,29 @@ from dreamsac.world_model.ssm import State
 
 
 # ----------------------------------------------------------------------------- the form of H
+class DynamicsForm(HamiltonianSSM):
+    """A variant that decides what the prior's dynamics is (the form of H, or no H at all): at
+    most one of them may be named (research.selected)."""
+
+    decides_dynamics = True
+
+
 @variant("quadratic_kinetic", "ssm")
-class QuadraticKinetic(HamiltonianSSM):
+class QuadraticKinetic(DynamicsForm):
     """H = 1/2 |p|^2 + V(q) (with either H class): the momentum is the coordinates' velocity."""
 
     hamiltonian_classes = {"lie": QuadraticLieHamiltonian, "mlp": QuadraticMLPHamiltonian}
 
 
 @variant("residual_kinetic", "ssm")
-class ResidualKinetic(HamiltonianSSM):
+class ResidualKinetic(DynamicsForm):
     """H = 1/2 |p|^2 + H_phi(q, p): dq/dt = p + dH_phi/dp, a force that may depend on p."""
 
     hamiltonian_classes = {"lie": ResidualLieHamiltonian, "mlp": ResidualMLPHamiltonian}
 
 
 @variant("metric_kinetic", "ssm")
-class MetricKinetic(HamiltonianSSM):
+class MetricKinetic(DynamicsForm):
     """H = 1/2 sum_i |L_i(q) p~_i|^2 + V(q): a mass that depends on q, unit at the start, with
     the inverse mass kept in ((1 - b)^2, (1 + b)^2) by metric_bound b (0: unbounded)."""
 
@@ -130,7 +137,7 @@ class MLPDynamics(torch.nn.Module):
 
 
 @variant("black_box", "ssm")
-class BlackBox(HamiltonianSSM):
+class BlackBox(DynamicsForm):
     """A black-box prior mean in place of H and g, for comparison: what the slots and the
     filter can predict without a Hamiltonian. No energy, no integrator."""
 

@@ -120,6 +120,15 @@ class HamiltonianSSM(StateSpaceModel):
             dh_dq, dh_dp = hamiltonian_grads(self.hamiltonian, q, p)
         return torch.cat([dh_dp, -dh_dq], -1)
 
+    def split(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(..., N, Z) -> q, p, each (..., N, D), in fp32."""
+        return z.float().split(self.half, -1)
+
+    def autonomous_change(self, z: torch.Tensor) -> torch.Tensor:
+        """dt times the autonomous flow at Z, dt [dH/dp, -dH/dq]: what one explicit step with no
+        action would change (B, N, Z), for diagnostics."""
+        return self.dt * self.vector_field(z)
+
     def step_change(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The explicit Euler step's change of Z, action included, dt [dH/dp, -dH/dq + g(q) a]:
         z (B, N, Z), action (B, A) -> (B, N, Z) (for diagnostics: what the prior's step explains)."""

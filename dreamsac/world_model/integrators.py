@@ -5,9 +5,9 @@
 euler_step: explicit Euler, used while training the world model (Supp. B.2 "Dual Integration").
 leapfrog_step: the paper's explicit leapfrog with the control in both momentum half-steps,
     used in imagination and evaluation; symplectic when H = K(p) + V(q) and a = 0.
-symplectic_euler_step: kick, then drift (not in the paper): the step of `dreamsac.momentum:
-    velocity`, where p_t is the last step's velocity, half a step behind q_t; with
-    H = |p|^2/2 + V(q) it is Stormer-Verlet in position form (docs/dreamsac.md).
+symplectic_euler_step: kick, then drift (not in the paper): the step of the `velocity` research
+    variant, where p_t is the last step's velocity, half a step behind q_t; with
+    H = |p|^2/2 + V(q) it is Stormer-Verlet in position form (docs/research.md).
 
 Every step has the signature step(hamiltonian, input_matrix, q, p, action, dt, *, create_graph)
 -> (q_next, p_next). Shapes: q, p (B, ...) alike; hamiltonian(q, p) -> (B,); input_matrix(q)

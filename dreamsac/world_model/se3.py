@@ -1,6 +1,6 @@
 """SE(3) geometry of the slot latents: layout, group action, canonical frames, relative poses.
 
-Layout (SPEC §2; docs/hamiltonian.md). Each slot i carries q^i, p^i in R^D, D = 64, read as
+Layout (docs/hamiltonian.md, docs/decisions.md). Each slot i carries q^i, p^i in R^D, D = 64, read as
 
     q^i = [ x^i (3) | k vectors (k x 3) | scalars (D - 3 - 3k) ]
     p^i = [ pi^i (3) | k vectors (k x 3) | scalars (D - 3 - 3k) ]
@@ -77,7 +77,7 @@ def apply_se3(
     *,
     layout: SlotLayout | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The action g . Z of g = (R, t) on slot latents (the g of paper Eq. 2, SPEC §2).
+    """The action g . Z of g = (R, t) on slot latents (the g of paper Eq. 2).
 
     q, p: (B, N, D); rotation (B, 3, 3) or (3, 3); translation (B, 3) or (3,).
     x^i -> R x^i + t; every other vector of q^i and p^i (pi^i included) -> R v; scalars fixed.
@@ -146,7 +146,7 @@ def canonical_frame(v1: torch.Tensor, v2: torch.Tensor, eps: float = FRAME_EPS) 
 def lift(q: torch.Tensor, layout: SlotLayout = DEFAULT_LAYOUT, eps: float = FRAME_EPS):
     """Slot coordinates -> group elements u_i = (R_i, x^i): frames (B, N, 3, 3), points (B, N, 3).
 
-    R_i is the canonical frame of q^i's first two vector channels (SPEC §2): deterministic, so
+    R_i is the canonical frame of q^i's first two vector channels (docs/decisions.md): deterministic, so
     H is one function of (q, p), unlike LieConv's sampled lift.
     """
     x, vectors, _ = layout.split(q)

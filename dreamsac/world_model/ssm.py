@@ -90,7 +90,7 @@ class StateSpaceModel(nn.Module, abc.ABC):
     @abc.abstractmethod
     def kl(self, lhs: State, rhs: State) -> torch.Tensor:
         """KL(lhs || rhs) -> (...); a model may read its own settings (HamiltonianSSM with
-        `momentum: velocity` scores q alone), so call it on the instance."""
+        the `velocity` research variant scores q alone), so call it on the instance."""
         ...
 
     @staticmethod
@@ -114,7 +114,7 @@ class StateSpaceModel(nn.Module, abc.ABC):
     def kl_prior(self, post: State, prior: State, action: torch.Tensor, is_first: torch.Tensor) -> State:
         """The prior that the world model's dynamics and representation KLs score `post`
         against, (B, T, ...): the filter's own `prior`, unless a model trains its dynamics on
-        other starts (HamiltonianSSM's `prior_noise`). action (B, T, A) = a_{t-1}, is_first (B, T)."""
+        other starts (the `prior_noise` research variant). action (B, T, A) = a_{t-1}, is_first (B, T)."""
         return prior
 
     def energy_metrics(self, start: State, actor) -> dict:
@@ -150,7 +150,7 @@ class StateSpaceModel(nn.Module, abc.ABC):
 
     def open_loop_kl(self, post: State, prior: State) -> torch.Tensor:
         """KL(post || prior) for a prior state reached by `rollout` (latent overshooting,
-        `WorldModel.latent_overshoot_loss`); the one-step `kl` unless a model says otherwise."""
+        the `latent_overshoot` research variant); the one-step `kl` unless a model says otherwise."""
         return self.kl(post, prior)
 
     def reset(self, state: State, action: torch.Tensor, is_first: torch.Tensor) -> tuple[State, torch.Tensor]:
