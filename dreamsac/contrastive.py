@@ -23,7 +23,7 @@ def blur_kernel(size: int) -> int:
 class ViewAugment(nn.Module):
     """(B, 3, H, W) float in [0, 1] -> same shape and range, parameters drawn per sample.
 
-    SPEC §3, in this order: RandomResizedCrop (scale [0.8, 1], ratio [0.75, 1.33]);
+    In this order (docs/decisions.md): RandomResizedCrop (scale [0.8, 1], ratio [0.75, 1.33]);
     RandomPerspective (distortion 0.5, p 0.5); ColorJitter (brightness, contrast, saturation
     0.4, hue 0.1, p 0.8); GaussianBlur (sigma [0.1, 2], p 0.5, kernel `blur_kernel(H)`).
     kornia draws the random parameters of every sample separately, on the input's device.

@@ -12,21 +12,10 @@ from dreamsac.config import load_config
 from dreamsac.explore import slots_from_feat
 from dreamsac.world_model.hssm import HamiltonianSSM
 from dreamsac.world_model.model import WorldModel
+from worldmodel_checks import batch, check_one_update, check_vector_field, check_view_seed, first_step_grads, wm_grads
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-def batch(B=2, T=6, A=2, seed=0, goal=False):
-    rng = np.random.default_rng(seed)
-    data = {"image": rng.integers(0, 256, (B, T, 64, 64, 3), dtype=np.uint8),
-            "action": rng.uniform(-1, 1, (B, T, A)).astype(np.float32),
-            "reward": rng.normal(size=(B, T)).astype(np.float32),
-            "is_first": np.zeros((B, T), bool), "is_terminal": np.zeros((B, T), bool)}
-    data["is_first"][:, 0] = True
-    if goal:
-        data["goal"] = rng.normal(size=(B, T, 3)).astype(np.float32)
-    return data
 
 
 def make(overrides=(), goal=False):
@@ -39,21 +28,8 @@ def make(overrides=(), goal=False):
                                        ["dreamsac.separable=true"]])
 def test_one_update_shapes_and_gradient_flow(overrides):
     """(Each research variant's update: tests/test_research.py.)"""
-    agent, data = make(overrides, goal=True), batch(goal=True)
-    d = agent.to_torch(data)
-    post, prior = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
-    cfg = agent.cfg.dreamsac
-    assert post["stoch"].shape == (2, 6, cfg.slots, 2 * cfg.coord_dim)
-    assert prior["std"].shape == post["mean"].shape
-    before = {k: v.clone() for k, v in agent.state_dict().items()}
-    metrics = agent.train_step(data)
-    assert all(np.isfinite(v) for v in metrics.values()), metrics
-    after = agent.state_dict()
-    moved = lambda prefix: any(not torch.equal(before[k], after[k]) for k in after if k.startswith(prefix))
-    for prefix in ("wm.encoder", "wm.dynamics.gru", "wm.dynamics.prior_std_raw", "wm.decoder",
-                   "wm.reward_head", "wm.vr_head", "ac.actor", "ac.critic"):
-        assert moved(prefix), prefix
-    assert metrics["wm/vr_loss"] > 0
+    agent = make(overrides, goal=True)
+    metrics, moved = check_one_update(agent, batch(goal=True))
     assert type(agent.wm) is WorldModel and type(agent.wm.dynamics) is HamiltonianSSM   # no research variant
     # the dynamics loss reaches H and g through the Euler step (second-order graph)
     assert moved("wm.dynamics.hamiltonian") and moved("wm.dynamics.input_matrix")
@@ -349,26 +325,10 @@ def test_view_loss_learns_from_the_pixels(encoder):
 
 
 def test_view_seed_is_the_first_frame_prior():
-    """L_vr's views start from the same slots as the sequence pass's is_first steps (with the
-    integrated first prior too: tests/test_research.py)."""
+    """L_vr's views start from the same slots as the sequence pass's is_first steps: the learned
+    initial slots z_0 (with the integrated first prior: tests/test_research.py)."""
     agent = make()
-    wm = agent.wm
-    d = agent.to_torch(batch(B=3, T=2))
-    with torch.no_grad():
-        mean, deter = wm.view_seed(3)
-        _, prior = wm.dynamics.observe(wm.embed(d), d["action"], d["is_first"])
-    assert torch.allclose(mean, prior["mean"][:, 0], atol=1e-6)
-    assert torch.allclose(deter, prior["deter"][:, 0], atol=1e-6)
-    assert torch.equal(mean[0], mean[2])                               # frame-independent
-
-
-def _wm_grads(agent, data, seed=0):
-    torch.manual_seed(seed)                         # same view crops, noise and L_vr frames
-    loss, _, metrics = agent.wm.loss(agent.to_torch(data))
-    agent.wm.zero_grad(set_to_none=True)
-    loss.backward()
-    return {k: (p.grad.clone() if p.grad is not None else torch.zeros_like(p))
-            for k, p in agent.wm.named_parameters()}, metrics
+    assert torch.allclose(check_view_seed(agent)[0], agent.wm.dynamics.initial_z, atol=1e-6)
 
 
 @pytest.mark.parametrize("method,explore,reward_free", [("dreamsac", "symmetry", True),
@@ -380,8 +340,8 @@ def test_pretraining_is_reward_free(method, explore, reward_free):
     agent = Agent({"image": (64, 64, 3)}, 2, load_config(["tiny"], [f"method={method}", f"explore.kind={explore}"]))
     data = batch()
     zero = {**data, "reward": np.zeros_like(data["reward"])}
-    grads, metrics = _wm_grads(agent, data)
-    grads_zero, _ = _wm_grads(agent, zero)
+    grads, metrics = wm_grads(agent, data)
+    grads_zero, _ = wm_grads(agent, zero)
     assert "wm/reward_loss" in metrics                                  # still logged
     head = [k for k in grads if k.startswith("reward_head.")]
     if reward_free:
@@ -432,12 +392,7 @@ def test_vector_field_is_the_euler_steps_change():
 
     agent = make()
     dyn = agent.wm.dynamics
-    z = torch.randn(4, dyn.slots, dyn.zdim)                                   # (B, N, Z)
-    with torch.no_grad():
-        step = dyn.step_mean(z, torch.zeros(4, 2), "euler") - z
-    field = dyn.vector_field(z)
-    assert field.shape == z.shape and not field.requires_grad
-    assert torch.allclose(dyn.dt * field, step, atol=1e-6)
+    z, field = check_vector_field(dyn)
     assert not torch.allclose(field[..., :dyn.half], z[..., dyn.half:])       # the learned H: dq/dt is not p
     a = torch.rand(4, 2) * 2 - 1
     with torch.no_grad():
@@ -455,15 +410,8 @@ def test_first_step_prior_is_the_initial_slots_and_trains_no_dynamics():
     train them. (With velocity momenta, and the integrated first prior of runs saved before it:
     tests/test_research.py.)"""
     agent = make()
-    dyn, wm = agent.wm.dynamics, agent.wm
-    data = agent.to_torch(batch(B=2, T=6))
-    post, prior = dyn.observe(wm.embed(data), data["action"], data["is_first"])
-    kl = dyn.kl({k: v.detach() for k, v in post.items()}, prior)           # (B, T)
-    dynamics = [*dyn.hamiltonian.parameters(), *dyn.input_matrix.parameters()]
-    grad = lambda loss, params: [g for g in torch.autograd.grad(loss, params, retain_graph=True,
-                                                                allow_unused=True) if g is not None]
-    first = grad(kl[:, 0].sum(), dynamics)
-    later = grad(kl[:, 1:].sum(), dynamics)
+    dyn = agent.wm.dynamics
+    first, later, kl, prior, grad = first_step_grads(agent)
     assert sum(float(g.abs().sum()) for g in later) > 0
     assert sum(float(g.abs().sum()) for g in first) == 0
     assert torch.allclose(prior["mean"][:, 0], dyn.initial_z.expand_as(prior["mean"][:, 0]))

@@ -27,32 +27,17 @@ from dreamsac.world_model import (
     symplectic_euler_step,
 )
 from dreamsac.world_model.se3 import canonical_frame
+from worldmodel_checks import check_se3_invariant, f64, gen, rel_close, slots, symplectic_defect
 
-f64 = torch.float64
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-
-def gen(seed: int = 0) -> torch.Generator:
-    return torch.Generator().manual_seed(seed)
-
-
-def slots(batch=4, n=6, dim=64, seed=0, dtype=f64):
-    g = gen(seed)
-    q = torch.randn(batch, n, dim, generator=g, dtype=dtype)
-    return q, torch.randn(batch, n, dim, generator=g, dtype=dtype)
 
 
 def hat(w: torch.Tensor) -> torch.Tensor:
     x, y, z = w.unbind(-1)
     o = torch.zeros_like(x)
     return torch.stack((o, -z, y, z, o, -x, -y, x, o), -1).unflatten(-1, (3, 3))
-
-
-def rel_close(a: torch.Tensor, b: torch.Tensor, rtol: float = 1e-9):
-    scale = max(a.abs().max().item(), b.abs().max().item(), 1e-12)
-    assert (a - b).abs().max().item() <= rtol * scale, ((a - b).abs().max().item(), scale)
 
 
 # ----------------------------------------------------------------------------- layout and group action
@@ -134,24 +119,7 @@ CONFIGS = {
 def test_invariant_hamiltonian_is_se3_and_permutation_invariant(name):
     torch.manual_seed(0)
     kwargs = CONFIGS[name]
-    n = kwargs.get("num_slots", 6)
-    model = InvariantHamiltonian(**kwargs).double()
-    q, p = slots(4, n, seed=8)
-    energy = model(q, p)
-    assert energy.shape == (4,)
-    for seed in range(3):
-        rot, trans = random_se3(4, generator=gen(10 + seed), translation_scale=3.0)
-        perm = torch.randperm(n, generator=gen(20 + seed))
-        q2, p2 = apply_se3(q, p, rot, trans)
-        rel_close(model(q2[:, perm], p2[:, perm]), energy)
-    # not trivially invariant: H depends on the input and on the *relative* pose of the slots
-    assert energy.std() > 1e-4
-    rot, trans = random_se3(4, generator=gen(30))
-    q_one, p_one = apply_se3(q[:, :1], p[:, :1], rot, trans)  # move one slot only
-    q3, p3 = torch.cat((q_one, q[:, 1:]), 1), torch.cat((p_one, p[:, 1:]), 1)
-    assert (model(q3, p3) - energy).abs().min() > 1e-6
-    # the momentum and the scalars matter too
-    assert (model(q, 1.5 * p) - energy).abs().min() > 1e-6
+    check_se3_invariant(InvariantHamiltonian(**kwargs).double(), kwargs.get("num_slots", 6))
 
 
 def test_mlp_hamiltonian_is_not_invariant():
@@ -229,19 +197,6 @@ def test_discrete_work_identity(step):
         errors.append(((delta - dt * power).abs() / (dt * power).abs()).max().item())
     assert errors[-1] < 1e-2
     assert errors[1] < errors[0] / 5 and errors[2] < errors[1] / 5  # O(dt)
-
-
-def symplectic_defect(step, hamiltonian, q, p, dt=0.1):
-    shape, n = q.shape, q.numel()
-
-    def flow(z):
-        q1, p1 = step(hamiltonian, None, z[:n].view(shape), z[n:].view(shape), None, dt, create_graph=True)
-        return torch.cat((q1.flatten(), p1.flatten()))
-
-    jac = torch.autograd.functional.jacobian(flow, torch.cat((q.flatten(), p.flatten())))
-    eye, zero = torch.eye(n, dtype=q.dtype), torch.zeros(n, n, dtype=q.dtype)
-    omega = torch.cat((torch.cat((zero, eye), 1), torch.cat((-eye, zero), 1)))
-    return (jac.T @ omega @ jac - omega).abs().max().item()
 
 
 def test_leapfrog_is_symplectic_for_separable_h():

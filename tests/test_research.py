@@ -25,33 +25,21 @@ from dreamsac.research.kinetic import (MetricLieHamiltonian, QuadraticLieHamilto
                                        ResidualLieHamiltonian, ResidualMLPHamiltonian, UnitMass)
 from dreamsac.research.losses import Hill, LatentOvershoot, Overshoot
 from dreamsac.research.registry import KINDS, variant
-from dreamsac.world_model import (InvariantHamiltonian, MLPHamiltonian, apply_se3, hamiltonian_grads,
-                                  leapfrog_step, random_se3)
+from dreamsac.world_model import InvariantHamiltonian, MLPHamiltonian, hamiltonian_grads, leapfrog_step
 from dreamsac.world_model.hssm import HamiltonianSSM
 from dreamsac.world_model.integrators import DT
 from dreamsac.world_model.model import WorldModel
+from worldmodel_checks import (batch, check_one_update, check_se3_invariant, check_vector_field, check_view_seed, f64, gen, slots,
+                               first_step_grads, symplectic_defect, wm_grads)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 ROOT = Path(__file__).parents[1]
 LEGACY = Path(__file__).parent / "data" / "legacy_run"
 SPACE = {"image": (64, 64, 3)}
-f64 = torch.float64
 
 
 # ----------------------------------------------------------------------------- helpers
-def batch(B=2, T=6, A=2, seed=0, goal=False):
-    rng = np.random.default_rng(seed)
-    data = {"image": rng.integers(0, 256, (B, T, 64, 64, 3), dtype=np.uint8),
-            "action": rng.uniform(-1, 1, (B, T, A)).astype(np.float32),
-            "reward": rng.normal(size=(B, T)).astype(np.float32),
-            "is_first": np.zeros((B, T), bool), "is_terminal": np.zeros((B, T), bool)}
-    data["is_first"][:, 0] = True
-    if goal:
-        data["goal"] = rng.normal(size=(B, T, 3)).astype(np.float32)
-    return data
-
-
 def cfg_of(variants=(), overrides=(), method="dreamsac"):
     """The tiny config with research.variants = variants."""
     return load_config(["tiny"], [f"method={method}", f"research.variants=[{','.join(variants)}]", *overrides])
@@ -68,16 +56,6 @@ def build(variants=(), overrides=(), method="dreamsac"):
     return build_world_model(SPACE, 2, cfg_of(variants, overrides, method))
 
 
-def _wm_grads(agent, data, seed=0):
-    torch.manual_seed(seed)                         # same view crops, noise and L_vr frames
-    loss, _, metrics = agent.wm.loss(agent.to_torch(data))
-    agent.wm.zero_grad(set_to_none=True)
-    loss.backward()
-    return {k: (p.grad.clone() if p.grad is not None else torch.zeros_like(p))
-            for k, p in agent.wm.named_parameters()}, metrics
-
-
-# velocity momenta with Δt 0.5 and the same p in imagination (the variant sets the training integrator)
 VELOCITY = ["velocity"]
 VELOCITY_SET = ["dreamsac.imag_integrator=symplectic_euler", "dreamsac.dt=0.5"]
 MOMENTA = {"learned": ([], []), "velocity": (VELOCITY, VELOCITY_SET)}
@@ -107,22 +85,9 @@ def test_every_registered_variant_is_exercised_and_has_its_config_subtree():
 @pytest.mark.parametrize("name", sorted(ONE_EACH))
 def test_one_update_shapes_and_gradient_flow_with_each_variant(name):
     variants = ONE_EACH[name]
-    agent, data = make(variants, goal=True), batch(goal=True)
+    agent = make(variants, goal=True)
     assert type(agent.wm.dynamics).__name__.endswith(name) or VARIANTS[name].kind != "ssm"
-    d = agent.to_torch(data)
-    post, prior = agent.wm.dynamics.observe(agent.wm.embed(d), d["action"], d["is_first"])
-    cfg = agent.cfg.dreamsac
-    assert post["stoch"].shape == (2, 6, cfg.slots, 2 * cfg.coord_dim)
-    assert prior["std"].shape == post["mean"].shape
-    before = {k: v.clone() for k, v in agent.state_dict().items()}
-    metrics = agent.train_step(data)
-    assert all(np.isfinite(v) for v in metrics.values()), metrics
-    after = agent.state_dict()
-    moved = lambda prefix: any(not torch.equal(before[k], after[k]) for k in after if k.startswith(prefix))
-    for prefix in ("wm.encoder", "wm.dynamics.gru", "wm.dynamics.prior_std_raw", "wm.decoder",
-                   "wm.reward_head", "wm.vr_head", "ac.actor", "ac.critic"):
-        assert moved(prefix), prefix
-    assert metrics["wm/vr_loss"] > 0
+    metrics, moved = check_one_update(agent, batch(goal=True))
     if agent.wm.dynamics.hamiltonian is None:  # the black box: no H, no g, no energy metrics
         assert moved("wm.dynamics.mlp_dynamics") and agent.wm.dynamics.input_matrix is None
         assert "dyn/abs_delta_h" not in metrics
@@ -339,18 +304,6 @@ def test_the_black_box_has_no_euler_step_and_its_dynamics_group_is_the_mlp():
 
 
 # ----------------------------------------------------------------------------- the first step's prior
-def first_step_grads(agent):
-    """The dynamics KL's gradients on H and g from an episode's first step and from the rest."""
-    dyn, wm = agent.wm.dynamics, agent.wm
-    data = agent.to_torch(batch(B=2, T=6))
-    post, prior = dyn.observe(wm.embed(data), data["action"], data["is_first"])
-    kl = dyn.kl({k: v.detach() for k, v in post.items()}, prior)           # (B, T)
-    dynamics = [*dyn.hamiltonian.parameters(), *dyn.input_matrix.parameters()]
-    grad = lambda loss, params: [g for g in torch.autograd.grad(loss, params, retain_graph=True,
-                                                                allow_unused=True) if g is not None]
-    return grad(kl[:, 0].sum(), dynamics), grad(kl[:, 1:].sum(), dynamics), kl, prior, grad
-
-
 @pytest.mark.parametrize("variants,overrides", [(VELOCITY, VELOCITY_SET), (["integrated_first_prior"], []),
                                                 ([*VELOCITY, "integrated_first_prior"], VELOCITY_SET)],
                          ids=["velocity", "integrated", "velocity-integrated"])
@@ -374,20 +327,10 @@ def test_the_first_step_prior_with_velocity_momenta_and_integrated(variants, ove
         assert "dynamics.first_std_raw" not in agent.wm.state_dict()
 
 
-@pytest.mark.parametrize("variants", [[], ["integrated_first_prior"]], ids=["core", "integrated"])
-def test_view_seed_is_the_first_frame_prior_with_either_first_step(variants):
-    """L_vr's views start from the same slots as the sequence pass's is_first steps."""
-    agent = make(variants)
-    wm = agent.wm
-    d = agent.to_torch(batch(B=3, T=2))
-    with torch.no_grad():
-        mean, deter = wm.view_seed(3)
-        _, prior = wm.dynamics.observe(wm.embed(d), d["action"], d["is_first"])
-    assert torch.allclose(mean, prior["mean"][:, 0], atol=1e-6)
-    assert torch.allclose(deter, prior["deter"][:, 0], atol=1e-6)
-    assert torch.equal(mean[0], mean[2])                               # frame-independent
-    learned_z0 = torch.allclose(mean[0], wm.dynamics.initial_z, atol=1e-6)
-    assert learned_z0 == (not variants)                                # the two first steps differ
+def test_view_seed_is_the_first_frame_prior_with_the_integrated_first_step():
+    """As the core's (tests/test_dreamsac.py), but the seed is H's step from z_0, not z_0 itself."""
+    agent = make(["integrated_first_prior"])
+    assert not torch.allclose(check_view_seed(agent)[0], agent.wm.dynamics.initial_z, atol=1e-6)
 
 
 def test_a_config_saved_before_first_prior_loads_with_the_integrated_first_prior(tmp_path):
@@ -560,7 +503,7 @@ def test_overshooting_alone_trains_the_dynamics(method):
     without it nothing does. The gradient reaches them only through the K prior steps."""
     def grads(variants):
         agent = make(variants, ["research.overshoot.steps=3", *ONLY_OVERSHOOT], method=method)
-        return _wm_grads(agent, batch(B=3, T=8))
+        return wm_grads(agent, batch(B=3, T=8))
     g, metrics = grads(["overshoot"])
     dyn = [k for k in g if k.startswith(("dynamics.hamiltonian.", "dynamics.img_in.", "dynamics.gru"))]
     assert dyn and metrics["wm/overshoot_loss"] > 0
@@ -595,7 +538,7 @@ def test_latent_overshooting_trains_the_prior_only(method):
     (`open_loop_kl` holds it). Without it nothing gets a gradient."""
     def grads(variants):
         agent = make(variants, ["research.latent_overshoot.steps=3", *ONLY_LATENT_OVERSHOOT], method=method)
-        return _wm_grads(agent, batch(B=3, T=8))
+        return wm_grads(agent, batch(B=3, T=8))
     g, metrics = grads(["latent_overshoot"])
     assert metrics["wm/latent_overshoot_loss"] > 0
     dyn = [k for k in g if k.startswith(("dynamics.hamiltonian.", "dynamics.img_in.", "dynamics.gru"))]
@@ -682,45 +625,11 @@ def test_vector_field_of_the_quadratic_kinetic_energy_moves_q_by_p():
     """dt * vector_field(Z) is the explicit Euler step's change of Z with no action, and with the
     quadratic kinetic energy its q half is p itself (the core case is in tests/test_dreamsac.py)."""
     dyn = make(["quadratic_kinetic"]).wm.dynamics
-    z = torch.randn(4, dyn.slots, dyn.zdim)                                   # (B, N, Z)
-    with torch.no_grad():
-        step = dyn.step_mean(z, torch.zeros(4, 2), "euler") - z
-    field = dyn.vector_field(z)
-    assert field.shape == z.shape and not field.requires_grad
-    assert torch.allclose(dyn.dt * field, step, atol=1e-6)
-    assert torch.allclose(dyn.step_change(z, torch.zeros(4, 2)), step, atol=1e-6)
+    z, field = check_vector_field(dyn)
     assert torch.allclose(field[..., :dyn.half], z[..., dyn.half:])
 
 
 # ----------------------------------------------------------------------------- forms of H (kinetic)
-def gen(seed: int = 0) -> torch.Generator:
-    return torch.Generator().manual_seed(seed)
-
-
-def slots(batch=4, n=6, dim=64, seed=0, dtype=f64):
-    g = gen(seed)
-    q = torch.randn(batch, n, dim, generator=g, dtype=dtype)
-    return q, torch.randn(batch, n, dim, generator=g, dtype=dtype)
-
-
-def rel_close(a: torch.Tensor, b: torch.Tensor, rtol: float = 1e-9):
-    scale = max(a.abs().max().item(), b.abs().max().item(), 1e-12)
-    assert (a - b).abs().max().item() <= rtol * scale, ((a - b).abs().max().item(), scale)
-
-
-def symplectic_defect(step, hamiltonian, q, p, dt=0.1):
-    shape, n = q.shape, q.numel()
-
-    def flow(z):
-        q1, p1 = step(hamiltonian, None, z[:n].view(shape), z[n:].view(shape), None, dt, create_graph=True)
-        return torch.cat((q1.flatten(), p1.flatten()))
-
-    jac = torch.autograd.functional.jacobian(flow, torch.cat((q.flatten(), p.flatten())))
-    eye, zero = torch.eye(n, dtype=q.dtype), torch.zeros(n, n, dtype=q.dtype)
-    omega = torch.cat((torch.cat((zero, eye), 1), torch.cat((-eye, zero), 1)))
-    return (jac.T @ omega @ jac - omega).abs().max().item()
-
-
 def perturb_metric(model: MetricLieHamiltonian, seed: int = 0, scale: float = 0.05) -> None:
     """Give a metric H a non-trivial L_i(q) (it starts at the identity)."""
     with torch.no_grad():
@@ -735,26 +644,10 @@ KINETIC_FORMS = {"quadratic-kinetic": QuadraticLieHamiltonian, "residual-kinetic
 def test_kinetic_forms_of_the_lie_h_are_se3_and_permutation_invariant(name):
     """As tests/test_hamiltonian.py's invariance test of the core H, for the research forms."""
     torch.manual_seed(0)
-    n = 3
-    model = KINETIC_FORMS[name](num_slots=n, layers=1, heads=2, width=32).double()
+    model = KINETIC_FORMS[name](num_slots=3, layers=1, heads=2, width=32).double()
     if isinstance(model, MetricLieHamiltonian):
         perturb_metric(model)
-    q, p = slots(4, n, seed=8)
-    energy = model(q, p)
-    assert energy.shape == (4,)
-    for seed in range(3):
-        rot, trans = random_se3(4, generator=gen(10 + seed), translation_scale=3.0)
-        perm = torch.randperm(n, generator=gen(20 + seed))
-        q2, p2 = apply_se3(q, p, rot, trans)
-        rel_close(model(q2[:, perm], p2[:, perm]), energy)
-    # not trivially invariant: H depends on the input and on the *relative* pose of the slots
-    assert energy.std() > 1e-4
-    rot, trans = random_se3(4, generator=gen(30))
-    q_one, p_one = apply_se3(q[:, :1], p[:, :1], rot, trans)  # move one slot only
-    q3, p3 = torch.cat((q_one, q[:, 1:]), 1), torch.cat((p_one, p[:, 1:]), 1)
-    assert (model(q3, p3) - energy).abs().min() > 1e-6
-    # the momentum and the scalars matter too
-    assert (model(q, 1.5 * p) - energy).abs().min() > 1e-6
+    check_se3_invariant(model, 3)
 
 
 @pytest.mark.parametrize("variants,hamiltonian,cls", [

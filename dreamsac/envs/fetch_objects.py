@@ -1,4 +1,4 @@
-"""FetchPush with extra blocks (the `objects` variant at test: 3 blocks, SPEC §7).
+"""FetchPush with extra blocks (the `objects` variant at test: 3 blocks; docs/envs.md).
 
 The stock push.xml has one block, `object0`. We write a copy of it with `object1`...
 next to the installed assets (includes resolved through absolute paths; nothing in the

@@ -1,4 +1,4 @@
-"""Out-of-distribution variants of the environments (paper Supp. D.2; SPEC §7).
+"""Out-of-distribution variants of the environments (paper Supp. D.2).
 
 `make_env(name, variant=V, split="train"|"test")` builds the task with variant V. Each variant
 defines what `train` and `test` mean; `reset()` re-applies it (re-sampling where it samples) and

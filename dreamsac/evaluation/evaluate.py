@@ -1,6 +1,6 @@
 """`dreamsac evaluate RUN`: the paper's world-model evaluations of one run, into RUN/eval/.
 
-    prediction   open-loop image MSE at the paper's horizons (Table 1; SPEC §8), foreground
+    prediction   open-loop image MSE at the paper's horizons (Table 1), foreground
                  MSE, on probes the known-answer position error, and the same scores for the
                  "copy" and "mean frame" references (`evaluate_prediction`)
     energy       sigma_H over a zero-action rollout, Euler vs leapfrog, and each one's MSE (Table 8)
@@ -40,7 +40,7 @@ HORIZONS = {"dmc:humanoid": (5, 10, 16), "dmc": (16, 100), "fetch": (8, 16), "pr
 
 
 def default_horizons(env_name: str) -> tuple[int, ...]:
-    """SPEC §8: DMC 16 and 100 (Humanoid 5, 10, 16), Fetch 8 and 16."""
+    """DMC 16 and 100 (Humanoid 5, 10, 16), Fetch 8 and 16."""
     for prefix, hs in HORIZONS.items():
         if env_name.startswith(prefix):
             return hs

@@ -1,4 +1,4 @@
-"""The paper's evaluation quantities as functions of tensors (SPEC §8; paper §4, Supp. E, F).
+"""The paper's evaluation quantities as functions of tensors (paper §4, Supp. E, F).
 
     open_loop        condition on one real frame (or C context frames), roll the prior out with
                      the recorded actions, decode: predicted frames (B, H, h, w, 3) in [0, 1]

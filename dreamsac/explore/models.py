@@ -1,4 +1,4 @@
-"""The reward models of unsupervised pre-training (paper §3.3, Supp. B.4; SPEC §4): the
+"""The reward models of unsupervised pre-training (paper §3.3, Supp. B.4): the
 networks and statistics each intrinsic reward is computed with. Which of them an update
 trains and how imagination reads them is `streams.py`; the behaviour is `behavior.py`.
 
@@ -256,7 +256,7 @@ class RND(nn.Module):
 
 # ----------------------------------------------------------------------------- ICM
 class ICM(nn.Module):
-    """ICM's forward-model curiosity (Pathak et al. 2017) on world-model latents (SPEC §4 baseline).
+    """ICM's forward-model curiosity (Pathak et al. 2017) on world-model latents (a baseline of the paper).
 
     A `layers`-deep MLP f(feat_t, a_t) predicts target_{t+1} (e.g. the next step's flat Z);
     r_ICM = mean_k (f(feat_t, a_t) - target_{t+1})_k^2. The inverse model is left out: the
