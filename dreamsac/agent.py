@@ -154,7 +154,10 @@ class Agent(WorldModelLearner):
             self.updates += 1
             return {k: float(v) for k, v in metrics.items()}
 
-        # Imagination starts from every posterior state of the batch: N = B * T.
+        # Imagination starts from every posterior state of the batch: N = B * T (the frames of the
+        # batch the world model's states are of, `WorldModel.state_frames`: all of them but with
+        # an objective that infers only some)
+        data = {k: v[:, self.wm.state_frames(data["action"].shape[1])] for k, v in data.items()}
         start = {k: v.detach().reshape(-1, *v.shape[2:]) for k, v in post.items()}
         start_cont = 1.0 - data["is_terminal"].reshape(-1).float()
         if self.explorer is not None:

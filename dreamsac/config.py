@@ -159,6 +159,7 @@ RANGES: dict[str, str] = {
                                           "prior_init_std", "prior_min_std", "vr_temperature", "vr_dim")},
     "dreamsac.energy_metrics_every": "nonneg", "dreamsac.vr_frames": "pos",
     "research.prior_noise.sigma": "nonneg", "research.hill.scale": "nonneg", "research.hill.states": "pos",
+    "research.sysid.context": "pos", "research.sysid.horizon": "pos", "research.sysid.kl_scale": "nonneg",
     **{f"research.{v}.{k}": kind for v in ("overshoot", "latent_overshoot")
        for k, kind in (("steps", "pos"), ("starts", "nonneg"), ("scale", "nonneg"))},
     "explore.t_anneal": "nonneg", "explore.smooth": "nonneg", "explore.target_ema": "prob",
@@ -175,6 +176,9 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "behavior.act": ("silu", "elu"),                      # the keys of nets.ACTIVATIONS (tested)
     "behavior.actor_dist": ("normal", "tanh_normal"),     # behavior.Actor.DISTS reads these
     "research.prior_noise.dirs": ("all", "across"),       # research.dynamics.PriorNoise.DIRS (tested)
+    "research.sysid.initial_encoder": ("filter", "stacked"),  # research.sysid.SystemIdentification's (tested)
+    "research.sysid.decode": ("q", "qp"),
+    "research.sysid.integrator": ("leapfrog", "euler", "symplectic_euler"),
 }
 PRECISIONS = ("float32", "bfloat16", "auto")  # auto: agent.resolve_precision
 _RANGE_TEXT = {"pos": "> 0", "nonneg": ">= 0", "prob": "in [0, 1]"}

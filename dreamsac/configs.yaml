@@ -79,6 +79,7 @@ defaults:
     variants: []             # e.g. [velocity, mean_start, latent_overshoot]; [] = the paper's world model
     quadratic_kinetic: {}    # H = |p|^2/2 + V(q): dq/dt = p from the start
     residual_kinetic: {}     # H = |p|^2/2 + H_phi(q, p)
+    separable_mlp: {}        # H = K(p) + V(q), two MLPs on the flattened slots (HGN++'s; h_layers x h_width)
     metric_kinetic: {metric_bound: 0.5}   # H = p^T M(q)^-1 p / 2 + V(q), |L(q) - I| < b (0: unbounded); lie H
     velocity: {}             # p_t = (q_t - q_{t-1}) / dt, H = |p|^2/2 + V(q), symplectic Euler in training
     black_box: {}            # mu = Z + MLP(Z, a) in place of H and g (a control)
@@ -91,6 +92,11 @@ defaults:
                              # sequence (0 = every start)
     latent_overshoot: {steps: 16, starts: 1, scale: 0.5}   # PlaNet's latent overshooting (both methods)
     hill: {margin: 0.0, scale: 1.0, states: 32}   # penalty on V's hills across the motion (unit-mass H)
+    sysid: {context: 5, horizon: 30, initial_encoder: filter, decode: q, integrator: leapfrog, kl_scale: 0.001,
+            reverse: false}   # system identification (HGN's objective): infer Z from `context` frames (filter |
+                             # stacked), integrate H open loop `horizon` steps, decode from q (q | qp), sum the
+                             # reconstruction, kl_scale x KL on the initial state; reverse: time-reversed chunks
+                             # of zero-action data; needs replay.length >= context + horizon
 
   # Unsupervised pretraining (`dreamsac pretrain`); paper section 3.3, Supp. B.4; docs/exploration.md.
   explore:
@@ -220,6 +226,26 @@ presets:
   staged:
     dreamsac: {dt: 1.0, encoder: cnn, imag_integrator: symplectic_euler, prior_init_std: 0.1}
     research: {variants: [black_box_velocity, mean_start, slot_decoder]}
+
+  # System identification (docs/research.md), NOT the paper's method: DreamSAC's world model with
+  # H fitted over a 30-step open loop from 5 context frames, decoded from q (add after `probe`).
+  sysid:
+    research: {variants: [sysid]}
+    replay: {length: 35}
+
+  # An HGN++-style reference (Botev et al. 2021) built from this package's parts, NOT the paper's
+  # method: 5 frames stacked into one Gaussian over a 16 + 16 latent, H = K(p) + V(q) as two
+  # 5 x 250 MLPs, leapfrog at latent dt 0.125 in training and imagination, decoded from q, KL
+  # on the initial state at 1e-3, no L_vr; `dreamsac fit` / `evaluate` only (its filter is not
+  # trained, so it does not act). Add after a size preset: `--preset probe hgn`.
+  hgn:
+    model: {lr: 1.5e-4, loss_scales: {vr: 0.0}}
+    dreamsac: {slots: 1, coord_dim: 16, encoder: cnn, dt: 0.125, h_layers: 5, h_width: 250,
+               train_integrator: leapfrog, imag_integrator: leapfrog}
+    research: {variants: [separable_mlp, sysid],
+               sysid: {context: 5, horizon: 30, initial_encoder: stacked, decode: q, integrator: leapfrog,
+                       kl_scale: 0.001}}
+    replay: {length: 35}
 
   # DreamerV3 12M-parameter model with the paper's batch; for a GPU.
   12m:

@@ -29,7 +29,8 @@ from dreamsac.world_model import InvariantHamiltonian, MLPHamiltonian, hamiltoni
 from dreamsac.world_model.hssm import HamiltonianSSM
 from dreamsac.world_model.integrators import DT
 from dreamsac.world_model.model import WorldModel
-from worldmodel_checks import (batch, check_one_update, check_se3_invariant, check_vector_field, check_view_seed, f64, gen, slots,
+from worldmodel_checks import (batch, check_one_update, check_se3_invariant, check_vector_field, check_view_seed, f64, gen,
+                               rel_close, slots,
                                first_step_grads, symplectic_defect, wm_grads)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -64,6 +65,7 @@ MOMENTA = {"learned": ([], []), "velocity": (VELOCITY, VELOCITY_SET)}
 # ----------------------------------------------------------------------------- every variant trains
 # each registered variant alone (hill needs a unit-mass H): one update of the whole agent
 ONE_EACH = {name: [name] for name in VARIANTS} | {"hill": ["quadratic_kinetic", "hill"]}
+ONE_EACH_SET = {"sysid": ["research.sysid.horizon=10"]}     # tiny's chunks are 16 steps
 
 
 def test_every_registered_variant_is_exercised_and_has_its_config_subtree():
@@ -85,7 +87,7 @@ def test_every_registered_variant_is_exercised_and_has_its_config_subtree():
 @pytest.mark.parametrize("name", sorted(ONE_EACH))
 def test_one_update_shapes_and_gradient_flow_with_each_variant(name):
     variants = ONE_EACH[name]
-    agent = make(variants, goal=True)
+    agent = make(variants, ONE_EACH_SET.get(name, ()), goal=True)
     assert type(agent.wm.dynamics).__name__.endswith(name) or VARIANTS[name].kind != "ssm"
     metrics, moved = check_one_update(agent, batch(goal=True))
     if agent.wm.dynamics.hamiltonian is None:  # the black box: no H, no g, no energy metrics
@@ -1016,3 +1018,125 @@ def test_one_dt_default():
     assert spec["presets"]["paper"]["dreamsac"]["dt"] == DT
     assert inspect.signature(HamiltonianSSM.__init__).parameters["dt"].default == DT
     assert inspect.signature(rollout).parameters["dt"].default == DT
+
+
+# ----------------------------------------------------------------------------- system identification
+SYSID = ["research.sysid.horizon=10"]
+
+
+def test_sysid_trains_h_through_the_open_loop_alone():
+    """With one context frame and no KL, the only way the loss reaches H_phi and g is the
+    integrated open loop: the prior's dynamics are fitted over the horizon they are scored on.
+    The filter objective's gradient on H is there too, but from the one-step KLs alone."""
+    agent = make(["sysid"], [*SYSID, "research.sysid.context=1", "research.sysid.kl_scale=0", "model.loss_scales.vr=0"])
+    data = batch(B=2, T=16)
+    grads, metrics = wm_grads(agent, data)
+    h = [g for k, g in grads.items() if k.startswith("dynamics.hamiltonian.")]
+    assert sum(float(g.abs().sum()) for g in h) > 0 and metrics["wm/open_loop_steps"] == 10
+    assert metrics["wm/open_loop_image_loss"] > 0
+
+
+@pytest.mark.parametrize("encoder", ["filter", "stacked"])
+def test_sysid_open_loop_sees_only_the_context(encoder):
+    """The window's states after the context depend on the context frames and the actions, not
+    on the frames they are scored against: changing those frames moves the loss, not the states."""
+    agent = make(["sysid"], [*SYSID, f"research.sysid.initial_encoder={encoder}", "model.loss_scales.vr=0"])
+    agent.eval()
+    data = batch(B=2, T=16)
+    other = {**data, "image": data["image"].copy()}
+    other["image"][:, 5:] = 255 - other["image"][:, 5:]
+    out = []
+    for d in (data, other):
+        torch.manual_seed(3)
+        with torch.no_grad():
+            loss, states, _ = agent.wm.loss(agent.to_torch(d))
+        out.append((float(loss), states))
+    (l1, s1), (l2, s2) = out
+    frames = agent.wm.state_frames(16)
+    assert s1["stoch"].shape[1] == frames.stop - frames.start == (15 if encoder == "filter" else 11)
+    assert torch.equal(s1["stoch"], s2["stoch"]) and l1 != l2
+
+
+def test_sysid_decodes_from_q_alone_or_from_q_and_p():
+    for decode, reads_p in (("q", False), ("qp", True)):
+        wm = build(["sysid"], [*SYSID, f"research.sysid.decode={decode}"])
+        state = {"stoch": torch.randn(2, wm.dynamics.slots, wm.dynamics.zdim)}
+        moved = {**state, "stoch": torch.cat([state["stoch"][..., :wm.dynamics.half],
+                                              state["stoch"][..., wm.dynamics.half:] + 1.0], -1)}
+        with torch.no_grad():
+            same = torch.equal(wm.decode(state), wm.decode(moved))
+        assert same != reads_p, decode
+
+
+def test_sysid_stacked_encoder_kl_is_on_the_initial_state_only():
+    """`stacked`: KL(q(Z_{C-1} | x_{0:C}) || N(0, I)), one Gaussian per chunk, HGN's."""
+    from dreamsac.world_model.hssm import diagonal_kl
+
+    wm = build(["sysid"], [*SYSID, "research.sysid.initial_encoder=stacked"])
+    ctx = {k: torch.as_tensor(v[:, :5]) for k, v in batch(B=2, T=16).items()}
+    torch.manual_seed(0)
+    states, start, kl = wm.infer_start(ctx)
+    assert states["stoch"].shape[1] == 1 and kl.shape == (2,)
+    unit = {"mean": torch.zeros_like(start["mean"]), "std": torch.ones_like(start["std"])}
+    assert torch.allclose(kl, diagonal_kl(start, unit))
+
+
+def test_sysid_time_reversal_only_where_it_is_the_same_physics():
+    from dreamsac.research.sysid import time_reversed
+
+    data = {k: torch.as_tensor(v) for k, v in batch(B=64, T=8).items()}
+    data["action"][:32] = 0                       # zero-action chunks may be reversed
+    data["is_first"][40:, 4] = True               # (those have actions anyway)
+    data["action"][16:32, 3] = 0.5                # one action: not reversible
+    torch.manual_seed(0)
+    out = time_reversed(data, 6)
+    flipped = [b for b in range(64) if not torch.equal(out["image"][b], data["image"][b])]
+    assert flipped and all(b < 16 for b in flipped)                                # only zero-action chunks
+    b = flipped[0]
+    assert torch.equal(out["image"][b, :6], data["image"][b, :6].flip(0))          # the first 6 steps reversed
+    assert torch.equal(out["image"][b, 6:], data["image"][b, 6:])                  # the rest as it was
+    assert torch.equal(out["action"], data["action"]) and torch.equal(out["is_first"], data["is_first"])
+
+
+def test_sysid_refuses_a_window_longer_than_the_chunk_and_unknown_choices():
+    with pytest.raises(ConfigError, match="replay.length=16.*research.sysid.horizon=11"):
+        build(["sysid"])                          # 5 + 30 > 16
+    with pytest.raises(ConfigError, match="research.sysid.decode"):
+        load_config(["tiny"], ["method=dreamsac", "research.sysid.decode=p"])
+    with pytest.raises(ConfigError, match="use method=dreamsac"):
+        build(["sysid"], SYSID, method="dreamerv3")
+
+
+def test_separable_mlp_h_is_k_of_p_plus_v_of_q():
+    from dreamsac.research.kinetic import SeparableMLPHamiltonian
+
+    torch.manual_seed(0)
+    h = SeparableMLPHamiltonian(num_slots=2, dim=8, width=16, layers=2).double()
+    q, p = slots(3, 2, dim=8, seed=1)
+    q2, p2 = slots(3, 2, dim=8, seed=2)
+    rel_close(h(q, p) + h(q2, p2), h(q, p2) + h(q2, p))       # separable: mixed terms cancel
+    rel_close(h(q, p), h.kinetic_energy(p) + h.potential_energy(q))
+    assert (h(q, p) - h(q2, p)).abs().min() > 1e-6 and (h(q, p) - h(q, p2)).abs().min() > 1e-6
+
+
+@pytest.mark.slow
+def test_sysid_agent_trains_pretrains_and_finetunes(tmp_path):
+    """The agent works with the system-identification objective: train, reward-free pretraining
+    with symmetry curiosity, and the paper's finetune loop from that checkpoint, end to end."""
+    from dreamsac import checkpoint as ckpt
+    from dreamsac.cli import main
+
+    common = ["--env", "probe:pendulum", "--preset", "tiny", "--set", "train.log_every=50", "train.progress=false",
+              "research.variants=[sysid]", "research.sysid.horizon=10"]
+    assert main(["train", "--method", "dreamsac", "--logdir", str(tmp_path / "train"), *common,
+                 "train.steps=112"]) == 0
+    assert main(["pretrain", "--explore", "symmetry", "--method", "dreamsac", "--logdir", str(tmp_path / "pre"),
+                 *common, "train.steps=112"]) == 0
+    assert main(["finetune", "--from", str(tmp_path / "pre"), "--env", "probe:pendulum", "--mode", "finetune",
+                 "--logdir", str(tmp_path / "fine"), "--set", "train.steps=112", "train.progress=false"]) == 0
+    for run in ("train", "pre", "fine"):
+        rows = [json.loads(line) for line in (tmp_path / run / "metrics.jsonl").read_text().splitlines()]
+        assert rows[-1]["wm/open_loop_steps"] == 10 and np.isfinite(rows[-1]["wm/loss"]), run
+        cfg = yaml.safe_load((tmp_path / run / "config.yaml").read_text())
+        assert cfg["research"]["variants"] == ["sysid"], run
+    assert ckpt.load_checkpoint(tmp_path / "fine" / "checkpoint.pt")["counters"]["updates"] > 0

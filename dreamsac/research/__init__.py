@@ -12,7 +12,7 @@ HamiltonianSSM (kind ssm), of WorldModel (kind world_model), or as loss terms (k
 from __future__ import annotations
 
 from dreamsac.errors import ConfigError
-from dreamsac.research import decoding, dynamics, losses  # noqa: F401  (they register their variants)
+from dreamsac.research import decoding, dynamics, losses, sysid  # noqa: F401  (they register their variants)
 from dreamsac.research.registry import VARIANTS, Variant
 from dreamsac.world_model.hssm import HamiltonianSSM
 from dreamsac.world_model.model import WorldModel
@@ -65,11 +65,18 @@ def build_world_model(obs_space: dict[str, tuple], action_dim: int, cfg) -> Worl
         if clash:
             raise ConfigError(f"research variant '{v.name}' repeats the keywords {sorted(clash)} of another")
         ssm_kwargs.update(kwargs(v))
+    wm_kwargs: dict = {}
+    for v in chosen:
+        if v.kind == "world_model":
+            clash = set(wm_kwargs) & set(kwargs(v))
+            if clash:
+                raise ConfigError(f"research variant '{v.name}' repeats the keywords {sorted(clash)} of another")
+            wm_kwargs.update(kwargs(v))
     wm_class = compose(WorldModel, [v.cls for v in chosen if v.kind == "world_model"])
     try:
         terms = tuple(v.cls(**kwargs(v)) for v in chosen if v.kind == "loss")
         return wm_class(obs_space, action_dim, cfg, ssm_class=compose(HamiltonianSSM, [v.cls for v in ssm]),
-                        ssm_kwargs=ssm_kwargs, losses=terms)
+                        ssm_kwargs=ssm_kwargs, losses=terms, **wm_kwargs)
     except TypeError as e:  # a keyword in research.<name> that the variant does not take
         if "unexpected keyword" in str(e):
             raise ConfigError(f"research.variants {[v.name for v in chosen]}: {e}") from None

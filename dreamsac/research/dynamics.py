@@ -7,6 +7,7 @@ its own keywords, `research.<name>` in the config.
     quadratic_kinetic       H = 1/2 |p|^2 + V(q): dq/dt = p from the first update on
     residual_kinetic        H = 1/2 |p|^2 + H_phi(q, p)
     metric_kinetic          H = 1/2 p^T M(q)^-1 p + V(q), unit mass at the start      (Lie H only)
+    separable_mlp           H = K(p) + V(q), two MLPs on the flattened slots (HGN++'s)
     velocity                p_t = (q_t - q_{t-1}) / dt with H = 1/2 |p|^2 + V(q), stepped by
                             symplectic Euler in training (the three go together)
     black_box               mu_{t+1} = Z_t + MLP(Z_t, a_t): no H, no g                  (a control)
@@ -24,7 +25,8 @@ import torch
 from dreamsac.errors import ConfigError
 from dreamsac.nets import mlp
 from dreamsac.research.kinetic import (MetricLieHamiltonian, QuadraticLieHamiltonian, QuadraticMLPHamiltonian,
-                                       ResidualLieHamiltonian, ResidualMLPHamiltonian, UnitMass)
+                                       ResidualLieHamiltonian, ResidualMLPHamiltonian, SeparableMLPHamiltonian,
+                                       UnitMass)
 from dreamsac.research.registry import variant
 from dreamsac.world_model.hamiltonian import InputMatrix
 from dreamsac.world_model.hssm import HamiltonianSSM, bound_action, diagonal_kl
@@ -51,6 +53,17 @@ class ResidualKinetic(DynamicsForm):
     """H = 1/2 |p|^2 + H_phi(q, p): dq/dt = p + dH_phi/dp, a force that may depend on p."""
 
     hamiltonian_classes = {"lie": ResidualLieHamiltonian, "mlp": ResidualMLPHamiltonian}
+
+
+@variant("separable_mlp", "ssm")
+class SeparableMLP(DynamicsForm):
+    """H = K(p) + V(q) with two MLPs on the flattened slots (HGN++'s: 5 x 250 with a smooth
+    activation in the paper's runs; `dreamsac.h_layers`, `h_width` here), whatever
+    `dreamsac.hamiltonian` names: the separable, non-invariant H of the field's pixel models."""
+
+    def build_dynamics(self, action, units, *, hamiltonian, separable, layers, heads, width, g_hidden):
+        self.hamiltonian = SeparableMLPHamiltonian(self.slots, self.half, width, layers)
+        self.input_matrix = InputMatrix(self.half, action, g_hidden)
 
 
 @variant("metric_kinetic", "ssm")

@@ -5,6 +5,7 @@
     ResidualLieHamiltonian    H = 1/2 |p|^2 + LieTransformer(content(q, p), pair(q))
     ResidualMLPHamiltonian    H = 1/2 |p|^2 + MLP(flatten(q, p))
     MetricLieHamiltonian      H = 1/2 sum_i |L_i(q) p~_i|^2 + V(q), unit mass at the start
+    SeparableMLPHamiltonian   H = K(p) + V(q), two MLPs (HGN++'s)
 
 With a unit mass dq/dt = dH/dp = p from the first update on: the momentum is the velocity of
 the coordinates. Each is an InvariantHamiltonian / MLPHamiltonian subclass, so H's interface
@@ -17,6 +18,7 @@ import torch
 from torch import nn
 
 from dreamsac.errors import ConfigError
+from dreamsac.nets import SecondOrderSiLU, mlp
 from dreamsac.world_model.hamiltonian import (InvariantHamiltonian, MLPHamiltonian, content_features,
                                               momentum_in_frame, pair_features)
 from dreamsac.world_model.se3 import SlotLayout, lift
@@ -141,3 +143,24 @@ class QuadraticMLPHamiltonian(UnitMass, MLPHamiltonian):
 class ResidualMLPHamiltonian(MLPHamiltonian):
     def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         return super().forward(q, p) + quadratic_kinetic(p)
+
+
+class SeparableMLPHamiltonian(MLPHamiltonian):
+    """H = K(p) + V(q), two MLPs on the flattened momenta and coordinates (HGN++'s H: separable,
+    so leapfrog is symplectic; not invariant). `layers` hidden layers of `width` each."""
+
+    inputs = 1  # each MLP reads one of q, p
+
+    def __init__(self, num_slots: int = 6, dim: int = 64, width: int = 250, layers: int = 5):
+        super().__init__(num_slots, dim, width, layers)    # self.net: V(q)
+        self.separable = True
+        self.kinetic = mlp(num_slots * dim, width, layers, 1, norm=False, act=SecondOrderSiLU)
+
+    def forward(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        return self.kinetic_energy(p) + self.potential_energy(q)
+
+    def potential_energy(self, q: torch.Tensor) -> torch.Tensor:
+        return self.net(q.flatten(-2)).squeeze(-1)
+
+    def kinetic_energy(self, p: torch.Tensor) -> torch.Tensor:
+        return self.kinetic(p.flatten(-2)).squeeze(-1)

@@ -148,6 +148,10 @@ class WorldModel(nn.Module):
                         "wm/post_entropy": self.dynamics.entropy(post).detach()})
         return total, post, metrics
 
+    def state_frames(self, T: int) -> slice:
+        """The frames of a (B, T) batch that `loss`'s states (B, T', ...) are of: all T here."""
+        return slice(0, T)
+
     def loss_terms(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], State, State, torch.Tensor]:
         """The unscaled terms of `loss`, each (B, T) but vr and the extra terms (scalars), the
         posterior and prior states, and the KL before its free bits (B, T)."""
@@ -229,6 +233,13 @@ class WorldModel(nn.Module):
         return prior["mean"].expand(n, -1, -1), prior["deter"].expand(n, -1)
 
     # ------------------------------------------------------------------ open-loop prediction
+    def observe_context(self, batch: dict[str, torch.Tensor]) -> State:
+        """The state an open loop starts from after C context frames (B, C, ...): the filter's
+        posterior at the last, its mode (evaluation's open loops). is_first of the first
+        frame is taken as given; a model that infers its start otherwise overrides this."""
+        post, _ = self.dynamics.observe(self.embed(batch), batch["action"], batch["is_first"])
+        return self.dynamics.mode({k: v[:, -1] for k, v in post.items()})
+
     @torch.no_grad()
     def predict_video(self, batch: dict[str, torch.Tensor], context: int = 5) -> torch.Tensor:
         """Observe `context` frames, then imagine the rest with the recorded actions.
