@@ -144,19 +144,29 @@ def build_parser() -> argparse.ArgumentParser:
     _run_args(p, "run directory (created if missing)", "continue the fit in LOGDIR (same --data)")
     _config_args(p)
 
-    p = sub.add_parser("collect", help="write a fixed dataset of episodes (random or a run's policy)",
+    p = sub.add_parser("collect", help="write a fixed dataset of episodes (random, zero or a run's policy)",
                        description="Act in --env for --episodes episodes from --seed and write them to --out "
-                                   "in the replay format (probes keep the true state). Never mixes datasets.")
-    p.add_argument("--env", required=True, help="environment name, e.g. probe:pendulum")
+                                   "in the replay format (probes keep the true state), with OUT/dataset.json "
+                                   "recording the env, its options, the policy and the seed. Never mixes "
+                                   "datasets. Probe options go in the name (docs/envs.md), e.g. --env "
+                                   "'probe:spring?radius=0.8,bg=grey' or 'probe:pendulum?params=dm' --size 32 "
+                                   "(the DM suite's setting); fit on the data with the same --env and "
+                                   "--set env.size=SIZE.")
+    p.add_argument("--env", required=True, help="environment name, e.g. probe:pendulum, or a probe with options: "
+                                                "probe:NAME?radius=R,bg=dark|grey|LEVEL,params=default|dm")
     p.add_argument("--out", required=True, type=Path, help="new folder for the episodes")
     p.add_argument("--episodes", type=int, default=20, help="episodes (default 20)")
     p.add_argument("--steps", type=int, help="agent steps per episode at most (default: the env's limit)")
     p.add_argument("--seed", type=int, default=0, help="seed of the env resets and random actions (default 0)")
-    p.add_argument("--size", type=int, default=64, help="image side (default 64)")
+    p.add_argument("--size", type=int, default=64, help="image side, a power of two >= 16 (default 64; 32 for "
+                                                        "the HGN / DM suite comparison)")
     p.add_argument("--variant", help="OOD variant (docs/envs.md), e.g. gravity")
     p.add_argument("--split", choices=("train", "test"),
                    help="side of --variant (default test: the changed physics)")
-    p.add_argument("--policy", default="random", help="random (default) or a run directory whose behaviour acts")
+    p.add_argument("--policy", default="random",
+                   help="random (default: uniform actions), zero (a = 0 every step: the autonomous system, "
+                        "energy conserved on the probes, like HGN's data) or a run directory whose behaviour "
+                        "acts (a directory named zero or random: ./zero)")
 
     p = sub.add_parser("config", help="print the resolved configuration as YAML",
                        description="Resolve presets and overrides and print the result.")
@@ -189,6 +199,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "RUN/eval_<overrides> and leaves RUN/eval as it was")
     p.add_argument("--name", default="", help="write RUN/eval_NAME instead of RUN/eval (default with --set: "
                                               "from the overrides)")
+    p.add_argument("--vpt-steps", type=int, default=300, help="predicted steps of the VPT windows, the cap of "
+                                                              "VPT, on long episodes of their own (default 300)")
+    p.add_argument("--vpt-sequences", type=int, default=16, help="long episodes (one VPT window each; default 16)")
+    p.add_argument("--vpt-threshold", type=float, default=0.025, help="e_t above which a frame is not valid "
+                                                                      "(default 0.025, Botev et al.)")
+    p.add_argument("--h-drift-steps", type=int, default=200, help="zero-action open loop of the relative H "
+                                                                  "drift (default 200)")
+    p.add_argument("--poly-degree", type=int, default=3, help="degree of the polynomial read-out, 1-5 (default 3)")
 
     p = sub.add_parser("report", help="the paper's tables and figures from evaluated runs",
                        description="Collect runs (any folder with checkpoint.pt under each RUN_DIR), "
@@ -281,11 +299,14 @@ def cmd_collect(args) -> int:
     kwargs = {"size": args.size, "shadows": False}
     if args.split and not args.variant:
         raise SystemExit("dreamsac collect: --split needs --variant")
+    if args.size < 16 or args.size & (args.size - 1):
+        raise SystemExit(f"dreamsac collect: --size must be a power of two >= 16 (what env.size accepts), "
+                         f"got {args.size}")
     if args.variant:
         kwargs.update(variant=args.variant, split=args.split or "test")
     res = collect(args.env, args.out, args.episodes, args.seed, args.steps,
-                  "random" if args.policy == "random" else Path(args.policy), kwargs)
-    print(f"collected {res['episodes']} episodes, {res['steps']} steps -> {res['out']}")
+                  args.policy if args.policy in ("random", "zero") else Path(args.policy), kwargs)
+    print(f"collected {res['episodes']} episodes, {res['steps']} steps ({res['policy']} policy) -> {res['out']}")
     return 0
 
 
@@ -298,7 +319,9 @@ def cmd_evaluate(args) -> int:
                            horizons=tuple(args.horizons or ()), windows=args.windows,
                            drift_steps=args.drift_steps, view_states=args.view_states, context=args.context,
                            tsne=not args.no_tsne, seed=args.seed, overrides=tuple(args.overrides),
-                           name=args.name)
+                           name=args.name, vpt_steps=args.vpt_steps, vpt_sequences=args.vpt_sequences,
+                           vpt_threshold=args.vpt_threshold, h_drift_steps=args.h_drift_steps,
+                           poly_degree=args.poly_degree)
         res = evaluate_run(run, opts)
         pred = ", ".join(f"H={h} {v:.4f}" for h, v in res["prediction"]["horizons"].items())
         extra = ""

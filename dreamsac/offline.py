@@ -6,8 +6,10 @@
 
 `collect` writes episodes of one environment to a folder in the replay format (one
 `<id>.npz` per episode, the true state kept as `state` on the probes), acting with a
-uniform-random policy or with a pretrained run's behaviour (`--policy RUN`, e.g. the
-symmetry explorer), from a fixed seed. `fit` trains a method's world model on such a folder
+uniform-random policy, with a = 0 at every step (`--policy zero`: autonomous dynamics, energy
+conserved on the probes, like HGN's data) or with a pretrained run's behaviour (`--policy RUN`,
+e.g. the symmetry explorer), from a fixed seed; `dataset.json` beside the episodes records how
+(env, policy, seed, counts, make_env keywords and, on the probes, the resolved env settings). `fit` trains a method's world model on such a folder
 with no environment and no actor-critic: every method sees the same data, and an update
 costs the world model alone. `fit` builds only the world model and its optimiser
 (`WorldModelLearner`) and saves only their state (the agent's `wm.*` keys and `wm_opt`).
@@ -241,23 +243,32 @@ class ProgressScores:
         self.env.close()
 
 
+POLICIES = ("random", "zero")  # collect's built-in policies; anything else is a run directory
+DATASET_META = "dataset.json"
+
+
 def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps: int | None = None,
             policy: str | Path = "random", env_kwargs: dict | None = None) -> dict:
     """Write `episodes` episodes of `env_name` into `out` (replay format, one file each).
 
-    policy "random": uniform actions from np.random.default_rng(seed); or a run directory,
-    whose behaviour policy acts (sampling, as during collection). Probes also store the true
-    (q, p) as `state`. Returns counts.
+    policy "random": uniform actions from np.random.default_rng(seed); "zero": a = 0 at every
+    step (the autonomous system: a probe's energy is conserved); or a run directory, whose
+    behaviour policy acts (sampling, as during collection). Probes also store the true (q, p)
+    as `state`. `out/dataset.json` records the env, policy, seed, counts and env keywords (and a
+    probe's `settings()`). Returns counts.
     """
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         what = "episodes" if any(out.glob("*.npz")) else "files"
         raise RunError(f"{out} already holds {what}; choose another --out (datasets are never mixed)")
     agent = None
-    if policy != "random":
+    if isinstance(policy, str) and policy not in POLICIES:
+        policy = Path(policy)
+    if isinstance(policy, Path):
         _, agent, _ = load_run(policy)
     env = make_env(env_name, seed=seed, **(env_kwargs or {}))
     rng = np.random.default_rng(seed)
+    shape = (1, *env.action_space.shape)
     # written into a sibling folder and renamed when complete: a crash or signal never leaves
     # a partial dataset under `out` (a leftover .partial folder is ours and is started afresh)
     partial = out.with_name(out.name + ".partial")
@@ -268,16 +279,28 @@ def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps:
     total = 0
     try:
         for e in range(episodes):
-            act = uniform(rng, (1, *env.action_space.shape)) if agent is None else AgentPolicy(agent, 1)
+            if agent is not None:
+                act = AgentPolicy(agent, 1)
+            elif policy == "zero":
+                act = lambda obs: np.zeros(shape, np.float32)  # noqa: E731
+            else:
+                act = uniform(rng, shape)
             episode, _ = driver.episode(act, seed=seed + e, max_steps=steps)
             for step in episode:
                 if "state" in step:
                     step["state"] = step["state"].astype(np.float32)
                 replay.add(step)
             total += len(episode)
+        settings = getattr(env.unwrapped, "settings", None)
+        name = policy if isinstance(policy, str) else str(Path(policy).resolve())
+        meta = {"env": env_name, "policy": name, "seed": seed, "episodes": episodes, "steps": total,
+                "max_steps": steps, "env_kwargs": {k: (v if isinstance(v, (bool, int, float, str)) or v is None
+                                                       else str(v)) for k, v in (env_kwargs or {}).items()},
+                **({"env_settings": settings()} if callable(settings) else {})}
+        ckpt.atomic_write_text(partial / DATASET_META, json.dumps(meta, indent=1) + "\n")
     finally:
         env.close()
     if out.exists():  # an empty folder (checked above): replaced by the complete dataset
         out.rmdir()
     partial.rename(out)
-    return {"episodes": episodes, "steps": total, "out": str(out)}
+    return {"episodes": episodes, "steps": total, "out": str(out), "policy": name}

@@ -62,7 +62,7 @@ GRID_KEYS = {"name", "root", "preset", "set", "tasks", "variants", "seeds", "pha
 PHASES = ("pretrain", "finetune", "train", "evaluate", "collect", "fit", "adapt")
 ONLINE = PHASES[:4]  # a grid's phases when it names none
 OFFLINE = {"collect", "fit", "adapt"}  # the offline world-model study (`dreamsac sweep probe`)
-METHOD_KEYS = {"method", "explore", "set", "mode", "share", "stages"}
+METHOD_KEYS = {"method", "explore", "set", "mode", "share", "stages", "preset"}
 STAGE_KEYS = {"mode", "set"}
 OWN_TRAIN_SPLIT = {"view", "goal", "objects", "dist"}   # variants whose train split is not the plain task
 GRID_DIR = Path(__file__).parent / "grids"
@@ -123,9 +123,12 @@ def load_grid(path: Path) -> dict:
             if not isinstance(st, dict) or set(st) - STAGE_KEYS or st.get("mode") not in FINETUNE_MODES:
                 raise ConfigError(f"method {label!r}: stages[{i}] is {st!r}; each stage is "
                                   f"{{mode: {' | '.join(FINETUNE_MODES)}, set: [...]}}")
-        if m.get("stages") and not phases & OFFLINE:
-            raise ConfigError(f"method {label!r}: 'stages' are for offline grids (phases collect / fit / evaluate / "
-                              "adapt)")
+        for key in ("stages", "preset"):
+            if m.get(key) and not phases & OFFLINE:
+                raise ConfigError(f"method {label!r}: '{key}' is for offline grids (phases collect / fit / evaluate "
+                                  "/ adapt)")
+        if not isinstance(m.get("preset", []), list) or not all(isinstance(x, str) for x in m.get("preset", [])):
+            raise ConfigError(f"method {label!r}: 'preset' is a list of preset names, got {m['preset']!r}")
     return grid
 
 
@@ -249,6 +252,7 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
         argv = ["collect", "--env", task, "--out", str(root / did), "--episodes", str(col.get("episodes", 60)),
                 "--seed", str(col.get("seed", 0)), "--size", str(col.get("size", 64)),
                 *(["--steps", str(col["steps"])] if col.get("steps") else []),
+                *(["--policy", str(col["policy"])] if col.get("policy") else []),
                 *(["--variant", variant, "--split", "test"] if variant else [])]
         job = Job(did, argv, root / did, meta={"task": task, "variant": variant, "phase": "collect"}, resumable=False)
         return add(job) if "collect" in phases else job
@@ -259,6 +263,11 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
         return ["fit", "--from", str(source.run), "--mode", mode, "--data", str(data.run), "--env", task, *extra,
                 "--seed", str(seed), "--logdir", str(root / jid), *common, "--set", *base_set, *sets]
 
+    def presets(m: dict) -> list[str]:
+        """The grid's presets, then the method's own (`preset:` of a method, offline grids)."""
+        both = [*grid.get("preset", []), *m.get("preset", [])]
+        return ["--preset", *both] if both else []
+
     for task in grid["tasks"]:
         data = data_job(task)
         for label, m in grid["methods"].items():
@@ -268,7 +277,7 @@ def expand_offline(grid: dict, root: Path) -> list[Job]:
                 where = f"{_slug(task)}/{_slug(label)}/seed{seed}"
                 meta = {"label": label, "task": task, "seed": int(seed), "variant": "", "phase": "train"}
                 chain = [Job(f"{where}/fit", ["fit", "--data", str(data.run), "--env", task, "--method", m["method"],
-                                              "--seed", str(seed), "--logdir", str(root / where / "fit"), *common,
+                                              "--seed", str(seed), "--logdir", str(root / where / "fit"), *presets(m),
                                               "--set", *base_set, *mset, *stage("fit")],
                              root / where / "fit", deps=[data.id] if data.id in jobs else [],
                              meta={**meta, "phase": "stage"} if stages else meta)]

@@ -329,3 +329,165 @@ def test_vector_env_sequential():
         assert venv.reset()[0]["image"].shape == (1, 64, 64, 3)
     finally:
         venv.close()
+
+
+# --- probe options: body size, background, the DM suite's setting ------------------------
+
+PROBE_NAMES = ["probe:pendulum", "probe:spring", "probe:two_body"]
+
+
+def probe_frames(env, steps=60, episodes=2, seed=12345, zero=True):
+    """Frames of `episodes` episodes (a = 0, or uniform-random actions)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for e in range(episodes):
+        obs, _ = env.reset(seed=seed + e)
+        out.append(obs["image"])
+        for _ in range(steps):
+            a = np.zeros(env.action_space.shape) if zero else rng.uniform(-1, 1, env.action_space.shape)
+            out.append(env.step(a)[0]["image"])
+    return np.stack(out)
+
+
+def test_probe_name_options_parse_and_each_bad_one_is_one_clear_line():
+    from dreamsac.envs.registry import base_env_name, parse_env_name
+
+    assert parse_env_name("probe:spring") == ("probe:spring", {})
+    assert parse_env_name("probe:spring?radius=0.8,bg=grey") == ("probe:spring", {"radius": "0.8", "bg": "grey"})
+    assert parse_env_name("probe:pendulum?params=dm&bg=0.5") == ("probe:pendulum", {"params": "dm", "bg": "0.5"})
+    assert base_env_name("probe:two_body?radius=0.5") == "probe:two_body"
+    bad = {"probe:spring?radius=abc": "radius must be a number > 0", "probe:spring?radius=0": "radius must be",
+           "probe:spring?radius=inf": "radius must be", "probe:spring?bg=pink": "bg must be dark, grey",
+           "probe:spring?bg=1.5": "bg must be a number in [0, 1]", "probe:spring?params=hgn": "params must be one of",
+           "probe:spring?mass=2": "unknown env option 'mass'", "probe:spring?radius": "is not key=value",
+           "probe:spring?radius=1,radius=2": "given twice", "dmc:cartpole_swingup?radius=1": "for the probes only",
+           "probe:nope?radius=1": "unknown environment 'probe:nope'"}
+    for name, match in bad.items():
+        with pytest.raises(ValueError) as err:
+            make_env(name)
+        assert match in str(err.value) and "\n" not in str(err.value), name
+    with pytest.raises(ValueError, match="radius must be"):   # checked before any worker starts
+        make_vector_env("probe:spring?radius=-1", 2)
+    with pytest.raises(ValueError, match="contradicts"):
+        make_env("probe:spring?radius=0.5", radius=0.6)
+
+
+@pytest.mark.parametrize("name", PROBE_NAMES)
+def test_probe_default_options_draw_the_default_frames(make, name):
+    """Options at their defaults change nothing (datasets collected before them stay valid)."""
+    plain = make(name, seed=3, size=32)
+    explicit = make(f"{name}?params=default,bg=dark,radius={plain.unwrapped.body_radius}", seed=3, size=32)
+    np.testing.assert_array_equal(probe_frames(plain, 20, 1, zero=False), probe_frames(explicit, 20, 1, zero=False))
+    s = plain.unwrapped.settings()
+    assert s["params"] == "default" and s["background"] == [24, 28, 40]
+    assert s["half_width"] == type(plain.unwrapped).half_width
+
+
+@pytest.mark.parametrize("name, radius", [("probe:pendulum", 0.6), ("probe:spring", 0.8), ("probe:two_body", 0.55)])
+def test_probe_radius_option_reaches_hgn_like_sizes_inside_the_frame(make, name, radius):
+    """The suggested HGN-like radii cover >= 10% of a 32x32 frame (true background, a = 0),
+    the defaults < 3%; the frame grows to reach + radius so that no body is cut, and the
+    read-out still finds every body where it is."""
+    from dreamsac.envs.probe import foreground_fraction
+
+    small, big = make(name, seed=0, size=32), make(f"{name}?radius={radius}", seed=0, size=32)
+    u = big.unwrapped
+    assert u.radius == radius and u.half_width == pytest.approx(max(type(u).half_width, u.reach + radius))
+    fs, fb = probe_frames(small), probe_frames(big)
+    assert foreground_fraction(fs, background=small.unwrapped.background_image()) < 0.03
+    assert foreground_fraction(fb, background=u.background_image()) >= 0.10
+    # no body is cut by the frame's edge: the whole disc is drawn (within a pixel's rounding)
+    for _ in range(30):
+        _, _, _, _, info = big.step(np.zeros(big.action_space.shape))
+        pos = u.body_positions(info["state"][:u.dim])
+        assert (np.abs(pos) + radius <= u.half_width + 1e-9).all()
+    big.reset(seed=4)
+    frames, states = [], []
+    for _ in range(10):
+        obs, _, _, _, info = big.step(np.zeros(big.action_space.shape))
+        frames.append(obs["image"])
+        states.append(u.body_positions(info["state"][:u.dim]))
+    found = u.locate(np.stack(frames))
+    ok = ~np.isnan(found).any(-1)                       # two_body's discs may overlap and hide one
+    assert ok.mean() > 0.8
+    assert np.abs(found - np.stack(states))[ok].max() < 2 * u.half_width / 32
+
+
+@pytest.mark.parametrize("name", PROBE_NAMES)
+def test_probe_grey_background_keeps_the_bodies_apart(make, name):
+    """bg=grey is the DM suite's colour, bg=0.5 a grey level: mean(frame^2) rises from ~0.02 to
+    ~0.13 and ~0.25 (VPT divides by it), and the read-out still tells every body from it."""
+    dark, grey, mid = (make(f"{name}?bg={bg}", seed=1, size=32) for bg in ("dark", "grey", "0.5"))
+    assert grey.unwrapped.settings()["background"] == [82, 89, 94]
+    assert mid.unwrapped.settings()["background"] == [128, 128, 128]
+    m2 = [((probe_frames(e, 30, 1) / 255.0) ** 2).mean() for e in (dark, grey, mid)]
+    assert m2[0] < 0.03 and 0.11 < m2[1] < 0.17 and 0.24 < m2[2] < 0.29
+    fd, fg = probe_frames(dark, 30, 1), probe_frames(grey, 30, 1)
+    np.testing.assert_array_equal(dark.unwrapped.locate(fd), grey.unwrapped.locate(fg))  # same bodies, same read-out
+    assert not np.isnan(grey.unwrapped.locate(fg)[:, 0]).any()
+    assert make(f"{name}?bg=gray").unwrapped.settings()["background"] == [82, 89, 94]
+
+
+def test_probe_dm_setting_matches_the_dm_suites_parameters(make):
+    """params=dm: dm_hamiltonian_dynamics_suite's PENDULUM (m 0.5, l 1, g 3), MASS_SPRING
+    (m 0.5, k 2) and TWO_BODY (m 1, G 1); radius sqrt(m / pi); its canvas; its grey; dt 0.05;
+    its initial-state distributions; energy conserved with a = 0; gravity x1.5 still applies."""
+    pend = make("probe:pendulum?params=dm", size=32)
+    s = pend.unwrapped.settings()
+    assert (s["m"], s["l"], s["g"], s["dt"]) == (0.5, 1.0, 3.0, 0.05) and s["background"] == [82, 89, 94]
+    assert s["radius"] == pytest.approx(np.sqrt(0.5 / np.pi)) and s["half_width"] == pytest.approx(1 + s["radius"])
+    spring = make("probe:spring?params=dm", size=32)
+    s = spring.unwrapped.settings()
+    assert (s["m"], s["k"]) == (0.5, 2.0) and s["half_width"] == pytest.approx(1 + np.sqrt(0.5 / np.pi))
+    two = make("probe:two_body?params=dm", size=32)
+    s = two.unwrapped.settings()
+    assert (s["m1"], s["G"], s["half_width"]) == (1.0, 1.0, 2.75) and s["radius"] == pytest.approx(np.sqrt(1 / np.pi))
+    for seed in range(20):
+        _, info = pend.reset(seed=seed)
+        assert 1.3 <= np.linalg.norm(info["state"]) <= 2.3
+        _, info = spring.reset(seed=seed)
+        q, p = info["state"][:2], info["state"][2:]
+        assert 0.1 <= np.linalg.norm(np.concatenate([q, p / np.sqrt(2 * 0.5)])) <= 1.0
+        _, info = two.reset(seed=seed)
+        x1, v1 = info["state"][:2], info["state"][4:6]
+        assert ((0.5 <= x1) & (x1 <= 1.5)).all() and np.allclose(info["state"][2:4], -x1)
+        assert np.linalg.norm(v1) == pytest.approx(0.5 / np.sqrt(np.linalg.norm(x1)))
+        assert abs(v1 @ x1) < 1e-12                                           # circular: v perpendicular to x
+    for env in (pend, spring, two):
+        _, info = env.reset(seed=0)
+        e0 = info["energy"]
+        es = [env.step(np.zeros(env.action_space.shape))[4]["energy"] for _ in range(100)]
+        assert max(abs(e - e0) for e in es) < 1e-6 * max(1.0, abs(e0))
+    heavy = make("probe:pendulum?params=dm", variant="gravity", split="test")
+    _, info = heavy.reset(seed=0)
+    assert heavy.unwrapped.g == pytest.approx(4.5) and info["variant"]["gravity_scale"] == 1.5
+    assert make("probe:pendulum?params=dm,bg=dark").unwrapped.settings()["background"] == [24, 28, 40]
+
+
+def test_probe_options_reach_the_config_variants_and_vector_envs():
+    """The options live in env.name: config.yaml records them, from_config and every variant
+    lookup see them."""
+    from dreamsac.config import load_config
+    from dreamsac.envs import from_config, variants_for
+
+    cfg = load_config(["tiny"], ["env.name=probe:spring?radius=0.8,bg=grey", "env.size=32"])
+    assert cfg.env.name == "probe:spring?radius=0.8,bg=grey"
+    env = from_config(cfg)
+    try:
+        assert tuple(env.get_attr("radius")) == (0.8,) and tuple(env.get_attr("background")) == ((82, 89, 94),)
+        assert env.observation_space["image"].shape == (1, 32, 32, 3)
+    finally:
+        env.close()
+    assert variants_for("probe:pendulum?radius=0.6") == variants_for("probe:pendulum")
+    assert "gravity" in variants_for("probe:pendulum?params=dm")
+    assert t_anneal_for("probe:pendulum?params=dm") == t_anneal_for("probe:pendulum")
+
+
+def test_foreground_fraction_is_the_evaluations_rule(make):
+    """envs' numpy foreground_fraction = evaluation.metrics' background (median) and its tol 0.1."""
+    from dreamsac.envs.probe import foreground_fraction
+    from dreamsac.evaluation.metrics import background
+
+    frames = probe_frames(make("probe:pendulum?radius=0.5", size=32), 40, 2, zero=False)
+    mask = np.abs(frames / 255.0 - background(frames)).max(-1) > 0.1
+    assert foreground_fraction(frames) == pytest.approx(mask.mean())

@@ -124,7 +124,8 @@ def runs(tmp_path_factory):
                  "--logdir", str(root / "sac"), *COMMON, "train.steps=110", "train.prefill=100",
                  "env.time_limit=60"]) == 0
     args = ["--episodes", "2", "--max-steps", "40", "--windows", "4", "--horizons", "4", "16",
-            "--drift-steps", "12", "--view-states", "3"]
+            "--drift-steps", "12", "--view-states", "3", "--vpt-steps", "70", "--vpt-sequences", "3",
+            "--h-drift-steps", "20"]
     assert main(["evaluate", str(root / "v3_0"), str(root / "v3_1"), str(root / "sac"), *args]) == 0
     return root
 
@@ -182,6 +183,26 @@ def test_evaluate_writes_every_applicable_metric(runs):
         assert (runs / "sac" / "eval" / name).stat().st_size > 500
     v3 = json.loads((runs / "v3_0" / "eval" / "metrics.json").read_text())
     assert "energy" not in v3 and "probe" not in v3
+    # issue 41: VPT on long episodes of its own (70 steps, past the runs' env.time_limit of 60),
+    # the relative H drift (DreamSAC only) and the polynomial read-out (both methods)
+    assert sac["probe"]["states"].startswith("filtered")
+    for res in (sac, v3):
+        vpt = res["vpt"]
+        assert vpt["cap"] == vpt["requested_steps"] == 70 and vpt["sequences"] == 3 and vpt["context"] == 5
+        assert vpt["episode_steps"] == 74 and vpt["threshold"] == 0.025 and 0 < vpt["truth_mean_sq"] < 1
+        for scores in (vpt["model"], *vpt["references"].values()):
+            assert 0 <= scores["q25"] <= scores["median"] <= scores["q75"] <= 70
+            assert scores["iqr"] == pytest.approx(scores["q75"] - scores["q25"]) and len(scores["per_sequence"]) == 3
+        assert set(vpt["references"]) == {"copy", "mean_frame"} and len(vpt["e_median_curve"]["model"]) == 70
+        poly = res["poly_readout"]
+        assert poly["degree"] == 3 and set(poly["degree_1"]) >= {"position", "momentum"}
+        assert poly["position"] <= 1 and poly["momentum"] <= 1 and poly["features"] <= poly["fit_rows"] // 2
+        assert poly["fit_rows"] == poly["test_rows"] == 41
+    drift = sac["h_drift"]
+    assert drift["steps"] == 20 and drift["starts"] == 4 and drift["spread"] > 0
+    assert drift["ratio"] == pytest.approx(drift["drift"] / drift["spread"])
+    assert "h_drift" not in v3 and any("h_drift skipped" in n for n in v3["notes"])
+    assert (runs / "sac" / "eval" / "vpt_error.png").stat().st_size > 500
     assert any("no Hamiltonian" in n for n in v3["notes"]) and any("no learned H" in n for n in v3["notes"])
     # fixed seed: both seeds of a task are scored on the same episodes -> the same truth frames
     v3b = json.loads((runs / "v3_1" / "eval" / "metrics.json").read_text())
@@ -193,7 +214,8 @@ def test_evaluate_set_steps_the_model_differently_and_keeps_the_runs_own_eval(ru
     sac = runs / "sac"
     before = (sac / "eval" / "metrics.json").read_bytes()
     args = ["--episodes", "2", "--max-steps", "40", "--windows", "4", "--horizons", "4", "16",
-            "--drift-steps", "12", "--view-states", "3", "--no-tsne"]
+            "--drift-steps", "12", "--view-states", "3", "--no-tsne", "--vpt-steps", "20", "--vpt-sequences", "2",
+            "--h-drift-steps", "10"]
     assert main(["evaluate", str(sac), *args, "--set", "dreamsac.imag_integrator=euler"]) == 0
     assert (sac / "eval" / "metrics.json").read_bytes() == before     # the run's own evaluation is kept
     euler = json.loads((sac / "eval_dreamsac.imag_integrator_euler" / "metrics.json").read_text())
@@ -331,7 +353,7 @@ def test_sweep_grid_errors_and_dependencies(tmp_path):
     bad.write_text("tasks: [dmc:walker_walk]\nseeds: [0]\nmethods: {A: {method: dreamsac}}\nwho: 1\n")
     with pytest.raises(ValueError, match="unknown grid keys"):
         load_grid(bad)
-    with pytest.raises(FileNotFoundError, match="shipped grids: probe, probe_staged, small, table1"):
+    with pytest.raises(FileNotFoundError, match="shipped grids: probe, probe_staged, probe_sysid, small, table1"):
         find_grid("nope")
     jobs = {j.id: j for j in expand(load_grid(find_grid("table2")), tmp_path)}
     ft = jobs["dmc_reacher_hard/DreamSAC_0-shot/seed0/finetune_view"]
@@ -355,3 +377,94 @@ def test_flow_r2_is_one_for_the_seen_change_and_zero_for_its_mean():
     half = torch.stack([seen[:, :, 0], torch.zeros_like(seen[:, :, 1])], 2)
     r2 = flow_r2(flat(half), flat(seen), 3)
     assert r2["drift_r2"] == pytest.approx(1.0) and r2["kick_r2"] <= 0
+
+
+# --- issue 41: VPT, the relative H drift, the polynomial read-out ---------------------------
+
+def test_relative_energy_drift_of_a_synthetic_sequence():
+    energies = torch.tensor([[1.0, 5.0, 9.0], [2.0, 5.0, 9.0], [3.0, 5.0, 9.0]])   # (T+1=3, B=3)
+    d = M.relative_energy_drift(energies)
+    # drift: std over time (unbiased) = 1, 0, 0 -> mean 1/3; spread: std of H_0 = 1, 5, 9 -> 4
+    assert d["drift"] == pytest.approx(1 / 3) and d["spread"] == pytest.approx(4.0)
+    assert d["ratio"] == pytest.approx(1 / 12)
+    assert d["end_change"] == pytest.approx(2 / 3) and d["end_ratio"] == pytest.approx(1 / 6)
+    assert math.isnan(M.relative_energy_drift(torch.ones(4, 3))["ratio"])       # no spread: no ratio
+
+
+def test_polynomial_features_are_scikit_learns():
+    sklearn = pytest.importorskip("sklearn.preprocessing")
+    x = np.random.default_rng(0).normal(size=(7, 4))
+    for degree in (1, 2, 3):
+        ours = M.polynomial_features(x, degree)
+        np.testing.assert_allclose(ours, sklearn.PolynomialFeatures(degree, include_bias=False).fit_transform(x))
+        assert ours.shape[1] == M.n_polynomial_features(4, degree)
+
+
+def test_poly_readout_recovers_a_nonlinear_target_that_a_linear_one_cannot():
+    """A 24-d latent that embeds a 3-d state linearly (plus noise); the targets are s0^2 and
+    s1 s2: held-out R^2 ~ 1 at degree 2 or 3, ~ 0 at degree 1. Capped at 16 PCA dimensions and at
+    `max_features` monomials."""
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(1200, 3))
+    x = s @ rng.normal(size=(3, 24)) + 0.01 * rng.normal(size=(1200, 24))
+    y = np.stack([s[:, 0] ** 2, s[:, 1] * s[:, 2]], 1)
+    groups = np.repeat(np.arange(4), 200)[:800]
+    fit, test = slice(0, 800), slice(800, None)
+    r2 = {}
+    for degree in (1, 2, 3):
+        pred, info = M.poly_readout(x[fit], y[fit], x[test], degree, groups=groups)
+        r2[degree] = M.r_squared(pred, y[test])
+        assert info["pca_dims"] <= 16 and info["features"] == M.n_polynomial_features(info["pca_dims"], degree)
+        assert info["features"] <= 400 and info["fit_rows"] == 800 and info["test_rows"] == 400   # <= rows / 2
+    assert r2[2] > 0.95 and r2[3] > 0.95 and r2[1] < 0.1
+    _, info = M.poly_readout(x[fit], y[fit], x[test], 5, max_features=500)
+    assert info["features"] <= 500 and info["pca_dims"] < 16 and info["pca_variance"] > 0.99
+    # far outside the fit range a cubic explodes; its inputs are clipped to that range instead
+    far = np.concatenate([x[test], 20 * x[test]])
+    pred, info = M.poly_readout(x[fit], y[fit], far, 3, groups=groups)
+    assert info["test_clipped"] == pytest.approx(0.5, abs=0.05) and np.abs(pred).max() < 3 * np.abs(y[fit]).max()
+    lin, _ = M.poly_readout(x[fit], s[fit, :1], far, 1, groups=groups)       # a linear read-out is not clipped
+    np.testing.assert_allclose(lin[400:], 20 * lin[:400], rtol=0.05, atol=0.05)
+
+
+def test_evaluate_vpt_scores_a_perfect_decoder_at_the_cap_and_copy_at_zero(one_thread):
+    """evaluate_vpt on synthetic pendulum windows (the bob turns 0.25 rad per step) with the
+    model's decoder replaced by the truth: the model gets the cap, the copy and the mean frame 0;
+    the same windows with the truth's e_t for a 3 x 3 blur give 0."""
+    from dreamsac.envs.probe import Pendulum
+    from dreamsac.evaluation import evaluate as E
+
+    torch.manual_seed(0)
+    wm = Agent({"image": (64, 64, 3)}, 1, load_config(["tiny"], ["method=dreamerv3"])).eval().wm
+    env = Pendulum(0)
+    K, H, C = 2, 12, 3
+    angles = np.stack([0.3 + k + 0.25 * np.arange(C + H) for k in range(K)])           # (K, C + H)
+    frames = np.stack([[env.draw(np.array([a])) for a in row] for row in angles])       # (K, C + H, 64, 64, 3)
+    win = {"obs0": {"image": frames[:, C - 1]}, "actions": np.zeros((K, H, 1), np.float32),
+           "truth": frames[:, C:], "context": {"obs": {"image": frames[:, :C]},
+                                                "prev_actions": np.zeros((K, C, 1), np.float32)}}
+    step = iter(range(H))
+    wm.decode = lambda state: torch.as_tensor(frames[:, C + next(step)]).float() / 255.0   # the truth
+    res = E.evaluate_vpt(wm, win, frames.reshape(-1, 64, 64, 3), use_context=True)
+    assert res["cap"] == H and res["sequences"] == K and res["context"] == C and res["threshold"] == 0.025
+    assert res["model"]["per_sequence"] == [H, H] and res["model"]["capped_share"] == 1.0
+    assert res["references"]["copy"]["median"] == 0 and res["references"]["mean_frame"]["median"] == 0
+    assert res["e_median_curve"]["model"] == [0.0] * H
+    assert 0.02 < res["truth_mean_sq"] < 0.03
+    assert res["truth_mean_sq_range"][0] <= res["truth_mean_sq"] <= res["truth_mean_sq_range"][1]
+
+
+@pytest.mark.slow
+def test_probe_report_shows_vpt_pearson_drift_and_poly_readout(runs, tmp_path):
+    from dreamsac.evaluation.probe_report import build_probe_report
+
+    summary = build_probe_report([runs], tmp_path / "report")
+    assert any(t.startswith("Long horizons") for t in summary["tables"])
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "VPT copy (ref.)" in md and "poly R² momentum" in md and "H drift / spread" in md
+    v3 = [json.loads((runs / f"v3_{s}" / "eval" / "metrics.json").read_text()) for s in (0, 1)]
+    med = [e["vpt"]["model"]["median"] for e in v3]
+    row = next(line for line in md.splitlines() if line.startswith("| probe:pendulum | DreamerV3+Policy |")
+               and f"{np.mean(med):.1f} ± {np.std(med):.1f}" in line)
+    assert f"{v3[0]['vpt']['references']['copy']['median']:.1f}" in row
+    assert f"{np.mean([e['poly_readout']['momentum'] for e in v3]):.3f}" in row

@@ -41,6 +41,78 @@ def test_collect_writes_episodes_with_the_true_state_and_never_mixes(data, capsy
     assert "already holds episodes" in capsys.readouterr().err
 
 
+@slow
+@pytest.mark.parametrize("env", ["probe:pendulum", "probe:spring?params=dm", "probe:two_body?radius=0.55,bg=grey"])
+def test_collect_policy_zero_records_autonomous_energy_conserving_episodes(tmp_path, capsys, env):
+    """--policy zero: every action is 0, the stored true state is the autonomous system's (the
+    same env stepped with a = 0), its energy is conserved along each episode (to float32, the
+    stored precision; the integrator's own drift is ~1e-9), and dataset.json records the policy,
+    the env with its options and their resolved settings."""
+    from dreamsac.envs import make_env
+
+    out = tmp_path / "zero"
+    assert main(["collect", "--env", env, "--out", str(out), "--episodes", "2", "--steps", "80", "--seed", "4",
+                 "--size", "32", "--policy", "zero"]) == 0
+    assert "(zero policy)" in capsys.readouterr().out
+    meta = json.loads((out / "dataset.json").read_text())
+    assert meta["policy"] == "zero" and meta["env"] == env and meta["seed"] == 4 and meta["steps"] == 162
+    assert meta["env_kwargs"]["size"] == 32
+    probe = make_env(env, seed=4, size=32).unwrapped
+    assert meta["env_settings"] == probe.settings()
+    for f in sorted(out.glob("*.npz")):
+        ep = np.load(f)
+        assert ep["image"].shape == (81, 32, 32, 3) and not ep["action"].any()
+        q, p = ep["state"][:, :probe.dim].astype(np.float64), ep["state"][:, probe.dim:].astype(np.float64)
+        energy = np.array([probe.energy(a, b) for a, b in zip(q, p)])
+        assert np.abs(energy - energy[0]).max() < 1e-5 * max(1.0, abs(energy[0]))
+        assert np.ptp(ep["state"], 0).max() > 0.05                                     # it moved
+    env_ = make_env(env, seed=4, size=32)
+    autonomous = {}
+    for e in range(2):  # episode e starts from reset(seed + e) and is then stepped with a = 0
+        _, info = env_.reset(seed=4 + e)
+        states = [info["state"]] + [env_.step(np.zeros(env_.action_space.shape))[4]["state"] for _ in range(80)]
+        autonomous[info["state"].astype(np.float32).tobytes()] = np.stack(states).astype(np.float32)
+    for f in out.glob("*.npz"):
+        state = np.load(f)["state"]
+        np.testing.assert_array_equal(state, autonomous[state[0].tobytes()])
+
+
+@slow
+def test_a_32x32_dataset_fits_and_evaluates_with_every_method(tmp_path):
+    """collect --size 32 (zero policy, the DM setting) + fit --set env.size=32 + evaluate, for
+    DreamerV3 and DreamSAC: the 32 x 32 option of the HGN comparison."""
+    env, data = "probe:pendulum?params=dm", tmp_path / "d32"
+    assert main(["collect", "--env", env, "--out", str(data), "--episodes", "2", "--steps", "70", "--size", "32",
+                 "--policy", "zero"]) == 0
+    for method in ("dreamerv3", "dreamsac"):
+        run = tmp_path / method
+        assert main(["fit", "--data", str(data), "--env", env, "--method", method, "--logdir", str(run),
+                     "--preset", "tiny", "--set", "env.size=32", "train.updates=2"]) == 0
+        saved = load_saved(run / "config.yaml")
+        assert saved.env.size == 32 and saved.env.name == env
+        assert main(["evaluate", str(run), "--episodes", "1", "--max-steps", "50", "--horizons", "8", "--windows", "2",
+                     "--no-tsne", "--view-states", "2", "--drift-steps", "10", "--vpt-steps", "10",
+                     "--vpt-sequences", "1", "--h-drift-steps", "10"]) == 0
+        metrics = json.loads((run / "eval" / "metrics.json").read_text())
+        assert metrics["env"] == env and "8" in metrics["prediction"]["horizons"]
+
+
+def test_collect_rejects_bad_probe_options_and_sizes_in_one_line(tmp_path, capsys):
+    assert main(["collect", "--env", "probe:spring?radius=-1", "--out", str(tmp_path / "a"), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "radius must be a number > 0" in err and "\n" not in err and not (tmp_path / "a").exists()
+    with pytest.raises(SystemExit, match="power of two"):
+        main(["collect", "--env", "probe:spring", "--out", str(tmp_path / "b"), "--size", "48"])
+
+
+def test_collect_help_names_the_policies_and_the_probe_options(capsys):
+    with pytest.raises(SystemExit):
+        main(["collect", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "zero (a = 0 every step" in text and "random (default" in text and "params=dm" in text
+    assert "radius=" in text and "bg=" in text and "dataset.json" in text
+
+
 @pytest.mark.parametrize("method", ["dreamerv3", "dreamsac"])
 def test_the_learner_is_the_agents_world_model_and_optimiser_alone(method):
     """`fit` builds only what it trains: the same world model (class, keys, shapes) and
@@ -145,7 +217,8 @@ methods:
   DreamSAC: {method: dreamsac}
   DreamerV3: {method: dreamerv3}
 fit: {set: [train.updates=4]}
-evaluate: {args: [--episodes, 2, --max-steps, 40, --horizons, 4, 8, --windows, 2, --no-tsne]}
+evaluate: {args: [--episodes, 2, --max-steps, 40, --horizons, 4, 8, --windows, 2, --no-tsne, --vpt-steps, 10, --vpt-sequences, 2,
+                  --h-drift-steps, 10]}
 adapt:
   tasks: [probe:pendulum]
   variant: gravity
@@ -229,7 +302,8 @@ methods:
       - {mode: finetune-h, set: [train.updates=2, "research.variants=[black_box,latent_overshoot]",
                                  research.latent_overshoot.steps=4, research.latent_overshoot.starts=0]}
       - {mode: finetune, set: [train.updates=2, "research.variants=[black_box,latent_overshoot,overshoot]", research.overshoot.steps=4]}
-evaluate: {args: [--episodes, 1, --max-steps, 30, --horizons, 4, --windows, 1, --no-tsne]}
+evaluate: {args: [--episodes, 1, --max-steps, 30, --horizons, 4, --windows, 1, --no-tsne, --vpt-steps, 10, --vpt-sequences, 1,
+                  --h-drift-steps, 10]}
 """
 
 

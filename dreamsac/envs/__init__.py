@@ -3,7 +3,9 @@
 Names: ``dmc:<domain>_<task>`` for every dm_control suite task (plus the alias
 ``dmc:cup_catch``), ``fetch:reach`` / ``fetch:push`` / ``fetch:slide``, and the
 known-energy physics probes ``probe:pendulum`` / ``probe:spring`` / ``probe:two_body``
-(numpy-rendered, no OpenGL; :mod:`dreamsac.envs.probe`).
+(numpy-rendered, no OpenGL; :mod:`dreamsac.envs.probe`), whose names may carry options
+(``probe:spring?radius=0.8,bg=grey``, ``probe:pendulum?params=dm``: body size, background, the
+DM suite's setting; :func:`registry.parse_env_name`).
 
 Every env returned by :func:`make_env` (:mod:`dreamsac.envs.registry`) has
 

@@ -66,7 +66,9 @@ class Variant:
     paper = ""
 
     def supports(self, env_name: str) -> bool:
-        return any(fnmatch.fnmatch(env_name, pat) for pat in self.envs)
+        """Whether the variant is defined for `env_name` (a probe's options after '?' ignored)."""
+        base = env_name.partition("?")[0]
+        return any(fnmatch.fnmatch(base, pat) for pat in self.envs)
 
     def build_kwargs(self, split: str) -> dict:
         """Extra constructor arguments of the base env (e.g. the number of objects)."""

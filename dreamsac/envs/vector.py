@@ -34,7 +34,7 @@ from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 from dreamsac.errors import ConfigError
 
 from .gl import ensure_gl
-from .registry import known_envs, make_env
+from .registry import make_env, parse_env_name
 
 
 def make_vector_env(name: str, num_envs: int, seed: int = 0, parallel: bool | None = None,
@@ -46,8 +46,9 @@ def make_vector_env(name: str, num_envs: int, seed: int = 0, parallel: bool | No
     """
     if num_envs < 1:
         raise ConfigError(f"num_envs must be >= 1, got {num_envs}")
-    if name not in known_envs():  # fail here, not inside a worker
-        raise ConfigError(f"unknown environment {name!r}; known: {', '.join(known_envs())}")
+    _, options = parse_env_name(name)  # fail here, not inside a worker: unknown names, bad options
+    if options:  # a probe (numpy, milliseconds): its option values are checked by building one
+        make_env(name, seed, **env_kwargs).close()
     if parallel is None:
         parallel = num_envs > 1
     make = _worker_env if parallel else make_env

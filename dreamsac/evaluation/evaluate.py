@@ -7,8 +7,15 @@
     h_curves     H_phi over time, zero-action and random-action rollouts (Fig. 3b)
     invariance   latents of the same states from several camera azimuths: score and t-SNE (Fig. 3a)
     probe        correlation of the learned H with the true energy along real trajectories
+                 (the filtered posterior states of the recorded episodes)
     state_readout  probes: a linear read-out of the true positions and momenta from the latent,
                  its open-loop error per horizon on held-out episodes (`evaluate_readout`)
+    vpt          valid prediction time (Botev et al. 2021) on long episodes of their own, with the
+                 copy and mean-frame references (`evaluate_vpt`)
+    h_drift      the drift of H_phi along a zero-action open loop relative to its spread across
+                 the start states (`evaluate_h_drift`)
+    poly_readout probes: a polynomial read-out R^2 from the latent to positions and momenta, the
+                 regression half of SyMetric (`evaluate_poly_readout`)
 
 Data: fresh episodes of the run's environment (its variant and split), with a uniform-random
 policy by default, so that every run of a task is scored on the same trajectories (the seed
@@ -63,6 +70,12 @@ class EvalOptions:
     context: int = 0                       # extra run conditioned on C real frames; 0 = 5 on probes, else none
     overrides: tuple[str, ...] = ()        # "key=value", config.EVAL_KEYS only (e.g. dreamsac.imag_integrator=euler)
     name: str = ""                         # writes RUN/eval_NAME instead of RUN/eval; default from overrides
+    vpt_steps: int = 300                   # predicted steps of the VPT windows: the cap of VPT
+    vpt_sequences: int = 16                # long episodes collected for VPT, one window each
+    vpt_threshold: float = M.VPT_THRESHOLD # e_t above which a predicted frame is no longer valid
+    h_drift_steps: int = 200               # zero-action open loop of the relative H drift
+    poly_degree: int = 3                   # degree of the polynomial read-out (1..5)
+    poly_max_dims: int = 16                # PCA components of the latent before the polynomial
     notes: list[str] = field(default_factory=list)
 
     def out_dir(self, run: Path) -> Path:
@@ -72,25 +85,29 @@ class EvalOptions:
         return run / (f"eval_{safe_name(name)}" if name else "eval")
 
 
-def collect(env, agent, opts: EvalOptions) -> list[dict]:
+def collect(env, agent, opts: EvalOptions, episodes: int | None = None, max_steps: int | None = None,
+            seed: int | None = None) -> list[dict]:
     """Episodes as {image (T+1, ...), <vector keys> (T+1, n), action (T, A), energy (T+1,)?,
     state (T+1, d)?}, action[t] leading from frame t to t+1; episode e starts from
-    `env.reset(seed=opts.seed + e)` and runs at most `opts.max_steps` agent steps."""
-    rng = np.random.default_rng(opts.seed)
+    `env.reset(seed=seed + e)` and runs at most `max_steps` agent steps (by default
+    `opts.episodes` episodes of at most `opts.max_steps` steps from seed `opts.seed`; the
+    random policy draws from a generator seeded with the same seed)."""
+    seed = opts.seed if seed is None else seed
+    rng = np.random.default_rng(seed)
     driver = Driver(single(env), info_keys=("energy", "state"))
     keys = ["image", *(k for k in agent.wm.vector_keys if k in env.observation_space.spaces)]
-    episodes = []
-    for e in range(opts.episodes):
+    out_episodes = []
+    for e in range(opts.episodes if episodes is None else episodes):
         policy = AgentPolicy(agent, 1) if opts.policy == "agent" else uniform(rng, (1, *env.action_space.shape))
-        steps, _ = driver.episode(policy, seed=opts.seed + e, max_steps=opts.max_steps)
+        steps, _ = driver.episode(policy, seed=seed + e, max_steps=opts.max_steps if max_steps is None else max_steps)
         out = {k: np.stack([s[k] for s in steps]) for k in keys}
         out["action"] = np.stack([s["action"] for s in steps[1:]])
         if "energy" in steps[0]:
             out["energy"] = np.asarray([s["energy"] for s in steps], float)
         if "state" in steps[0]:
             out["state"] = np.stack([s["state"] for s in steps])
-        episodes.append(out)
-    return episodes
+        out_episodes.append(out)
+    return out_episodes
 
 
 def _torch(d: dict) -> dict:
@@ -373,16 +390,140 @@ def evaluate_invariance(wm, env, opts: EvalOptions, out: Path, keys: list[str]) 
 
 
 def evaluate_probe(wm, episodes: list[dict], out: Path) -> dict:
-    """Learned H_phi along the posterior of each real episode vs the true energy."""
+    """Learned H_phi along the posterior of each real episode vs the true energy: H_phi of the
+    filtered states (the posterior's mode, `StateSpaceModel.mode`: DreamSAC's slot means) at
+    every frame of the recorded (true) trajectories, against `info["energy"]` of those frames."""
+    dyn = wm.dynamics
     learned, true = [], []
     for ep in episodes:
-        learned.append(wm.dynamics.energy(episode_posterior(wm, ep)["mean"]).numpy())
+        learned.append(dyn.energy(dyn.mode(episode_posterior(wm, ep))["stoch"]).numpy())
         true.append(ep["energy"])
     per_episode = [M.pearson(a, b) for a, b in zip(learned, true)]
     plots.scatter_png(out / "probe_energy.png", np.concatenate(true), np.concatenate(learned),
                       "true energy", "learned H_phi")
     return {"pearson": M.pearson(np.concatenate(learned), np.concatenate(true)),
-            "pearson_per_episode_mean": float(np.nanmean(per_episode)), "frames": int(sum(map(len, true)))}
+            "pearson_per_episode_mean": float(np.nanmean(per_episode)), "frames": int(sum(map(len, true))),
+            "states": "filtered: the posterior mode at every frame of the recorded episodes"}
+
+
+def _start_state(wm, win: dict, use_context: bool) -> dict:
+    """The state a window's open loop starts from: after its C context frames, or its one frame."""
+    if use_context:
+        return M.observe_context(wm, _torch(win["context"]["obs"]), torch.as_tensor(win["context"]["prev_actions"]))
+    return M.first_frame(wm, _torch(win["obs0"]))
+
+
+def evaluate_vpt(wm, win: dict, frames: np.ndarray, threshold: float = M.VPT_THRESHOLD, out: Path | None = None,
+                 use_context: bool = False) -> dict:
+    """Valid prediction time (Botev et al. 2021, `jaxline_train.py`): on each window, the open
+    loop from its start (after its C context frames with use_context, else its one frame) with
+    the recorded actions; per predicted frame e_t = mean((truth - pred)^2) / mean(truth^2)
+    (`normalised_frame_error`, images in [0, 1]); VPT = the number of predicted steps before the
+    first e_t > threshold, the window's length H (the cap) where none exceeds it
+    (`valid_prediction_time`). The same for "copy" (the last observed frame held still) and
+    "mean_frame" (the mean of `frames`, here the long episodes' frames). Reports each one's
+    median and interquartile range over the windows (`vpt_summary`), the median e_t per step,
+    and mean(truth^2), the denominator, which depends on the background.
+    win: `replay.windows` (K windows of H steps); frames (N, h, w, 3) uint8."""
+    actions = torch.as_tensor(win["actions"])
+    K, H = actions.shape[:2]
+    truth = win["truth"]                                                    # (K, H, h, w, 3) uint8
+    first = torch.as_tensor(win["obs0"]["image"]).float() / 255.0          # (K, h, w, 3)
+    mean_frame = torch.as_tensor(frames.reshape(-1, *frames.shape[-3:]).mean(0) / 255.0, dtype=torch.float32)
+    errs = {name: np.empty((K, H)) for name in ("model", "copy", "mean_frame")}
+    truth_sq = np.empty((K, H))
+    states = M.rollout(wm, _start_state(wm, win, use_context), actions)
+    for t, state in enumerate(states):                                      # one step at a time: H can be long
+        y = torch.as_tensor(truth[:, t]).float() / 255.0
+        errs["model"][:, t] = M.normalised_frame_error(wm.decode(state).float().clamp(0, 1), y)
+        errs["copy"][:, t] = M.normalised_frame_error(first, y)
+        errs["mean_frame"][:, t] = M.normalised_frame_error(mean_frame.expand_as(y), y)
+        truth_sq[:, t] = (y.double() ** 2).mean((-3, -2, -1)).numpy()
+    scores = {k: M.vpt_summary(M.valid_prediction_time(e, threshold), H) for k, e in errs.items()}
+    curves = {k: np.median(e, 0) for k, e in errs.items()}
+    if out is not None:
+        plots.curve_png(out / "vpt_error.png", {"model": curves["model"], "copy (reference)": curves["copy"],
+                                                "mean frame (reference)": curves["mean_frame"],
+                                                f"threshold {threshold:g}": np.full(H, threshold)},
+                        "predicted step (0: the first)", "e_t = MSE / mean(truth^2), median")
+    return {"model": scores["model"], "references": {"copy": scores["copy"], "mean_frame": scores["mean_frame"]},
+            "threshold": float(threshold), "cap": int(H), "sequences": int(K),
+            "context": int(win["context"]["obs"]["image"].shape[1]) if use_context else 1,
+            "truth_mean_sq": float(truth_sq.mean()), "truth_mean_sq_range": [float(truth_sq.min()), float(truth_sq.max())],
+            "e_median_curve": {k: v.tolist() for k, v in curves.items()}}
+
+
+def evaluate_vpt_run(wm, agent, cfg, opts: EvalOptions, context: int, out: Path) -> dict | None:
+    """VPT on episodes of its own, long enough not to cap it: `opts.vpt_sequences` episodes of
+    `opts.vpt_steps + context - 1` agent steps (the env's time limit raised to that; the seeds
+    follow the other episodes' so they are new states), one window each after its C context
+    frames. The cap is the predicted steps of the windows; where episodes end early it is
+    lowered to the longest that some episode allows (`cap` < `requested_steps`, with a note),
+    and only those long enough are scored. None (with a note) where none is."""
+    steps = opts.vpt_steps + context - 1
+    env = make_env(cfg.env.name, seed=opts.seed, **{**env_kwargs(cfg), "time_limit": steps})
+    try:
+        episodes = collect(env, agent, opts, episodes=opts.vpt_sequences, max_steps=steps, seed=opts.seed + 10_000)
+    finally:
+        env.close()
+    longest = max(len(ep["action"]) for ep in episodes)
+    cap = min(opts.vpt_steps, longest - context + 1)
+    if cap < 1:
+        opts.notes.append(f"vpt skipped: no episode is longer than the {context} context frames")
+        return None
+    if cap < opts.vpt_steps:
+        opts.notes.append(f"vpt: episodes ended after {longest} steps, so VPT is capped at {cap} predicted steps, "
+                          f"not the {opts.vpt_steps} asked for")
+    win = windows(episodes, cap, opts.vpt_sequences, np.random.default_rng(opts.seed + 11), context)
+    frames = np.concatenate([ep["image"] for ep in episodes])
+    res = evaluate_vpt(wm, win, frames, opts.vpt_threshold, out, use_context=context > 1)
+    if res["model"]["capped_share"] > 0:
+        opts.notes.append(f"vpt: {res['model']['capped_share']:.0%} of the model's windows reached the cap of "
+                          f"{cap} steps (their VPT is at least that)")
+    return {**res, "requested_steps": int(opts.vpt_steps), "episode_steps": int(steps),
+            "episodes": len(episodes), "policy": opts.policy}
+
+
+def evaluate_h_drift(wm, win: dict, steps: int, use_context: bool = False) -> dict:
+    """The drift of H_phi along a `steps`-step zero-action open loop (`rollout`, the model's
+    imagination integrator) from each window's start state (after its C context frames with
+    use_context), relative to H_phi's spread across those start states
+    (`relative_energy_drift`: ratio = mean std over time / std over starts)."""
+    start = _start_state(wm, win, use_context)
+    K, A = win["actions"].shape[0], win["actions"].shape[-1]
+    energies = M.energy_rollout(wm, start, torch.zeros(K, steps, A))          # (steps + 1, K)
+    return {**M.relative_energy_drift(energies), "steps": int(steps), "starts": int(K),
+            "integrator": getattr(wm.dynamics, "imag_integrator", None),
+            "context": int(win["context"]["obs"]["image"].shape[1]) if use_context else 1}
+
+
+def evaluate_poly_readout(wm, env, episodes: list[dict], degree: int = 3, max_dims: int = 16) -> dict:
+    """A polynomial read-out (`metrics.poly_readout`: standardised latent, PCA to <= max_dims,
+    monomials up to `degree`, ridge with a cross-validated alpha) from the latent summary of the
+    filtered states (`StateSpaceModel.latent` of the posterior mode, as the linear read-outs)
+    to the bodies' positions and momenta (`readout_target`), fit on the frames of the first half
+    of the episodes and scored as held-out R^2 on the second half, positions and momenta apart;
+    `degree_1` is the same pipeline with degree 1 (what the polynomial adds)."""
+    dyn = wm.dynamics
+    xs, ys = [], []
+    for ep in episodes:
+        xs.append(dyn.latent(dyn.mode(episode_posterior(wm, ep))).numpy().astype(np.float64))
+        ys.append(readout_target(env, ep["state"]))
+    half = max(1, len(episodes) // 2)
+    test = slice(half, None) if len(episodes) > 1 else slice(0, 1)
+    x_fit, y_fit = np.concatenate(xs[:half]), np.concatenate(ys[:half])
+    x_test, y_test = np.concatenate(xs[test]), np.concatenate(ys[test])
+    groups = np.concatenate([np.full(len(x), i) for i, x in enumerate(xs[:half])])
+    npos = y_fit.shape[-1] - env.unwrapped.dim                               # positions first, then momenta
+    sl = {"position": slice(0, npos), "momentum": slice(npos, None)}
+    out = {}
+    for name, d in (("poly", degree), ("degree_1", 1)):
+        pred, info = M.poly_readout(x_fit, y_fit, x_test, d, max_dims, groups=groups)
+        out[name] = {**{g: M.r_squared(pred[:, s], y_test[:, s]) for g, s in sl.items()}, **info}
+    if len(episodes) < 2:
+        out["poly"]["note"] = "one episode: fit and scored on the same frames"
+    return {**out["poly"], "degree_1": out["degree_1"],
+            "target": "body positions (world units) and momenta p", "latent": "StateSpaceModel.latent(mode(posterior))"}
 
 
 @torch.no_grad()
@@ -391,6 +532,10 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
     opts = opts or EvalOptions()
     if opts.policy not in ("random", "agent"):
         raise ConfigError(f"unknown policy {opts.policy!r}; valid: random, agent")
+    if not 1 <= opts.poly_degree <= 5:
+        raise ConfigError(f"poly_degree must be 1 to 5 (SyMetric's orders), got {opts.poly_degree}")
+    if opts.vpt_steps < 1 or opts.vpt_sequences < 1 or opts.h_drift_steps < 1 or not opts.vpt_threshold > 0:
+        raise ConfigError("vpt_steps, vpt_sequences and h_drift_steps must be >= 1 and vpt_threshold > 0")
     run = Path(run)
     cfg, agent, counters = load_run(run, overrides=opts.overrides)
     wm = agent.wm
@@ -429,6 +574,16 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
                 opts.notes.append("probe energy correlation skipped: no learned H")
         # last, so that the other metrics draw the same random numbers as without it
         result["one_step"] = evaluate_one_step(wm, episodes, env if cfg.env.name.startswith("probe:") else None)
+        # after it, for the same reason: long-horizon and latent-structure metrics (issue 41)
+        if cfg.env.name.startswith("probe:"):
+            result["poly_readout"] = evaluate_poly_readout(wm, env, episodes, opts.poly_degree, opts.poly_max_dims)
+        if has_h:
+            result["h_drift"] = evaluate_h_drift(wm, win, opts.h_drift_steps, use_context=context > 1)
+        else:
+            opts.notes.append(f"h_drift skipped: {cfg.method} has no Hamiltonian")
+        vpt = evaluate_vpt_run(wm, agent, cfg, opts, context, out)
+        if vpt is not None:
+            result["vpt"] = vpt
     finally:
         env.close()
     result["options"] = {k: v for k, v in asdict(opts).items() if k != "notes"}

@@ -6,6 +6,13 @@
     energy_drift     sigma_H = std over time of H_phi(z_t), averaged over rollouts (Supp. F)
     invariance       mean latent distance across views of one state / across states in one view
     pearson          linear correlation (learned H vs true energy on the probes)
+    normalised_frame_error, valid_prediction_time, vpt_summary
+                     e_t = mean((truth - pred)^2) / mean(truth^2) per frame and the valid
+                     prediction time (VPT) of Botev et al. 2021, median and IQR over sequences
+    relative_energy_drift  sigma_H of open loops over the spread of H across their start states
+    polynomial_features, poly_readout
+                     the polynomial read-out of SyMetric (Higgins et al. 2021): PCA, monomials,
+                     ridge with a cross-validated alpha
 """
 
 from __future__ import annotations
@@ -30,8 +37,9 @@ def observe_context(wm, obs: dict[str, torch.Tensor], prev_actions: torch.Tensor
     B, C = obs["image"].shape[:2]
     is_first = torch.zeros(B, C, dtype=torch.bool)
     is_first[:, 0] = True
-    post, _ = wm.dynamics.observe(wm.embed(obs), prev_actions, is_first)
-    return wm.dynamics.mode({k: v[:, -1] for k, v in post.items()})
+    # the world model's own start (`WorldModel.observe_context`): the filter's last posterior,
+    # or, with an objective that infers its start otherwise, that
+    return wm.observe_context({**obs, "action": prev_actions, "is_first": is_first})
 
 
 def rollout(wm, state: dict, actions: torch.Tensor, integrator: str | None = None) -> list[dict]:
@@ -128,8 +136,9 @@ def energy_drift(energies: torch.Tensor) -> float:
 
 
 @torch.no_grad()
-def energy_rollout(wm, state: dict, actions: torch.Tensor, integrator: str) -> torch.Tensor:
-    """H_phi(z_t) for t = 0..H along `rollout` with actions (B, H, A) -> (H+1, B)."""
+def energy_rollout(wm, state: dict, actions: torch.Tensor, integrator: str | None = None) -> torch.Tensor:
+    """H_phi(z_t) for t = 0..H along `rollout` with actions (B, H, A) -> (H+1, B); integrator
+    None: the model's own imagination step."""
     states = [state, *rollout(wm, state, actions, integrator)]
     return torch.stack([wm.dynamics.energy(s["stoch"]) for s in states])
 
@@ -148,3 +157,124 @@ def pearson(x: np.ndarray, y: np.ndarray) -> float:
     x, y = x - x.mean(), y - y.mean()
     denom = np.sqrt((x * x).sum() * (y * y).sum())
     return float((x * y).sum() / denom) if denom > 0 else float("nan")
+
+
+# ----------------------------------------------------------------------------- long horizons
+VPT_THRESHOLD = 0.025   # Botev et al. 2021, `evaluation_vpt.vpt_threshold`
+
+
+def normalised_frame_error(pred, truth) -> np.ndarray:
+    """e_t of Botev et al. (2021; `physics_inspired_models/jaxline_train.py`,
+    `_eval_batch_vpt`): for each frame, mean((truth - pred)^2) / mean(truth^2), both means over
+    that frame's pixels and channels. pred, truth (..., h, w, C) in [0, 1] (tensors or arrays)
+    -> (...). An all-zero truth frame gives inf (or NaN where pred is also zero)."""
+    p, t = (np.asarray(x.detach().cpu() if torch.is_tensor(x) else x, np.float64) for x in (pred, truth))
+    num = ((t - p) ** 2).mean((-3, -2, -1))
+    den = (t ** 2).mean((-3, -2, -1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return num / den
+
+
+def valid_prediction_time(errors, threshold: float = VPT_THRESHOLD) -> np.ndarray:
+    """VPT per sequence as Botev et al. count it: errors (..., T) = e_t of the T predicted
+    frames -> (...) ints, the index of the first frame with e_t > threshold, i.e. the number of
+    valid predicted steps before it; T (the cap) where no frame exceeds it. NaN never exceeds."""
+    over = np.asarray(errors, float) > threshold
+    return np.where(over.any(-1), over.argmax(-1), over.shape[-1])
+
+
+def vpt_summary(vpt, cap: int) -> dict:
+    """Median and interquartile range of per-sequence VPTs (the median is Botev et al.'s
+    headline), their mean, the share of sequences that reached the cap, and the list."""
+    v = np.asarray(vpt, float)
+    q25, med, q75 = np.percentile(v, [25, 50, 75])
+    return {"median": float(med), "q25": float(q25), "q75": float(q75), "iqr": float(q75 - q25),
+            "mean": float(v.mean()), "median_over_cap": float(med / cap), "capped_share": float((v >= cap).mean()),
+            "per_sequence": [int(x) for x in v]}
+
+
+def relative_energy_drift(energies: torch.Tensor) -> dict:
+    """energies (T+1, B) = H along B open loops from B start states -> the drift of H relative to
+    its spread across states: `drift` = std over time along each rollout, mean over rollouts
+    (`energy_drift`, sigma_H); `spread` = std across the B start states of H_0; `ratio` =
+    drift / spread; `end_change` = mean |H_T - H_0| and `end_ratio` = end_change / spread
+    (unbiased stds; NaN ratios where the spread is 0)."""
+    e = energies.double()
+    drift = energy_drift(e)
+    spread = float(e[0].std(unbiased=True)) if e.shape[1] > 1 else float("nan")
+    end = float((e[-1] - e[0]).abs().mean())
+    ok = spread > 0
+    return {"drift": drift, "spread": spread, "ratio": drift / spread if ok else float("nan"),
+            "end_change": end, "end_ratio": end / spread if ok else float("nan")}
+
+
+# ----------------------------------------------------------------------------- polynomial read-out
+def polynomial_features(x: np.ndarray, degree: int) -> np.ndarray:
+    """Every monomial of the columns of x (N, D) of degree 1..degree, no constant: the columns
+    of scikit-learn's PolynomialFeatures(degree, include_bias=False), in its order."""
+    from itertools import combinations_with_replacement
+
+    cols = [np.prod(x[:, list(c)], 1) for d in range(1, degree + 1)
+            for c in combinations_with_replacement(range(x.shape[1]), d)]
+    return np.stack(cols, 1) if cols else np.zeros((len(x), 0))
+
+
+def n_polynomial_features(dims: int, degree: int) -> int:
+    """Columns of `polynomial_features` for `dims` inputs: C(dims + degree, degree) - 1."""
+    from math import comb
+
+    return comb(dims + degree, degree) - 1
+
+
+POLY_ALPHAS = (1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)
+
+
+def poly_readout(x_fit: np.ndarray, y_fit: np.ndarray, x_test: np.ndarray, degree: int = 3,
+                 max_dims: int = 16, max_features: int | None = None, groups: np.ndarray | None = None,
+                 alphas=POLY_ALPHAS) -> tuple[np.ndarray, dict]:
+    """A polynomial read-out y ~ poly(x) (the regression half of SyMetric, Higgins et al. 2021):
+      1. standardise x (mean and std of the fit rows);
+      2. PCA to k <= max_dims components (fit rows), each scaled to unit variance; k is also
+         lowered until the polynomial has at most `max_features` columns (default: half the
+         fit rows, and at most 2000: with more monomials than rows / 2 the noise directions of
+         the latent are fitted too), and components with no variance are dropped;
+      3. every monomial of degree 1..degree of the k components (`polynomial_features`); for
+         degree > 1 the test rows' components are first clipped to the fit rows' range, since a
+         polynomial explodes outside the range it was fit on (`test_clipped`: the share of test
+         rows with a component outside it, at any degree);
+      4. ridge regression on the standardised monomials (`ridge_fit`), its alpha chosen from
+         `alphas` by 2-fold cross-validation on the fit rows (split by `groups`, e.g. episode
+         ids, when there are 2 or more of them, else into a first and second half), pooled R^2.
+    x_fit (N, D), y_fit (N, K), x_test (M, D) -> predictions (M, K) and what was fitted."""
+    mu, sd = x_fit.mean(0), x_fit.std(0) + 1e-6
+    zf, zt = (x_fit - mu) / sd, (x_test - mu) / sd
+    _, s, vt = np.linalg.svd(zf, full_matrices=False)
+    keep = int((s > 1e-6 * max(s[0], 1e-12)).sum()) if len(s) else 0
+    k = max(1, min(max_dims, keep))
+    max_features = min(2000, len(zf) // 2) if max_features is None else max_features
+    while k > 1 and n_polynomial_features(k, degree) > max_features:
+        k -= 1
+    scale = s[:k] / np.sqrt(len(zf)) + 1e-12
+    pf, pt = zf @ vt[:k].T / scale, zt @ vt[:k].T / scale
+    lo, hi = pf.min(0), pf.max(0)
+    outside = float(((pt < lo) | (pt > hi)).any(1).mean()) if len(pt) else 0.0
+    if degree > 1:                                   # a polynomial explodes outside the range it was fit on
+        pt = np.clip(pt, lo, hi)
+    ff, ft = polynomial_features(pf, degree), polynomial_features(pt, degree)
+    if groups is not None and len(np.unique(groups)) >= 2:
+        ids = np.unique(groups)
+        fold = np.isin(groups, ids[: len(ids) // 2])
+    else:
+        fold = np.arange(len(ff)) < len(ff) // 2
+    scores = []
+    for alpha in alphas:
+        r2 = [r_squared(ridge_predict(ridge_fit(ff[a], y_fit[a], alpha), ff[b]), y_fit[b])
+              for a, b in ((fold, ~fold), (~fold, fold))]
+        scores.append(np.mean(r2))
+    alpha = float(alphas[int(np.nanargmax(scores))]) if np.isfinite(scores).any() else float(alphas[-1])
+    pred = ridge_predict(ridge_fit(ff, y_fit, alpha), ft)
+    info = {"degree": int(degree), "pca_dims": int(k), "latent_dims": int(x_fit.shape[1]),
+            "pca_variance": float((s[:k] ** 2).sum() / max((s ** 2).sum(), 1e-12)),
+            "features": int(ff.shape[1]), "alpha": alpha, "fit_rows": int(len(ff)), "test_rows": int(len(ft)),
+            "test_clipped": outside}
+    return pred, info

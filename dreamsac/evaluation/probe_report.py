@@ -14,6 +14,9 @@ task, so they have no spread):
     one step    the learned prior's one-step KL against the "copy" prior, and the held-out R^2
                 of the filtered latent and of h for positions and momenta
     energy      Pearson(H_phi, true energy) and sigma_H with Euler vs leapfrog
+    long horizon  VPT (median and IQR over windows) beside "copy" and "mean frame", its cap and
+                mean(truth^2), Pearson(H_phi, E), the drift of H_phi relative to its spread, and
+                the polynomial read-out R^2 of positions and momenta
     adaptation  the curves' first and last points, and the updates each mode needs to reach
                 DreamerV3's final fine-tuned foreground MSE
 The study's targets (`check_targets`) are checked from the same numbers and printed as met /
@@ -27,6 +30,7 @@ import json
 import math
 import shutil
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +39,16 @@ import yaml
 from dreamsac.checkpoint import atomic_write_text
 from dreamsac.evaluation.plots import bands_png
 from dreamsac.evaluation.report import CSS, Cell, Run, Table, img_tag, label_order, load_runs, md_escape, safe_name
+
+
+@dataclass
+class DigitsCell(Cell):
+    """A cell with its own number of digits (VPT in steps beside R^2 in one table)."""
+    digits: int = 3
+
+    def text(self, digits: int) -> str:
+        return super().text(self.digits)
+
 
 SCORES = (("foreground_mse", "fg MSE"), ("position_error", "position error"), ("position_lost", "bodies lost"),
           ("position_error_found", "position error, found bodies"))
@@ -146,6 +160,45 @@ def energy_table(runs: list[Run]) -> Table | None:
                  "zero-action rollout", ["task", "method"], ["Pearson(H, E)", "σ_H Euler", "σ_H leapfrog"], rows,
                  digits=4, note="Pearson is pooled over the evaluation episodes (random actions). σ_H: std over "
                                 "100 imagined steps of H_phi, mean over starts.")
+
+
+def long_horizon_table(runs: list[Run]) -> Table | None:
+    """VPT, Pearson(H, E), the relative H drift and the polynomial read-out R^2 per task and
+    method (issue 41); runs evaluated before these metrics existed are left out."""
+    sel = [r for r in _fits(runs) if "vpt" in r.eval]
+    if not sel:
+        return None
+    rows = []
+    for (task, label), rs in _by_task_label(sel):
+        v = [r.eval["vpt"] for r in rs]
+        step = lambda vals: DigitsCell(vals, digits=1)                      # noqa: E731
+        cells = [step([x["model"]["median"] for x in v]), step([x["model"]["iqr"] for x in v])]
+        for ref in ("copy", "mean_frame"):   # the same episodes for every run of a task: one value
+            cells += [step([v[0]["references"][ref]["median"]]), step([v[0]["references"][ref]["iqr"]])]
+        cells += [step([x["cap"] for x in v]), DigitsCell([x["truth_mean_sq"] for x in v], digits=4),
+                  DigitsCell([r.eval["probe"]["pearson"] for r in rs if "probe" in r.eval]),
+                  DigitsCell([r.eval["h_drift"]["ratio"] for r in rs if "h_drift" in r.eval], digits=4),
+                  DigitsCell([r.eval["poly_readout"]["position"] for r in rs if "poly_readout" in r.eval]),
+                  DigitsCell([r.eval["poly_readout"]["momentum"] for r in rs if "poly_readout" in r.eval])]
+        rows.append(([task, label], cells))
+    v0 = sel[0].eval
+    drift = next((r.eval["h_drift"]["steps"] for r in sel if "h_drift" in r.eval), None)
+    degree = next((r.eval["poly_readout"]["degree"] for r in sel if "poly_readout" in r.eval), None)
+    return Table("Long horizons and what the latent holds: valid prediction time, Pearson(H_phi, E), H drift, "
+                 "polynomial read-out", ["task", "method"],
+                 ["VPT", "VPT IQR", "VPT copy (ref.)", "copy IQR", "VPT mean frame (ref.)", "mean frame IQR",
+                  "cap", "mean(truth²)", "Pearson(H, E)", "H drift / spread", "poly R² position",
+                  "poly R² momentum"], rows, digits=3,
+                 note=f"VPT (Botev et al. 2021): predicted steps after {v0['vpt']['context']} context frame(s) before the "
+                      f"first frame with e_t = MSE / mean(truth²) > {v0['vpt']['threshold']:g}, median and interquartile "
+                      "range over the windows (mean ± std over seeds); the cap is the windows' length, so a VPT equal "
+                      "to it is a lower bound. mean(truth²) is e_t's denominator: it depends on the background (dark "
+                      "frames ≈ 0.025, grey ≈ 0.25), so the threshold is not comparable across backgrounds. "
+                      "Pearson: H_φ of the filtered states along the evaluation episodes against the true energy. "
+                      f"H drift / spread: std over time of H_φ along a {drift}-step zero-action open loop, mean over "
+                      "starts, over the std of H_φ across those start states (blank without H_φ). poly R²: held-out "
+                      f"R² of a degree-{degree} polynomial ridge read-out from the PCA'd latent to positions and "
+                      "momenta (docs/evaluation.md).")
 
 
 # ----------------------------------------------------------------------------- adaptation
@@ -299,7 +352,8 @@ def _figures(runs: list[Run], figs: Path) -> list[tuple[str, Path]]:
         r = min(rs, key=lambda r: r.seed)
         for name, what in (("context_prediction.png", "prediction from 5 frames (top truth, bottom model)"),
                            ("prediction.png", "prediction from 1 frame"),
-                           ("probe_energy.png", "learned H vs true energy"), ("energy.png", "H over imagined time")):
+                           ("probe_energy.png", "learned H vs true energy"), ("energy.png", "H over imagined time"),
+                           ("vpt_error.png", "e_t per predicted step on the long VPT windows (median), with the references")):
             src = r.path / "eval" / name
             if src.exists():
                 dst = figs / f"{safe_name(task)}_{safe_name(label)}_{name}"
@@ -333,7 +387,7 @@ def build_probe_report(roots: list[Path], out: Path, title: str = "Physics probe
     for task in tasks:
         tables += [t for t in (prediction_table(runs, task, "prediction_context"),
                                prediction_table(runs, task, "prediction")) if t is not None]
-    tables += [t for t in (one_step_table(runs), energy_table(runs)) if t is not None]
+    tables += [t for t in (one_step_table(runs), energy_table(runs), long_horizon_table(runs)) if t is not None]
     curves = adaptation_curves(runs)
     at, reach = adaptation_table(curves)
     if at is not None:
