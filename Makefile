@@ -9,6 +9,7 @@ setup:
 demo: setup  ## a ~3-minute CPU run of DreamSAC on the pendulum probe: writes $(RUN)/ and $(RUN)/eval/
 	.venv/bin/dreamsac train --env probe:pendulum --method dreamsac --preset demo --logdir $(RUN)
 	.venv/bin/dreamsac evaluate $(RUN) --episodes 2 --max-steps 120 --windows 8 --no-tsne --vpt-sequences 4
+	$(PY) scripts/demo_verdict.py $(RUN)
 
 test: setup  ## the whole test suite (CI runs exactly this), then its 15 slowest tests
 	$(PY) -m pytest -q --durations=15

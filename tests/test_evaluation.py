@@ -468,3 +468,19 @@ def test_probe_report_shows_vpt_pearson_drift_and_poly_readout(runs, tmp_path):
                and f"{np.mean(med):.1f} ± {np.std(med):.1f}" in line)
     assert f"{v3[0]['vpt']['references']['copy']['median']:.1f}" in row
     assert f"{np.mean([e['poly_readout']['momentum'] for e in v3]):.3f}" in row
+
+
+def test_demo_verdict_says_whether_the_open_loop_beats_copy(tmp_path, capsys):
+    """`make demo`'s last line: PREDICTS only where the model's position error at H = 16 is below
+    copy's and the mean position's, NOT otherwise; a missing metrics.json is one line, exit 2."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("demo_verdict", Path(__file__).parents[1] / "scripts" / "demo_verdict.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    refs = {"copy": {"position_error": {"16": 1.0}}, "mean_position": {"position_error": {"16": 0.9}}}
+    base = {"method": "dreamsac", "env": "probe:pendulum", "counters": {"updates": 5}}
+    good = {**base, "prediction_context": {"position_error": {"16": 0.3}, "references": refs}}
+    bad = {**base, "prediction_context": {"position_error": {"16": 0.95}, "references": refs}}
+    assert "PREDICTS" in mod.verdict(good)[-1] and "NOT" in mod.verdict(bad)[-1]
+    assert mod.main([str(tmp_path)]) == 2 and "dreamsac evaluate" in capsys.readouterr().err
