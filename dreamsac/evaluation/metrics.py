@@ -17,6 +17,9 @@
 
 from __future__ import annotations
 
+import itertools
+import math
+
 import numpy as np
 import torch
 
@@ -212,18 +215,14 @@ def relative_energy_drift(energies: torch.Tensor) -> dict:
 def polynomial_features(x: np.ndarray, degree: int) -> np.ndarray:
     """Every monomial of the columns of x (N, D) of degree 1..degree, no constant: the columns
     of scikit-learn's PolynomialFeatures(degree, include_bias=False), in its order."""
-    from itertools import combinations_with_replacement
-
     cols = [np.prod(x[:, list(c)], 1) for d in range(1, degree + 1)
-            for c in combinations_with_replacement(range(x.shape[1]), d)]
+            for c in itertools.combinations_with_replacement(range(x.shape[1]), d)]
     return np.stack(cols, 1) if cols else np.zeros((len(x), 0))
 
 
 def n_polynomial_features(dims: int, degree: int) -> int:
     """Columns of `polynomial_features` for `dims` inputs: C(dims + degree, degree) - 1."""
-    from math import comb
-
-    return comb(dims + degree, degree) - 1
+    return math.comb(dims + degree, degree) - 1
 
 
 POLY_ALPHAS = (1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)
