@@ -11,11 +11,11 @@ demo: setup  ## a ~3-minute CPU run of DreamSAC on the pendulum probe: writes $(
 	.venv/bin/dreamsac evaluate $(RUN) --episodes 2 --max-steps 120 --windows 8 --no-tsne --vpt-sequences 4
 	$(PY) scripts/demo_verdict.py $(RUN)
 
-test: setup  ## the whole test suite (CI runs exactly this), then its 15 slowest tests
-	$(PY) -m pytest -q --durations=15
+test: setup  ## the whole test suite (CI runs exactly this), then its 15 slowest tests; one process per core (pytest-xdist), one torch thread each
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -n auto --durations=15
 
 test-fast: setup  ## the fast tier while editing: every test not marked slow (under 2 minutes on 2 cores)
-	$(PY) -m pytest -q -m "not slow"
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -n auto -m "not slow"
 
 bench: setup  ## benchmark scripts (print JSON)
 	$(PY) benchmarks/bench_update.py --preset tiny --sizes tiny --rounds 3 \
