@@ -1140,3 +1140,20 @@ def test_sysid_agent_trains_pretrains_and_finetunes(tmp_path):
         cfg = yaml.safe_load((tmp_path / run / "config.yaml").read_text())
         assert cfg["research"]["variants"] == ["sysid"], run
     assert ckpt.load_checkpoint(tmp_path / "fine" / "checkpoint.pt")["counters"]["updates"] > 0
+
+
+def test_sysid_starts_from_its_own_c_frames_whatever_the_context_given():
+    """The stacked encoder reads exactly C frames: a longer context is cut to its last C (the
+    prediction strips and evaluation give 5), a shorter one is one clear error."""
+    wm = build(["sysid"], [*SYSID, "research.sysid.initial_encoder=stacked", "research.sysid.context=3"])
+    wm.eval()
+    d = {k: torch.as_tensor(v) for k, v in batch(B=2, T=16).items()}
+    with torch.no_grad():
+        torch.manual_seed(0)
+        a = wm.observe_context({k: v[:, :5] for k, v in d.items()})
+        torch.manual_seed(0)
+        b = wm.observe_context({k: v[:, 2:5] for k, v in d.items()})
+        assert torch.equal(a["stoch"], b["stoch"])
+        assert wm.predict_video(d, 5).shape == (2, 16, 64, 64, 3)
+    with pytest.raises(ValueError, match="from 3 frames; 2 were given"):
+        wm.observe_context({k: v[:, :2] for k, v in d.items()})

@@ -109,20 +109,29 @@ class SystemIdentification(WorldModel):
         unit = {"mean": torch.zeros_like(mean), "std": torch.ones_like(std)}
         return {k: v[:, None] for k, v in start.items()}, start, diagonal_kl(start, unit)
 
+    def last_context(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The last C (= context) of the frames given (B, n, ...): what the objective infers its
+        start from. Fewer than C frames cannot be stacked: one clear error."""
+        n = batch["image"].shape[1]
+        if n < self.context:
+            raise ValueError(f"research.sysid infers its start from {self.context} frames; {n} were given "
+                             f"(evaluate with --context >= {self.context})")
+        return {k: v[:, n - self.context:] for k, v in batch.items()}
+
     def observe_context(self, batch: dict[str, torch.Tensor]) -> State:
-        """The open loop's start from C context frames (B, C, ...), its mode (evaluation)."""
-        return self.dynamics.mode(self.infer_start(batch)[1])
+        """The open loop's start from the last C context frames (B, n >= C, ...), its mode (evaluation)."""
+        return self.dynamics.mode(self.infer_start(self.last_context(batch))[1])
 
     @torch.no_grad()
     def predict_video(self, batch: dict[str, torch.Tensor], context: int = 5) -> torch.Tensor:
-        """As the core's, from the variant's own start: the decoded context states (all C frames
-        with the filter; with `stacked` the last, the earlier ones repeated from it), then the
-        open loop. (B, T, H, W, 3) in [0, 1]."""
-        states, start, _ = self.infer_start({k: v[:, :context] for k, v in batch.items()})
+        """As the core's, from the variant's own start (the last C of the `context` frames) and
+        with its training integrator: the decoded context states (with `stacked` the last, the
+        earlier ones repeated from it), then the open loop. (B, T, H, W, 3) in [0, 1]."""
+        states, start, _ = self.infer_start(self.last_context({k: v[:, :context] for k, v in batch.items()}))
         recon = self.decode(states)
         recon = torch.cat([recon[:, :1].expand(-1, context - recon.shape[1], -1, -1, -1), recon], 1)
-        preds = [self.decode(s)[:, None] for s in self.dynamics.rollout(self.dynamics.mode(start),
-                                                                        batch["action"][:, context:])]
+        preds = [self.decode(s)[:, None] for s in self.dynamics.rollout(
+            self.dynamics.mode(start), batch["action"][:, context:], integrator=self.integrator)]
         return torch.cat([recon, *preds], 1).clamp(0, 1)
 
     # ------------------------------------------------------------------ loss
