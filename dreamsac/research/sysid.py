@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from dreamsac.errors import ConfigError
-from dreamsac.nets import ConvEncoder, mlp, symlog
+from dreamsac.nets import ConvEncoder, mlp
 from dreamsac.research.registry import variant
 from dreamsac.world_model.hssm import diagonal_kl
 from dreamsac.world_model.model import WorldModel
@@ -160,17 +160,8 @@ class SystemIdentification(WorldModel):
         # an episode start inside the window ends the open loop there
         valid = torch.cumprod((~window["is_first"][:, C:]).float(), 1)         # (B, K)
         valid = torch.cat([valid.new_ones(valid.shape[0], first), valid], 1)   # (B, W')
-        target = window["image"][:, frames].float() / 255.0
-        image = ((self.decode(states) - target) ** 2).sum((-3, -2, -1))       # (B, W')
-        feat = self.dynamics.feat(states)
-        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.reward_free):
-            reward = -self.reward(feat).log_prob(window["reward"][:, frames])  # (B, W')
-        cont = nn.functional.binary_cross_entropy_with_logits(
-            self.cont_logits(feat).float(), 1.0 - window["is_terminal"][:, frames].float(), reduction="none")
-        losses = {"image": image, "reward": reward, "cont": cont}
-        if self.vector_keys:
-            vec = self.vector_decoder(feat).float()
-            losses["vector"] = ((vec - symlog(self._vector(window)[:, frames])) ** 2).sum(-1)
+        losses = self.prediction_losses(states, {k: v[:, frames] for k, v in window.items()})   # each (B, W')
+        image = losses["image"]
         per_chunk = {k: (v * valid).sum(1) for k, v in losses.items()}       # summed over frames (B,)
         total = sum(scales[k] * v.mean() for k, v in per_chunk.items() if not (k == "reward" and self.reward_free))
         total = total + self.kl_scale * kl.mean()

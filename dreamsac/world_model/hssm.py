@@ -108,14 +108,14 @@ class HamiltonianSSM(StateSpaceModel):
 
     def energy(self, z: torch.Tensor) -> torch.Tensor:
         """H_phi(Z): (B, N, Z) -> (B,)."""
-        q, p = z.float().split(self.half, -1)
+        q, p = self.split(z)
         with torch.autocast(z.device.type, enabled=False):
             return self.hamiltonian(q, p)
 
     def vector_field(self, z: torch.Tensor) -> torch.Tensor:
         """The autonomous flow at Z (Eq. 1 with a = 0), [dq/dt, dp/dt] = [dH/dp, -dH/dq]:
         (B, N, Z) -> (B, N, Z), in fp32 with no graph (for diagnostics)."""
-        q, p = z.float().split(self.half, -1)
+        q, p = self.split(z)
         with torch.autocast(z.device.type, enabled=False):
             dh_dq, dh_dp = hamiltonian_grads(self.hamiltonian, q, p)
         return torch.cat([dh_dp, -dh_dq], -1)
@@ -141,7 +141,7 @@ class HamiltonianSSM(StateSpaceModel):
         second_order=False (imagination with `dreamsac.imag_second_order: false`): the dH terms
         are constants to the backward pass, so a gradient reaches Z_t only through the explicit
         q, p and g(q) a terms; no graph of the H gradients is built (docs/performance.md)."""
-        q, p = z.float().split(self.half, -1)                              # (B, N, 64) each
+        q, p = self.split(z)                                                # (B, N, 64) each
         # the world-model loss, and the backprop actor, differentiate through the dH terms
         create_graph = torch.is_grad_enabled() and second_order
         with torch.autocast(z.device.type, enabled=False):  # Hamiltonian gradients in fp32

@@ -148,6 +148,27 @@ class WorldModel(nn.Module):
                         "wm/post_entropy": self.dynamics.entropy(post).detach()})
         return total, post, metrics
 
+    def prediction_losses(self, states: State, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """L_pred of states (B, T, ...) against the batch's frames (B, T, ...) they are of:
+        -log p(x_t | s_t) - log p(r_t | s_t) - log p(c_t | s_t) (and the vector observation),
+        each (B, T), the image summed over pixels. Reward-free pretraining computes the reward
+        term without gradient."""
+        B, T = batch["action"].shape[:2]
+        feat = self.dynamics.feat(states)                                  # (B, T, F)
+        assert feat.shape == (B, T, self.dynamics.feat_dim), feat.shape
+        target = batch["image"].float() / 255.0
+        image_loss = ((self.decode(states) - target) ** 2).sum((-3, -2, -1))  # (B, T)
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.reward_free):
+            reward_loss = -self.reward(feat).log_prob(batch["reward"])         # (B, T)
+        cont = 1.0 - batch["is_terminal"].float()
+        cont_loss = nn.functional.binary_cross_entropy_with_logits(
+            self.cont_logits(feat).float(), cont, reduction="none")           # (B, T)
+        losses = {"image": image_loss, "reward": reward_loss, "cont": cont_loss}
+        if self.vector_keys:
+            vec = self.vector_decoder(feat).float()
+            losses["vector"] = ((vec - symlog(self._vector(batch))) ** 2).sum(-1)
+        return losses
+
     def state_frames(self, T: int) -> slice:
         """The frames of a (B, T) batch that `loss`'s states (B, T', ...) are of: all T here."""
         return slice(0, T)
@@ -163,21 +184,7 @@ class WorldModel(nn.Module):
         embed = self.embed(batch)                                      # (B, T, E)
         post, prior = self.dynamics.observe(embed, batch["action"], batch["is_first"])
         prior = self.dynamics.kl_prior(post, prior, batch["action"], batch["is_first"])
-        feat = self.dynamics.feat(post)                                    # (B, T, F)
-        assert feat.shape == (B, T, self.dynamics.feat_dim), feat.shape
-
-        # L_pred: -log p(x_t | s_t) - log p(r_t | s_t) - log p(c_t | s_t), summed over pixels
-        target = batch["image"].float() / 255.0
-        image_loss = ((self.decode(post) - target) ** 2).sum((-3, -2, -1))    # (B, T)
-        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.reward_free):
-            reward_loss = -self.reward(feat).log_prob(batch["reward"])         # (B, T)
-        cont = 1.0 - batch["is_terminal"].float()
-        cont_loss = nn.functional.binary_cross_entropy_with_logits(
-            self.cont_logits(feat).float(), cont, reduction="none")           # (B, T)
-        losses = {"image": image_loss, "reward": reward_loss, "cont": cont_loss}
-        if self.vector_keys:
-            vec = self.vector_decoder(feat).float()
-            losses["vector"] = ((vec - symlog(self._vector(batch))) ** 2).sum(-1)
+        losses = self.prediction_losses(post, batch)
 
         if self.vr_head is not None:
             losses["vr"] = self.view_loss(batch)
