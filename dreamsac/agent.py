@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from dreamsac.behavior import ActorCritic
+from dreamsac.config import DEVICE_FORMS, DEVICE_TEXT
 from dreamsac.errors import ConfigError
 from dreamsac.explore import intrinsic_behavior
 from dreamsac.optim import adamw_factory, clipped_step, phase
@@ -30,9 +31,28 @@ def obs_shapes(space) -> dict[str, tuple]:
 
 
 def resolve_device(name: str) -> torch.device:
+    """`device` -> a torch.device: auto is cuda where a CUDA GPU is usable, else cpu. Any other
+    name must be one of config.DEVICE_FORMS and exist on this machine: one ConfigError line
+    otherwise (the CLI checks it before a run directory is touched)."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
+    if not (isinstance(name, str) and DEVICE_FORMS.fullmatch(name)):
+        raise ConfigError(f"'device' must be {DEVICE_TEXT}, got {name!r}; set it with --device or --set device=...")
+    device = torch.device(name)
+    fix = "use --device cpu or auto (--set device=cpu on --resume)"
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            why = "this torch is a CPU-only build" if torch.version.cuda is None else "no usable CUDA GPU or driver"
+            raise ConfigError(f"device {name!r} is not available on this machine ({why}: "
+                              f"torch.cuda.is_available() is False); {fix}")
+        if device.index is not None and device.index >= count:
+            raise ConfigError(f"device {name!r} does not exist: this machine has {count} CUDA GPU"
+                              f"{'s' if count > 1 else ''} (cuda:0 to cuda:{count - 1}); pick one of them or {fix}")
+    if device.type == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError(f"device {name!r} is not available on this machine (torch.backends.mps.is_available() "
+                          f"is False: MPS needs Apple silicon and a torch built with it); {fix}")
+    return device
 
 
 def cpu_has_fast_bf16() -> bool:

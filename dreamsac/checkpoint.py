@@ -4,14 +4,22 @@ Every file a run produces is written to a temporary file in the same folder and 
 place with `os.replace`, so a crash leaves either the old file or the new one, never half of
 one; the file then gets the usual mode (0666 less the umask, e.g. 0644), not mkstemp's 0600.
 `save_rotating` keeps the previous checkpoint as `<name>.prev.pt`, and `load_latest` falls
-back to it when the newest is unreadable or holds non-finite numbers. Checkpoints are loaded
-with `torch.load(..., weights_only=True)`: they hold only tensors and plain Python
-containers, never pickled code. A full disk raises `DiskFull`, naming the file.
+back to it when the newest is unreadable, fails its checksum or holds non-finite numbers.
+Checkpoints are loaded with `torch.load(..., weights_only=True)`: they hold only tensors and
+plain Python containers, never pickled code. A full disk raises `DiskFull`, naming the file.
+
+Checksums: `save_rotating` stores `checksum`, the SHA-256 of the payload's content
+(`payload_checksum`: every key, value, tensor dtype, shape and byte, in order), inside the
+payload; `load_checkpoint` recomputes it and refuses a file whose content changed after it was
+written (a flipped or overwritten block that still unzips). Checkpoints written before
+checksums existed have none and load as before.
 """
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import hashlib
 import os
 import random
 import shutil
@@ -130,19 +138,71 @@ def previous_path(path: str | os.PathLike) -> Path:
     return path.with_name(f"{path.stem}.prev{path.suffix}")
 
 
+CHECKSUM = "checksum"  # the payload key of `payload_checksum`
+
+
+def payload_checksum(state: Any) -> str:
+    """SHA-256 of a checkpoint payload's content, without its own `checksum` key: dict keys in
+    order, plain values by type and repr, tensors by dtype, shape and bytes. Lists and tuples
+    hash alike (a weights-only load may return either)."""
+    h = hashlib.sha256()
+
+    def walk(x: Any) -> None:
+        if isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous().reshape(-1)
+            h.update(f"T{t.dtype}{tuple(x.shape)}".encode())
+            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        elif isinstance(x, dict):
+            items = [(k, v) for k, v in x.items() if not (x is state and k == CHECKSUM)]
+            h.update(f"D{len(items)}".encode())
+            for k, v in items:
+                h.update(f"K{k!r}".encode())
+                walk(v)
+        elif isinstance(x, (list, tuple)):
+            h.update(f"L{len(x)}".encode())
+            for v in x:
+                walk(v)
+        else:
+            h.update(f"V{type(x).__name__}:{x!r}".encode())
+
+    walk(state)
+    return h.hexdigest()
+
+
 def save_rotating(path: str | os.PathLike, obj: Any) -> None:
     """Write `obj` to `path`, keeping the checkpoint it replaces as `previous_path(path)`.
 
-    The new file is complete (written and fsynced under a temporary name) before anything is
-    renamed; a crash between the two renames leaves the previous checkpoint, which
-    `load_latest` falls back to.
+    A dict payload gets its `checksum` (`payload_checksum`). The new file is complete
+    (written and fsynced under a temporary name) before anything is renamed; a crash between
+    the two renames leaves the previous checkpoint, which `load_latest` falls back to. The
+    caller makes sure the file being rotated into prev was a good one: `rundir.open_run`
+    moves a checkpoint that failed to load out of the way (`checkpoint.corrupt.pt`).
     """
     path = Path(path)
+    if isinstance(obj, dict):
+        obj = {**{k: v for k, v in obj.items() if k != CHECKSUM}, CHECKSUM: payload_checksum(obj)}
     staged = path.with_name(f".{path.name}.staged.tmp")
     atomic_torch_save(staged, obj)
     if path.exists():
         os.replace(path, previous_path(path))
     os.replace(staged, path)
+
+
+@contextlib.contextmanager
+def saving(path: str | os.PathLike):
+    """Around a run's save of `path` (its checkpoint and the files that go with it): a full
+    disk before the run's first checkpoint says so, instead of "resume", which would point at
+    nothing."""
+    path = Path(path)
+    first = not path.exists() and not previous_path(path).exists()
+    try:
+        yield
+    except DiskFull as err:
+        if not first:
+            raise
+        raise DiskFull(errno.ENOSPC, f"no space left on the device to write the run's first checkpoint "
+                                     f"{path}, so there is nothing to resume: free some space and start the "
+                                     f"run again with --overwrite") from err
 
 
 def nonfinite_tensors(state: Any, prefix: str = "") -> list[str]:
@@ -161,15 +221,17 @@ def nonfinite_tensors(state: Any, prefix: str = "") -> list[str]:
 
 
 def nonfinite_message(state: dict) -> str | None:
-    """Why a run state must not be saved (its weights or optimiser state hold NaN / inf), or None."""
-    bad = nonfinite_tensors({k: state[k] for k in ("agent", "optimizers") if k in state})
+    """Why a run state must not be saved (a tensor anywhere in it, weights, optimiser state or
+    else, holds NaN / inf), or None."""
+    bad = nonfinite_tensors(state)
     return f"{len(bad)} tensors are non-finite (e.g. {bad[0]})" if bad else None
 
 
 def load_latest(path: str | os.PathLike, map_location: str | torch.device = "cpu", echo=print) -> tuple[dict, Path]:
     """The newest readable, finite checkpoint of `path` and `previous_path(path)`.
 
-    Returns (state, file it came from). Says why when it falls back; raises
+    Returns (state, file it came from). A file is unusable when it does not load, fails its
+    checksum, or any tensor in it is non-finite. Says why when it falls back; raises
     `CorruptCheckpoint` naming both files when neither can be used.
     """
     path = Path(path)
@@ -183,9 +245,9 @@ def load_latest(path: str | os.PathLike, map_location: str | torch.device = "cpu
         except CorruptCheckpoint as err:
             problems.append(str(err).split(";")[0])
             continue
-        bad = nonfinite_tensors(state.get("agent", {}))
+        bad = nonfinite_tensors(state)
         if bad:
-            problems.append(f"{candidate} holds non-finite weights ({len(bad)} tensors, e.g. {bad[0]})")
+            problems.append(f"{candidate} holds non-finite numbers ({len(bad)} tensors, e.g. {bad[0]})")
             continue
         if candidate != path:
             echo(f"dreamsac: {problems[0]}; resuming from the previous checkpoint {candidate}")
@@ -195,18 +257,23 @@ def load_latest(path: str | os.PathLike, map_location: str | torch.device = "cpu
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Load a checkpoint safely (weights only); a damaged file raises `CorruptCheckpoint`."""
+    """Load a checkpoint safely (weights only) and verify its checksum (where it has one); a
+    damaged file raises `CorruptCheckpoint`."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no checkpoint at {path}")
     try:
-        return torch.load(path, map_location=map_location, weights_only=True)
+        state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # truncated zip, bad pickle, disallowed global, ...
         raise CorruptCheckpoint(
             f"checkpoint {path} is corrupt or not a DreamSAC checkpoint ({type(err).__name__}: "
             f"{str(err).splitlines()[0] if str(err) else ''}); delete it to start over, or "
             f"restore a backup"
         ) from err
+    if isinstance(state, dict) and CHECKSUM in state and state[CHECKSUM] != payload_checksum(state):
+        raise CorruptCheckpoint(f"checkpoint {path} fails its checksum (its content changed after it was "
+                                f"written); delete it to start over, or restore a backup")
+    return state
 
 
 def rng_state() -> dict:

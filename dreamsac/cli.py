@@ -22,6 +22,8 @@ from __future__ import annotations
 import argparse
 import errno
 import json
+import math
+import re
 import sys
 import traceback
 import zipfile
@@ -30,16 +32,31 @@ from pathlib import Path
 import yaml
 
 from dreamsac.adaptation import FINETUNE_MODES, MODES
-from dreamsac.config import RESUME_KEYS, Config, adaptation_config, known_presets, load_config, resume_config
-from dreamsac.envs import known_envs
-from dreamsac.errors import ConfigError, DreamsacError
+from dreamsac.agent import resolve_device
+from dreamsac.config import (RESUME_KEYS, SEED_MAX, SEED_TEXT, Config, adaptation_config, known_presets, load_config,
+                             resume_config)
+from dreamsac.envs import env_kwargs, known_envs, make_env
+from dreamsac.envs.registry import parse_env_name
+from dreamsac.envs.variants import SPLITS, get_variant
+from dreamsac.errors import ConfigError, DreamsacError, Interrupted
 from dreamsac.evaluation.evaluate import EvalOptions, evaluate_run
 from dreamsac.evaluation.probe_report import build_probe_report
 from dreamsac.evaluation.report import build_report
 from dreamsac.explore import EXPLORATIONS
 from dreamsac.offline import collect, fit
+from dreamsac.rundir import RunLock
 from dreamsac.sweep import run_sweep, shipped_grids
 from dreamsac.train import Trainer
+
+
+class UsageError(SystemExit):
+    """Command-line options that cannot work (a count below 1, options that contradict each
+    other): `main` prints the message as one line on stderr and the process exits 2, like
+    argparse's own errors (a SystemExit, as theirs is). Checked before anything is written."""
+
+    def __init__(self, message: str):
+        super().__init__(message)
+        self.code = 2
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
@@ -49,8 +66,9 @@ def _config_args(p: argparse.ArgumentParser) -> None:
                    help="dotted overrides applied last, e.g. train.steps=1e6 model.size=12m")
     p.add_argument("--env", help="environment name, e.g. dmc:walker_walk or fetch:reach (= --set env.name=...)")
     p.add_argument("--method", help="dreamerv3 | dreamsac (= --set method=...)")
-    p.add_argument("--seed", type=int, help="random seed (= --set seed=...)")
-    p.add_argument("--device", help="auto | cpu | cuda (= --set device=...)")
+    p.add_argument("--seed", type=int, help=f"random seed, 0 to {SEED_MAX} (= --set seed=...)")
+    p.add_argument("--device", help="auto | cpu | cuda | cuda:N | mps; a run checks that this machine has it "
+                                    "(= --set device=...)")
     p.add_argument("--variant", help="OOD variant of --env (docs/envs.md): view, goal, objects, gravity, "
                                      "friction, heavy, dist (= --set env.variant=...)")
     p.add_argument("--split", choices=("train", "test"),
@@ -73,7 +91,7 @@ def _explore(args) -> str | None:
 def _variant(args) -> list[str]:
     if args.variant is None:
         if args.split is not None:
-            raise SystemExit("dreamsac: --split needs --variant")
+            raise UsageError("dreamsac: --split needs --variant")
         return []
     split = args.split or ("test" if args.command == "finetune" or getattr(args, "source", None) else "train")
     return [f"env.variant={args.variant}", f"env.split={split}"]
@@ -155,9 +173,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", required=True, help="environment name, e.g. probe:pendulum, or a probe with options: "
                                                 "probe:NAME?radius=R,bg=dark|grey|LEVEL,params=default|dm")
     p.add_argument("--out", required=True, type=Path, help="new folder for the episodes")
-    p.add_argument("--episodes", type=int, default=20, help="episodes (default 20)")
-    p.add_argument("--steps", type=int, help="agent steps per episode at most (default: the env's limit)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the env resets and random actions (default 0)")
+    p.add_argument("--episodes", type=int, default=20, help="episodes, >= 1 (default 20)")
+    p.add_argument("--steps", type=int, help="agent steps per episode at most, >= 1 (default: the env's limit)")
+    p.add_argument("--seed", type=int, default=0, help=f"seed of the env resets and random actions, 0 to {SEED_MAX} "
+                                                       "(default 0)")
     p.add_argument("--size", type=int, default=64, help="image side, a power of two >= 16 (default 64; 32 for "
                                                         "the HGN / DM suite comparison)")
     p.add_argument("--variant", help="OOD variant (docs/envs.md), e.g. gravity")
@@ -169,7 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "acts (a directory named zero or random: ./zero)")
 
     p = sub.add_parser("config", help="print the resolved configuration as YAML",
-                       description="Resolve presets and overrides and print the result.")
+                       description="Resolve presets and overrides, check them (settings, env name and "
+                                   "variant, as a run does; the device's form, not whether this machine "
+                                   "has it) and print the result.")
     _config_args(p)
 
     p = sub.add_parser("evaluate", help="world-model evaluations of a run, into RUN/eval/",
@@ -192,7 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also score predictions conditioned on C real frames (prediction_context); "
                         "default: 5 on the probes, none elsewhere (the paper conditions on 1)")
     p.add_argument("--no-tsne", action="store_true", help="skip the t-SNE plot")
-    p.add_argument("--seed", type=int, default=12345, help="seed of the episodes and samples (default 12345)")
+    p.add_argument("--seed", type=int, default=12345, help=f"seed of the episodes and samples, 0 to {SEED_MAX} "
+                                                           "(default 12345)")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", dest="overrides",
                    help="step the trained model differently: only dreamsac.imag_integrator (the open "
                         "loop's), dreamsac.train_integrator (the filter's) and dreamsac.dt; writes "
@@ -244,21 +266,79 @@ def _run_config(args) -> Config:
     three routes): the saved one, plus the safe --set keys, on --resume; else presets and
     overrides, on the source run's configuration for an adaptation."""
     if args.resume and args.overwrite:
-        raise SystemExit("dreamsac: --resume and --overwrite contradict each other; give one")
+        raise UsageError("dreamsac: --resume and --overwrite contradict each other; give one")
     if args.resume:
         if (args.preset or args.env or args.method or args.seed is not None or getattr(args, "explore", None)
                 or args.variant or args.split):
-            raise SystemExit("dreamsac: with --resume the run keeps its saved config.yaml; only --set "
+            raise UsageError("dreamsac: with --resume the run keeps its saved config.yaml; only --set "
                              f"{', '.join(RESUME_KEYS)} may change")
+        _check_not_in_use(args.logdir)
         return resume_config(args.logdir, args.overrides)
     if args.command == "finetune" or (args.command == "fit" and (args.source or args.mode)):
         if args.source is None or args.mode is None:
-            raise SystemExit(f"dreamsac {args.command}: --from and --mode are required for a new adaptation run")
+            raise UsageError(f"dreamsac {args.command}: --from and --mode are required for a new adaptation run")
+        _check_source_is_not_logdir(args)
         extra = [f"{k}={v}" for k, v in (("env.name", args.env), ("seed", args.seed), ("device", args.device))
                  if v is not None]
         return adaptation_config(args.source, args.mode, args.preset, [*extra, *_variant(args), *args.overrides],
                                  method=args.method)
     return _resolve(args)
+
+
+def _check_not_in_use(logdir: Path) -> None:
+    """--resume: a run directory another process runs in (it holds DIR/.lock) is refused as in
+    use (RunInUse, one line), also before that run's first checkpoint, when resume_config would
+    say there is nothing to resume. Creates nothing where there is no lock file."""
+    if (logdir / ".lock").is_file():
+        with RunLock(logdir):
+            pass
+
+
+def _check_source_is_not_logdir(args) -> None:
+    """finetune / fit --from SRC --logdir DIR: SRC must not be DIR or a checkpoint in it (after
+    resolving links and `..`): the new run would replace (with --overwrite: first delete) the
+    checkpoint and config.yaml it starts from."""
+    src, dst = Path(args.source).resolve(), Path(args.logdir).resolve()
+    if src == dst or (src.parent == dst and not src.is_dir()):
+        raise UsageError(f"dreamsac {args.command}: --from {args.source} is in --logdir {args.logdir}: the new run "
+                         f"would replace the checkpoint and config.yaml it starts from; give another --logdir")
+
+
+def _check_env(cfg: Config) -> None:
+    """env.name (and a probe's options), env.variant and env.split, refused in one line as a run
+    refuses them when it builds its env (make_env), but before any run directory is touched.
+    Only a probe is built (numpy alone, milliseconds: its option values are checked there)."""
+    base, _ = parse_env_name(cfg.env.name)
+    if cfg.env.variant:
+        get_variant(base, cfg.env.variant, cfg.env.split)
+    elif cfg.env.split not in SPLITS:
+        raise ConfigError(f"'env.split' must be one of {', '.join(SPLITS)}, got {cfg.env.split!r}; "
+                          f"set it with --split or --set env.split=...")
+    if base.startswith("probe:"):
+        make_env(cfg.env.name, **env_kwargs(cfg)).close()
+
+
+def _check_runnable(cfg: Config) -> None:
+    """What a run needs of this machine and its settings, checked before the Trainer (or fit)
+    touches the run directory: the env as `_check_env`, and a device this machine has."""
+    _check_env(cfg)
+    resolve_device(cfg.device)
+
+
+def _check_options(args, rules) -> None:
+    """rules: (dest, lowest, what it counts); every value of the option (each one of an nargs
+    list) must be >= lowest. One UsageError line naming the option otherwise."""
+    for dest, low, what in rules:
+        value = getattr(args, dest)
+        for v in value if isinstance(value, list) else [value]:
+            if v is not None and v < low:
+                raise UsageError(f"dreamsac {args.command}: --{dest.replace('_', '-')} must be >= {low} ({what}), "
+                                 f"got {v}")
+
+
+def _check_seed_option(args) -> None:
+    if not 0 <= args.seed <= SEED_MAX:
+        raise UsageError(f"dreamsac {args.command}: --seed must be {SEED_TEXT}, got {args.seed}")
 
 
 def _interrupted(args, step: int, signum: int) -> int:
@@ -269,6 +349,7 @@ def _interrupted(args, step: int, signum: int) -> int:
 
 def cmd_train(args) -> int:
     cfg = _run_config(args)
+    _check_runnable(cfg)
     trainer = Trainer(cfg, args.logdir, resume=args.resume, overwrite=args.overwrite)
     summary = trainer.run()
     if trainer.interrupted is not None:
@@ -279,14 +360,27 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _recorded_data(record: Path) -> Path:
+    """The dataset folder a fit recorded in LOGDIR/offline.json (one line if it is unreadable)."""
+    try:
+        data = json.loads(record.read_text())["data"]
+        if not isinstance(data, str) or not data:
+            raise TypeError
+    except (ValueError, KeyError, TypeError):
+        raise UsageError(f"dreamsac fit: {record} is not the fit's record (a JSON object with \"data\": the "
+                         f"dataset folder); give the dataset again with --data DIR") from None
+    return Path(data)
+
+
 def cmd_fit(args) -> int:
     cfg = _run_config(args)
+    _check_runnable(cfg)
     data = args.data
     record = args.logdir / "offline.json"
     if data is None and args.resume and record.exists():
-        data = Path(json.loads(record.read_text())["data"])
+        data = _recorded_data(record)
     if data is None:
-        raise SystemExit("dreamsac fit: --data DIR is required (a folder written by `dreamsac collect`)")
+        raise UsageError("dreamsac fit: --data DIR is required (a folder written by `dreamsac collect`)")
     res = fit(cfg, data, args.logdir, resume=args.resume, overwrite=args.overwrite)
     if res["interrupted"] is not None:
         return _interrupted(args, res["updates"], res["interrupted"])
@@ -298,10 +392,12 @@ def cmd_fit(args) -> int:
 def cmd_collect(args) -> int:
     kwargs = {"size": args.size, "shadows": False}
     if args.split and not args.variant:
-        raise SystemExit("dreamsac collect: --split needs --variant")
+        raise UsageError("dreamsac collect: --split needs --variant")
+    _check_options(args, (("episodes", 1, "episodes to write"), ("steps", 1, "agent steps per episode at most")))
     if args.size < 16 or args.size & (args.size - 1):
-        raise SystemExit(f"dreamsac collect: --size must be a power of two >= 16 (what env.size accepts), "
+        raise UsageError(f"dreamsac collect: --size must be a power of two >= 16 (what env.size accepts), "
                          f"got {args.size}")
+    _check_seed_option(args)
     if args.variant:
         kwargs.update(variant=args.variant, split=args.split or "test")
     res = collect(args.env, args.out, args.episodes, args.seed, args.steps,
@@ -310,7 +406,25 @@ def cmd_collect(args) -> int:
     return 0
 
 
+EVALUATE_COUNTS = (("episodes", 1, "fresh episodes to collect"), ("max_steps", 1, "agent steps per episode"),
+                   ("horizons", 1, "steps predicted ahead"), ("windows", 1, "prediction start frames"),
+                   ("drift_steps", 1, "steps of the zero-action rollout"),
+                   ("view_states", 1, "states rendered from every view"),
+                   ("context", 0, "real frames to condition on; 0: the default"),
+                   ("vpt_steps", 1, "predicted steps of the VPT windows"),
+                   ("vpt_sequences", 1, "long episodes for VPT"),
+                   ("h_drift_steps", 1, "steps of the H-drift open loop"))
+
+
 def cmd_evaluate(args) -> int:
+    _check_options(args, EVALUATE_COUNTS)
+    if not 1 <= args.poly_degree <= 5:
+        raise UsageError(f"dreamsac evaluate: --poly-degree must be 1 to 5 (the polynomial read-out's orders), "
+                         f"got {args.poly_degree}")
+    if not (math.isfinite(args.vpt_threshold) and args.vpt_threshold > 0):
+        raise UsageError(f"dreamsac evaluate: --vpt-threshold must be a finite number > 0 (a frame error e_t), "
+                         f"got {args.vpt_threshold}")
+    _check_seed_option(args)
     for run in args.runs:
         if not (run / "checkpoint.pt").exists():
             raise FileNotFoundError(f"{run} is not a run directory (no checkpoint.pt)")
@@ -340,6 +454,18 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _dispatch(args)
+    except UsageError as err:  # one line, exit 2 (a SystemExit, it leaves main as argparse's do)
+        print(err, file=sys.stderr)
+        raise
+    except Interrupted as err:  # a signal while a run started: the start was undone (rundir.starting)
+        print(f"dreamsac: interrupted by signal {err.signum} while the run started; nothing of the new run was "
+              f"kept (with --overwrite the old run is back)", file=sys.stderr)
+        return 128 + err.signum
+    except KeyboardInterrupt:  # e.g. a second Ctrl-C while a run shuts down (it skips the checkpoint)
+        if args.debug:
+            traceback.print_exc()
+        print("dreamsac: interrupted", file=sys.stderr)
+        return 130
     except Exception as err:
         message = _error_line(err)
         if message is None:  # not a bad input: a bug or a resource problem, shown in full
@@ -358,6 +484,11 @@ def _error_line(err: Exception) -> str | None:
         return f"dreamsac: disk full: {err.strerror}"
     if isinstance(err, DreamsacError):  # the project's own: run directories, replay, checkpoints, settings
         return f"dreamsac: error: {err}"
+    if _is_allocation_error(err):
+        return (f"dreamsac: error: the model could not be allocated ({_allocation_size(err)}): its size settings "
+                f"are too large for this machine; lower model.size or the widths (model.deter, model.hidden, "
+                f"model.units, model.depth, model.layers, model.stoch, model.classes, the dreamsac.* widths), "
+                f"or replay.batch / replay.length")
     if isinstance(err, yaml.YAMLError):
         mark = getattr(err, "problem_mark", None)
         where = f"{mark.name}, line {mark.line + 1}" if mark else "a YAML file"
@@ -371,6 +502,32 @@ def _error_line(err: Exception) -> str | None:
     return None
 
 
+# What torch (CPU: DefaultCPUAllocator; CUDA / MPS: OutOfMemoryError) and NumPy say when an
+# allocation fails or its size overflows; any other RuntimeError is a bug, shown in full.
+_ALLOCATION_MESSAGES = ("can't allocate memory", "out of memory", "Cannot allocate memory",
+                        "Storage size calculation overflowed")
+
+
+def _is_allocation_error(err: Exception) -> bool:
+    if isinstance(err, MemoryError):
+        return True
+    return isinstance(err, RuntimeError) and any(m in str(err) for m in _ALLOCATION_MESSAGES)
+
+
+def _allocation_size(err: Exception) -> str:
+    text = str(err)
+    found = re.search(r"allocate (\d+) bytes", text)
+    if found:  # the CPU allocator's count of bytes
+        size, units = float(found.group(1)), ["bytes", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"]
+        while size >= 1024 and len(units) > 1:
+            size, units = size / 1024, units[1:]
+        return f"tried to allocate {size:.4g} {units[0]}"
+    found = re.search(r"[Tt]ried to allocate ([\d.]+ ?[KMGTPE]?i?B)", text)  # CUDA / MPS
+    if found:
+        return f"tried to allocate {found.group(1)}"
+    return "out of memory" if isinstance(err, MemoryError) or "memory" in text else "its size overflows"
+
+
 def _dispatch(args) -> int:
     if args.command in ("train", "pretrain", "finetune"):
         return cmd_train(args)
@@ -379,7 +536,9 @@ def _dispatch(args) -> int:
     if args.command == "collect":
         return cmd_collect(args)
     if args.command == "config":
-        print(yaml.safe_dump(_resolve(args).to_dict(), sort_keys=False), end="")
+        cfg = _resolve(args)
+        _check_env(cfg)
+        print(yaml.safe_dump(cfg.to_dict(), sort_keys=False), end="")
         return 0
     if args.command == "evaluate":
         return cmd_evaluate(args)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -63,6 +64,8 @@ def _check_type(path: str, default: Any, value: Any) -> Any:
         ok = isinstance(value, int) and not isinstance(value, bool)
         if not ok and isinstance(value, float) and value.is_integer():  # allow 1e6 for steps
             ok, value = True, int(value)
+        if ok and path != "seed" and not -2**63 <= value < 2**63:  # torch and NumPy hold 64-bit integers
+            raise ConfigError(f"'{path}' must fit in a 64-bit integer, got {value!r}; set it with --set {path}=...")
     elif isinstance(default, str):  # a bare number is fine where a name is expected
         value = str(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
         ok = isinstance(value, str)
@@ -83,6 +86,9 @@ def merge(base: dict, update: dict, prefix: str = "") -> dict:
         if key not in out:
             hint = f" ({path} is now {MOVED[path]}; docs/research.md)" if path in MOVED else ""
             raise ConfigError(f"unknown config key '{path}'{hint}; valid keys here: {sorted(out)}")
+        if isinstance(value, dict) and value and not isinstance(out[key], dict):
+            raise ConfigError(f"'{path}' is a setting ({type(out[key]).__name__}), not a section: it has no key "
+                              f"'{next(iter(value))}' below it; set it with --set {path}=VALUE")
         if isinstance(out[key], dict) and isinstance(value, dict):
             out[key] = merge(out[key], value, path + ".")
         else:
@@ -100,8 +106,15 @@ def parse_overrides(items: Iterable[str]) -> dict:
         value = yaml.safe_load(raw) if raw.strip() else ""
         node = tree
         parts = key.strip().split(".")
-        for part in parts[:-1]:
+        for i, part in enumerate(parts[:-1]):
             node = node.setdefault(part, {})
+            if not isinstance(node, dict):  # train.steps=5 train.steps.x=1
+                above = ".".join(parts[:i + 1])
+                raise ConfigError(f"override '{item}' puts a key below '{above}', which another override sets "
+                                  f"to the value {node!r}; a setting has no keys below it: drop one of the two")
+        if isinstance(node.get(parts[-1]), dict) and not isinstance(value, dict):  # train.steps.x=1 train.steps=5
+            raise ConfigError(f"override '{item}' sets '{key.strip()}' to a value, but another override sets keys "
+                              f"below it; a setting has no keys below it: drop one of the two")
         node[parts[-1]] = value
     return tree
 
@@ -147,7 +160,7 @@ RANGES: dict[str, str] = {
     **{f"train.{k}": "pos" for k in ("steps", "train_ratio", "log_every")},
     **{f"train.{k}": "nonneg" for k in ("prefill", "eval_every", "eval_episodes", "save_every", "video_every", "curve_every",
                                         "max_nonfinite")},
-    "threads": "nonneg", "seed": "nonneg",
+    "threads": "nonneg",
     "env.size": "pos", "env.repeat": "nonneg", "env.time_limit": "nonneg", "env.num_envs": "pos",
     **{f"model.{k}": "pos" for k in ("deter", "hidden", "stoch", "classes", "depth", "units", "bins",
                                        "lr", "eps", "clip")},
@@ -181,6 +194,16 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "research.sysid.integrator": ("leapfrog", "euler", "symplectic_euler"),
 }
 PRECISIONS = ("float32", "bfloat16", "auto")  # auto: agent.resolve_precision
+# `device`: its forms (agent.resolve_device also checks that the machine has it, when a run starts)
+DEVICE_FORMS = re.compile(r"auto|cpu|mps|cuda(:[0-9]+)?")
+DEVICE_TEXT = "auto, cpu, cuda, cuda:N (N = 0, 1, ...) or mps"
+# `seed` (and the --seed of collect and evaluate): NumPy's legacy seeding (np.random.seed) and
+# MuJoCo / dm_control's task RandomState take seeds below 2**32, and the code adds counts to the
+# seed (env i of a vector env: seed + i; episode resets: seed + step; evaluation episodes:
+# seed + 10_000 + episodes); a bound of 2**31 - 1 leaves the other 2**31 to those offsets.
+SEED_MAX = 2**31 - 1
+SEED_TEXT = (f"an integer from 0 to {SEED_MAX} (2**31 - 1: NumPy and MuJoCo take seeds below 2**32, "
+             f"and runs add step and episode counts to it)")
 _RANGE_TEXT = {"pos": "> 0", "nonneg": ">= 0", "prob": "in [0, 1]"}
 
 
@@ -210,6 +233,14 @@ def validate(cfg: dict, source: str = "the configuration") -> dict:
         if value is not None and value not in valid:
             raise ConfigError(f"'{key}' must be one of {', '.join(valid)}, got {value!r} (in {source}); "
                               f"set it with --set {key}=...")
+    seed = cfg.get("seed")
+    if seed is not None and not (isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed <= SEED_MAX):
+        raise ConfigError(f"'seed' must be {SEED_TEXT}, got {seed!r} (in {source}); set it with --seed or "
+                          f"--set seed=...")
+    device = cfg.get("device")
+    if device is not None and not (isinstance(device, str) and DEVICE_FORMS.fullmatch(device)):
+        raise ConfigError(f"'device' must be {DEVICE_TEXT}, got {device!r} (in {source}); set it with --device "
+                          f"or --set device=...")
     precision = cfg.get("precision", "float32")
     if precision not in PRECISIONS:
         raise ConfigError(f"'precision' must be one of {', '.join(PRECISIONS)}, got {precision!r} (in {source}); "
@@ -249,7 +280,21 @@ def load_saved(path: str | os.PathLike) -> Config:
         raise ConfigError(f"{path} is not valid YAML ({str(err).splitlines()[0]}); restore it or start a new run") from err
     if not isinstance(data, dict):
         raise ConfigError(f"{path} does not hold a configuration (a YAML mapping); restore it or start a new run")
-    return Config(validate(merge(read_file()["defaults"], upgrade_legacy(data, saved=True)), str(path)))
+    defaults = read_file()["defaults"]
+    for key, value in data.items():  # a section that is not a mapping (`model: 5`) would trip upgrade_legacy
+        if isinstance(defaults.get(key), dict) and not isinstance(value, dict):
+            raise ConfigError(f"'{key}' in {path} must be a section (a YAML mapping), got {value!r}; fix it "
+                              f"there or restore the file")
+    try:
+        upgraded = upgrade_legacy(data, saved=True)
+    except (TypeError, ValueError, AttributeError) as err:  # e.g. model.loss_scales: 5
+        raise ConfigError(f"{path} does not hold a run configuration this version can read ({err}); "
+                          f"restore it or start a new run") from err
+    try:
+        merged = merge(defaults, upgraded)
+    except ConfigError as err:  # the key's message; the file is where to fix it
+        raise ConfigError(f"{err} (in {path}); fix it there or restore the file") from err
+    return Config(validate(merged, str(path)))
 
 
 # ----------------------------------------------------------------------------- old run directories

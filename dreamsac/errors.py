@@ -17,3 +17,13 @@ class NonFiniteError(DreamsacError, RuntimeError):
     """A run's numbers stopped being finite: a streak of skipped updates (`train.max_nonfinite`),
     or non-finite outputs while acting. The last finite checkpoint is kept; the message says
     what to change before resuming."""
+
+
+class Interrupted(BaseException):
+    """SIGTERM or SIGINT arrived while a run was starting (`rundir.starting`): the start is
+    undone and the CLI exits 128 + `signum`. A BaseException, like KeyboardInterrupt, so that
+    no `except Exception` on the way swallows it."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"interrupted by signal {signum}")
+        self.signum = int(signum)

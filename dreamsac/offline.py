@@ -53,7 +53,7 @@ from dreamsac.evaluation import evaluate as E
 from dreamsac.logger import Logger
 from dreamsac.optim import load_optimizer_state
 from dreamsac.replay import KEYS, Replay, ReplayError, read_episode, windows
-from dreamsac.rundir import RunError, RunLock, open_run
+from dreamsac.rundir import RunError, RunLock, abandon_start, check_own_paths, open_run, started, starting
 from dreamsac.runs import load_run
 
 
@@ -85,31 +85,21 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
     Returns the last logged row, plus "interrupted" (a signal number) when a signal stopped it."""
     data_dir, logdir = Path(data_dir), Path(logdir)
     total = fit_updates(cfg)
+    obs, action_dim = data_shapes(data_dir)  # the data is checked before the run directory is touched
+    if obs["image"][0] != cfg.env.size:
+        raise RunError(f"{data_dir} holds {obs['image'][0]}x{obs['image'][1]} images; set env.size={obs['image'][0]}")
+    check_own_paths(logdir)
     with RunLock(logdir):
-        state, _ = open_run(logdir, resume, overwrite)  # the checkpoint's step counts updates here
-        obs, action_dim = data_shapes(data_dir)
-        if obs["image"][0] != cfg.env.size:
-            raise RunError(f"{data_dir} holds {obs['image'][0]}x{obs['image'][1]} images; set env.size={obs['image'][0]}")
-        save_config(cfg, logdir / "config.yaml")
-        ckpt.atomic_write_text(logdir / "offline.json", json.dumps({"data": str(data_dir.resolve())}) + "\n")
-        if cfg.threads:
-            torch.set_num_threads(cfg.threads)
-        torch.manual_seed(cfg.seed)
-        model = WorldModelLearner(obs, action_dim, cfg, resolve_device(cfg.device))
-        if cfg.adapt.mode != "none":  # fit --from: load the source world model, freeze per mode
-            prepare(model, cfg, logdir, load_source=state is None)
-        replay = Replay.from_folder(data_dir, cfg.replay.capacity, cfg.seed, obs["image"])
-        steps = len(replay)
-        if steps < cfg.replay.length:
-            raise ReplayError(f"{data_dir} holds {steps} steps, fewer than one chunk of replay.length={cfg.replay.length}")
-        updates = 0
-        if state is not None:
-            # the world model's keys: a fit before WorldModelLearner saved a whole agent
-            model.load_state_dict({k: v for k, v in state["agent"].items() if k.startswith("wm.")})
-            load_optimizer_state(model.wm_opt, state["optimizers"]["wm_opt"])
-            updates = state["counters"]["updates"]
-            ckpt.set_rng_state(state["rng"])
-            replay.rng.bit_generator.state = state["replay"]["rng"]
+        fresh = False
+        try:
+            with starting():  # a failed or stopped start is undone; an overwritten run comes back
+                state, _ = open_run(logdir, resume, overwrite)  # the checkpoint's step counts updates here
+                fresh = state is None
+                model, replay, updates = _start_fit(cfg, data_dir, logdir, state, obs, action_dim)
+        except BaseException:
+            if fresh:
+                abandon_start(logdir)
+            raise
         logger = Logger(logdir, purge_step=updates + 1 if resume else None)
         t = cfg.train
 
@@ -123,7 +113,8 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
             if why:
                 print(f"dreamsac: not saving a checkpoint at update {updates}: {why}; the last good one is kept")
                 return
-            ckpt.save_rotating(logdir / "checkpoint.pt", state)
+            with ckpt.saving(logdir / "checkpoint.pt"):
+                ckpt.save_rotating(logdir / "checkpoint.pt", state)
 
         stop: dict = {"signal": None}
         old = {s: signal.signal(s, lambda signum, _f: stop.__setitem__("signal", signum))
@@ -148,6 +139,9 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
             while updates < total and stop["signal"] is None:
                 batch = model.to_torch(replay.sample(cfg.replay.batch, cfg.replay.length), pin=True)
                 post, metrics = model.world_model_step(batch)
+                if fresh:  # the new fit runs: an old run set aside by --overwrite is deleted now
+                    started(logdir)
+                    fresh = False
                 updates += 1
                 logger.add({k: float(v) for k, v in metrics.items()})
                 streak = streak + 1 if post is None else 0
@@ -173,6 +167,34 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
         save()
         logger.close()
         return {**row, "updates": updates, "interrupted": stop["signal"]}
+
+
+def _start_fit(cfg: Config, data_dir: Path, logdir: Path, state: dict | None, obs: dict,
+               action_dim: int) -> tuple[WorldModelLearner, Replay, int]:
+    """The start of a fit in its (locked, opened) run directory: config.yaml, offline.json, the
+    world model (with a fit --from's source loaded), the dataset's replay, and a checkpoint's
+    state. Returns (model, replay, updates done)."""
+    save_config(cfg, logdir / "config.yaml")
+    ckpt.atomic_write_text(logdir / "offline.json", json.dumps({"data": str(data_dir.resolve())}) + "\n")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    model = WorldModelLearner(obs, action_dim, cfg, resolve_device(cfg.device))
+    if cfg.adapt.mode != "none":  # fit --from: load the source world model, freeze per mode
+        prepare(model, cfg, logdir, load_source=state is None)
+    replay = Replay.from_folder(data_dir, cfg.replay.capacity, cfg.seed, obs["image"], action_dim)
+    steps = len(replay)
+    if steps < cfg.replay.length:
+        raise ReplayError(f"{data_dir} holds {steps} steps, fewer than one chunk of replay.length={cfg.replay.length}")
+    updates = 0
+    if state is not None:
+        # the world model's keys: a fit before WorldModelLearner saved a whole agent
+        model.load_state_dict({k: v for k, v in state["agent"].items() if k.startswith("wm.")})
+        load_optimizer_state(model.wm_opt, state["optimizers"]["wm_opt"])
+        updates = state["counters"]["updates"]
+        ckpt.set_rng_state(state["rng"])
+        replay.rng.bit_generator.state = state["replay"]["rng"]
+    return model, replay, updates
 
 
 def _trim_curve(path: Path, updates: int) -> None:
@@ -245,6 +267,26 @@ class ProgressScores:
 
 POLICIES = ("random", "zero")  # collect's built-in policies; anything else is a run directory
 DATASET_META = "dataset.json"
+PARTIAL_MARK = ".dreamsac-collect"  # marks OUT.partial/ as collect's own temporary folder
+
+
+def _claim_partial(partial: Path) -> RunLock:
+    """Make `partial` collect's temporary folder, locked (a second collect of the same --out
+    gets RunInUse). A leftover one of collect's (it has PARTIAL_MARK) is emptied; a folder or
+    link of that name that collect did not make is refused with one line, never touched."""
+    if partial.is_symlink() or (partial.exists() and not (partial / PARTIAL_MARK).is_file()):
+        raise RunError(f"{partial} exists and was not made by `dreamsac collect` (it has no {PARTIAL_MARK} "
+                       f"marker); collect writes its episodes there before renaming: move or rename it, or "
+                       f"choose another --out")
+    fresh = not partial.exists()
+    partial.mkdir(parents=True, exist_ok=True)
+    if fresh:
+        (partial / PARTIAL_MARK).write_text("a temporary folder of `dreamsac collect`\n")
+    lock = RunLock(partial)
+    for f in partial.iterdir():  # a leftover of an interrupted collect: started afresh
+        if f.name not in (PARTIAL_MARK, ".lock"):
+            shutil.rmtree(f) if f.is_dir() and not f.is_symlink() else f.unlink()
+    return lock
 
 
 def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps: int | None = None,
@@ -266,14 +308,18 @@ def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps:
         policy = Path(policy)
     if isinstance(policy, Path):
         _, agent, _ = load_run(policy)
-    env = make_env(env_name, seed=seed, **(env_kwargs or {}))
+    # written into a sibling folder and renamed when complete: a crash or signal never leaves
+    # a partial dataset under `out`; a leftover .partial folder is reused only if it carries
+    # collect's own marker (a user's folder of that name is refused, never deleted)
+    partial = out.with_name(out.name + ".partial")
+    lock = _claim_partial(partial)
+    try:
+        env = make_env(env_name, seed=seed, **(env_kwargs or {}))
+    except BaseException:
+        lock.release()
+        raise
     rng = np.random.default_rng(seed)
     shape = (1, *env.action_space.shape)
-    # written into a sibling folder and renamed when complete: a crash or signal never leaves
-    # a partial dataset under `out` (a leftover .partial folder is ours and is started afresh)
-    partial = out.with_name(out.name + ".partial")
-    if partial.exists():
-        shutil.rmtree(partial)
     replay = Replay(partial, capacity=10**9, seed=seed)
     driver = Driver(single(env), info_keys=("state",))
     total = 0
@@ -300,6 +346,9 @@ def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps:
         ckpt.atomic_write_text(partial / DATASET_META, json.dumps(meta, indent=1) + "\n")
     finally:
         env.close()
+        lock.release()
+    for own in (PARTIAL_MARK, ".lock"):  # collect's own files, not the dataset's
+        (partial / own).unlink(missing_ok=True)
     if out.exists():  # an empty folder (checked above): replaced by the complete dataset
         out.rmdir()
     partial.rename(out)

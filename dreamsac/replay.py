@@ -15,8 +15,10 @@ Exact resume: a checkpoint stores `listing()`, the (id, length) of every episode
 what the checkpoint counts; episode files written after the checkpoint (`since`) are moved to
 `DIR/dropped/`. An ongoing episode resumes as a finished, truncated one: the environments
 start new episodes after a resume (simulator state is not checkpointed). Every file read is
-checked (keys, lengths, uint8 images of the expected shape, finite rewards); a bad one raises
-`ReplayError` naming it.
+checked (keys, numeric arrays of one length, uint8 images of the expected shape, actions of
+the run's size, finite rewards and actions); a bad one raises `ReplayError` naming it. An
+episode id read from a listing must be a plain file name (`EPISODE_ID`): a checkpoint that
+names `../../x` is refused, never read from or written beside.
 
 `windows` cuts open-loop prediction windows out of whole episodes (`dreamsac evaluate` and the
 learning curves of `dreamsac fit`).
@@ -25,6 +27,7 @@ learning curves of `dreamsac fit`).
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import uuid
 import zipfile
@@ -37,14 +40,16 @@ from dreamsac.errors import ConfigError, DreamsacError
 
 Step = dict[str, np.ndarray]
 KEYS = ("image", "action", "reward", "is_first", "is_terminal")
+EPISODE_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")  # what an episode's file name is made of (uuid hex here)
 
 
 class ReplayError(DreamsacError, ValueError):
     """A replay file that is not a readable DreamSAC episode; the message names it."""
 
 
-def read_episode(path: Path, image_shape: tuple | None = None) -> dict[str, np.ndarray]:
-    """One episode file -> {key: (L, ...) array}, checked. No pickles are ever loaded."""
+def read_episode(path: Path, image_shape: tuple | None = None, action_dim: int | None = None) -> dict[str, np.ndarray]:
+    """One episode file -> {key: (L, ...) array}, checked (with `action_dim`: actions of that
+    size). No pickles are ever loaded."""
     what = f"replay file {path} is not a DreamSAC episode"
     hint = f"; move it out of {path.parent} (or delete it) and resume"
     try:
@@ -56,6 +61,10 @@ def read_episode(path: Path, image_shape: tuple | None = None) -> dict[str, np.n
     missing = [k for k in KEYS if k not in steps]
     if missing:
         raise ReplayError(f"{what} (missing {', '.join(missing)}){hint}")
+    odd = [k for k, v in steps.items() if v.dtype.kind not in "biuf"]
+    if odd:
+        raise ReplayError(f"{what} ({', '.join(f'{k} is {steps[k].dtype}' for k in odd)}; every array must be "
+                          f"numeric or boolean){hint}")
     lengths = {len(v) if v.ndim else -1 for v in steps.values()}
     if len(lengths) != 1 or -1 in lengths:
         raise ReplayError(f"{what} (its arrays have different lengths){hint}")
@@ -65,6 +74,10 @@ def read_episode(path: Path, image_shape: tuple | None = None) -> dict[str, np.n
     if image_shape is not None and tuple(image.shape[1:]) != tuple(image_shape):
         raise ReplayError(f"replay file {path} holds {image.shape[1]}x{image.shape[2]} images, this run uses "
                           f"{image_shape[0]}x{image_shape[1]}{hint}")
+    action = steps["action"]
+    if action.ndim != 2 or (action_dim is not None and action.shape[1] != action_dim):
+        want = f"(L, {action_dim})" if action_dim is not None else "(L, A)"
+        raise ReplayError(f"replay file {path} holds actions of shape {action.shape}, this run's are {want}{hint}")
     if not np.isfinite(steps["reward"]).all() or not np.isfinite(steps["action"]).all():
         raise ReplayError(f"replay file {path} holds non-finite rewards or actions{hint}")
     return steps
@@ -166,11 +179,12 @@ class Replay:
 
     @classmethod
     def from_folder(cls, directory: str | os.PathLike, capacity: int, seed: int = 0,
-                    image_shape: tuple | None = None) -> "Replay":
+                    image_shape: tuple | None = None, action_dim: int | None = None) -> "Replay":
         """An in-memory replay of the episodes in a folder (a fixed dataset): the folder is
-        read once, checked file by file, and never written."""
+        read once, checked file by file (one action size, `action_dim` or the first file's),
+        and never written."""
         replay = cls(None, capacity, seed)
-        replay._load_newest(Path(directory), image_shape)
+        replay._load_newest(Path(directory), image_shape, action_dim)
         return replay
 
     # ------------------------------------------------------------------ resume
@@ -179,7 +193,7 @@ class Replay:
         return [[e["id"], _length(e)] for e in self.episodes]
 
     def load(self, listing: list | None = None, since: float | None = None,
-             image_shape: tuple | None = None) -> int:
+             image_shape: tuple | None = None, action_dim: int | None = None) -> int:
         """Read episodes from disk; returns the steps held.
 
         With `listing` (a checkpoint's): exactly those episodes, each cut to its recorded
@@ -189,14 +203,15 @@ class Replay:
         if not self.dir:
             return 0
         if listing is None:
-            return self._load_newest(self.dir, image_shape)
+            return self._load_newest(self.dir, image_shape, action_dim)
+        listing = _checked_listing(listing, self.dir)
         kept = []
         for ident, length in listing:
             path = next((p for p in (self.dir / f"{ident}.npz", self.dir / f"{ident}.partial.npz") if p.exists()), None)
             if path is None:
                 raise ReplayError(f"replay episode {ident} that the checkpoint counts is missing from {self.dir} "
                                   f"(neither {ident}.npz nor {ident}.partial.npz); restore it, or start a new run")
-            steps = read_episode(path, image_shape)
+            steps = read_episode(path, image_shape, action_dim)
             full = len(steps["is_first"])
             if full < length:
                 raise ReplayError(f"replay file {path} holds {full} steps, the checkpoint "
@@ -223,7 +238,7 @@ class Replay:
         (self.dir / "dropped").mkdir(exist_ok=True)
         shutil.move(str(path), str(self.dir / "dropped" / path.name))
 
-    def _load_newest(self, directory: Path, image_shape: tuple | None) -> int:
+    def _load_newest(self, directory: Path, image_shape: tuple | None, action_dim: int | None = None) -> int:
         files = sorted(directory.glob("*.npz"), key=lambda p: p.stat().st_mtime)
         finished = {f.name.split(".")[0] for f in files if not f.name.endswith(".partial.npz")}
         kept, size = [], 0
@@ -231,7 +246,8 @@ class Replay:
             ident = f.name.split(".")[0]
             if f.name.endswith(".partial.npz") and ident in finished:
                 continue
-            steps = read_episode(f, image_shape)
+            steps = read_episode(f, image_shape, action_dim)
+            action_dim = steps["action"].shape[1]  # one action size for the whole folder
             kept.append({"id": ident, "steps": steps, "done": True})
             size += len(steps["is_first"])
             if size >= self.capacity:
@@ -239,6 +255,24 @@ class Replay:
         self.episodes = kept[::-1]
         self.ongoing = {}
         return size
+
+
+def _checked_listing(listing, directory: Path) -> list[tuple[str, int]]:
+    """A checkpoint's replay listing as (id, length) pairs, each id a plain file name
+    (`EPISODE_ID`) and each length a count; anything else is refused before a file is touched."""
+    out = []
+    for entry in listing:
+        ok = isinstance(entry, (list, tuple)) and len(entry) == 2
+        ident, length = entry if ok else (entry, None)
+        if not (isinstance(ident, str) and EPISODE_ID.fullmatch(ident)):
+            raise ReplayError(f"the checkpoint's replay listing names episode {str(ident)[:80]!r}, which is not a plain "
+                              f"file name; it was not written by dreamsac: restore the run from a backup, or start a "
+                              f"new run (nothing outside {directory} is read)")
+        if not (isinstance(length, int) and not isinstance(length, bool) and length >= 0):
+            raise ReplayError(f"the checkpoint's replay listing gives episode {ident} the length {length!r}; restore "
+                              f"the run from a backup, or start a new run")
+        out.append((ident, length))
+    return out
 
 
 def _stack(steps: dict[str, list]) -> dict[str, np.ndarray]:

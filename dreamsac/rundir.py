@@ -4,11 +4,25 @@
                         process gets `RunInUse` naming the PID that holds it. The kernel drops
                         the lock when its process dies, so a killed run never blocks the next.
     holds_run(dir)      the files that make DIR a run (a fresh `train` refuses such a DIR)
-    clear_run(dir)      `--overwrite`: remove those files and folders, eval_*/ included (nothing else in DIR)
+    clear_run(dir)      remove those files and folders, eval_*/ included (nothing else in DIR)
     rollback(dir, step) on resume: drop metrics.jsonl rows logged after the checkpoint's step
                         and the `.tmp` leftovers of interrupted writes
     open_run(dir, ...)  both sides of starting in DIR: resume (the newest usable checkpoint,
                         rolled back to) or fresh (refuse a reused DIR unless overwrite)
+    starting()          during a run's start, SIGTERM / SIGINT raise `Interrupted`, so the
+                        start is undone (`abandon_start`) instead of leaving half a run
+
+Nothing is deleted before the new run can start. `--overwrite` moves the old run's files into
+DIR/.overwritten/ (renames inside DIR: nothing is copied, nothing is lost); the new run calls
+`started(dir)` after its first step (train) or update (fit), which deletes them. A start that
+fails, or is stopped by a signal, calls `abandon_start(dir)`: the new run's files go and the
+old run's come back. After a kill -9 in between, the next `open_run` finishes the job: the
+old run comes back unless the new one reached a checkpoint.
+
+No path escapes the run. The run's own files and folders (RUN_FILES, RUN_FOLDERS, eval_*/,
+.lock) are refused when they are symbolic links (`check_own_paths`), the lock is opened with
+O_NOFOLLOW, and a checkpoint that failed to load is moved to checkpoint.corrupt.pt on resume,
+so the next rotation never makes it the fallback.
 
 The replay's own rollback (episodes finished after the checkpoint) is `Replay.load`'s.
 `NonFiniteError` lives in `dreamsac.errors` (the agent raises it too) and is re-exported here.
@@ -16,17 +30,21 @@ The replay's own rollback (episodes finished after the checkpoint) is `Replay.lo
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
+import signal
 from pathlib import Path
 
 from dreamsac import checkpoint as ckpt
-from dreamsac.errors import DreamsacError, NonFiniteError  # noqa: F401 (NonFiniteError: re-exported)
+from dreamsac.errors import DreamsacError, Interrupted, NonFiniteError  # noqa: F401 (re-exported)
 
-RUN_FILES = ("config.yaml", "checkpoint.pt", "checkpoint.prev.pt", "metrics.jsonl", "adaptation.json",
-             "job.json", "offline.json")
-RUN_FOLDERS = ("replay", "tb", "predictions", "eval")
+RUN_FILES = ("config.yaml", "checkpoint.pt", "checkpoint.prev.pt", "checkpoint.corrupt.pt", "metrics.jsonl",
+             "adaptation.json", "job.json", "offline.json", "curve.jsonl")
+RUN_FOLDERS = ("replay", "tb", "predictions", "eval", "curve")
+LOCK = ".lock"
+ASIDE = ".overwritten"  # the old run's files while an --overwrite starts
 
 
 class RunError(DreamsacError, RuntimeError):
@@ -43,9 +61,16 @@ class RunLock:
     def __init__(self, directory: str | os.PathLike):
         import fcntl
 
-        self.path = Path(directory) / ".lock"
+        self.path = Path(directory) / LOCK
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "a+")
+        try:  # never through a link: O_NOFOLLOW, and no truncation before the lock is ours
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as err:
+            if os.path.islink(self.path):
+                raise RunError(f"{self.path} is a symbolic link; a run's lock is never opened through a link: "
+                               f"remove it (rm {self.path}) and start again") from None
+            raise
+        self._fh = os.fdopen(fd, "r+")
         try:
             fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -76,6 +101,18 @@ def _run_folders(d: Path) -> list[str]:
     return [*RUN_FOLDERS, *sorted(f.name for f in d.glob("eval_*") if f.is_dir())]
 
 
+def check_own_paths(directory: str | os.PathLike, names: tuple[str, ...] = ()) -> None:
+    """Refuse (RunError, one line naming it) a run file or folder of DIR that is a symbolic
+    link: the run never reads or writes through one (it could point anywhere). `names`:
+    extra entries to check (e.g. an eval_<name>/ folder about to be written)."""
+    d = Path(directory)
+    for name in (*RUN_FILES, *RUN_FOLDERS, LOCK, ASIDE, *names, *(f.name for f in d.glob("eval_*"))):
+        if os.path.islink(d / name):
+            raise RunError(f"{d / name} is a symbolic link; a run's own files and folders are never used through "
+                           f"links: replace it with a plain {'folder' if '.' not in name else 'file'} (or remove "
+                           f"it), or choose another --logdir")
+
+
 def holds_run(directory: str | os.PathLike) -> list[str]:
     """The run files and non-empty run folders in `directory` (empty list: a fresh directory)."""
     d = Path(directory)
@@ -84,15 +121,84 @@ def holds_run(directory: str | os.PathLike) -> list[str]:
     return found
 
 
+def _run_entries(d: Path) -> list[str]:
+    """The run files and folders present in d (empty folders too)."""
+    return [f for f in (*RUN_FILES, *_run_folders(d)) if os.path.lexists(d / f)]
+
+
 def clear_run(directory: str | os.PathLike) -> None:
-    """Remove a run's files and folders (what `holds_run` lists); other files stay."""
+    """Remove a run's files and folders (what `holds_run` lists); other files, and an old run
+    set aside by --overwrite (.overwritten/), stay."""
     d = Path(directory)
-    for f in RUN_FILES:
-        (d / f).unlink(missing_ok=True)
-    for f in _run_folders(d):
-        if (d / f).is_dir():
+    for f in _run_entries(d):
+        if (d / f).is_dir() and not (d / f).is_symlink():
             shutil.rmtree(d / f)
+        else:
+            (d / f).unlink()
     ckpt.remove_leftovers(d)
+
+
+def set_aside(directory: str | os.PathLike) -> None:
+    """`--overwrite`: move the old run's files and folders into DIR/.overwritten/ (renames in
+    DIR; nothing is deleted yet). `started` deletes them, `abandon_start` puts them back."""
+    d = Path(directory)
+    aside = d / ASIDE
+    aside.mkdir()
+    for f in _run_entries(d):
+        os.rename(d / f, aside / f)
+
+
+def started(directory: str | os.PathLike) -> None:
+    """The new run has taken its first step: delete the old run set aside by --overwrite."""
+    aside = Path(directory) / ASIDE
+    if aside.is_dir() and not aside.is_symlink():
+        shutil.rmtree(aside)
+
+
+def abandon_start(directory: str | os.PathLike) -> None:
+    """A fresh start failed or was stopped: remove what it wrote and bring back the old run it
+    was replacing (if --overwrite set one aside), as the directory was before the command."""
+    d = Path(directory)
+    clear_run(d)
+    aside = d / ASIDE
+    if aside.is_dir() and not aside.is_symlink():
+        for f in os.listdir(aside):
+            os.rename(aside / f, d / f)
+        aside.rmdir()
+
+
+def _recover(d: Path) -> None:
+    """Finish an --overwrite that a kill -9 interrupted: the new run reached a checkpoint ->
+    drop the old run; otherwise -> the old run comes back (the new one never really started)."""
+    aside = d / ASIDE
+    if not aside.is_dir():
+        return
+    if (d / "checkpoint.pt").exists():
+        started(d)
+    else:
+        abandon_start(d)
+        print(f"dreamsac: an --overwrite of {d} was interrupted before the new run started; the old run "
+              f"is back in place")
+
+
+@contextlib.contextmanager
+def starting():
+    """While a run starts (config, envs, model, data, source checkpoint), SIGTERM and SIGINT
+    raise `Interrupted`, so the caller's clean-up (`abandon_start`) runs instead of the process
+    dying with half a run in the directory. The old handlers come back afterwards."""
+    def on_signal(signum, _frame):
+        raise Interrupted(signum)
+
+    try:
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    except ValueError:  # not the main thread: signals are not ours to handle
+        yield
+        return
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
 
 
 def rollback(directory: str | os.PathLike, step: int) -> dict:
@@ -123,11 +229,19 @@ def rollback(directory: str | os.PathLike, step: int) -> dict:
 def open_run(directory: str | os.PathLike, resume: bool, overwrite: bool) -> tuple[dict | None, Path | None]:
     """Start in a run directory (call while holding its `RunLock`). resume: load the newest
     usable checkpoint (`checkpoint.load_latest`), roll the logs back to its step and return
-    (state, the file it came from). Fresh: refuse a directory that holds a run unless
-    `overwrite` (then clear it), remove leftovers and return (None, None)."""
+    (state, the file it came from); a newer checkpoint that failed to load is moved to
+    checkpoint.corrupt.pt. Fresh: refuse a directory that holds a run unless `overwrite`
+    (then set it aside: `set_aside`), remove leftovers and return (None, None). Either way, a
+    run file that is a symbolic link is refused first."""
     d = Path(directory)
+    check_own_paths(d)
+    _recover(d)
     if resume:
         state, source = ckpt.load_latest(d / "checkpoint.pt")
+        newest = d / "checkpoint.pt"
+        if source != newest and newest.exists():  # never rotate a bad file into the fallback
+            os.replace(newest, d / "checkpoint.corrupt.pt")
+            print(f"dreamsac: moved the unusable {newest} to {d / 'checkpoint.corrupt.pt'}")
         step = state["counters"]["step"]
         undone = rollback(d, step)
         if undone["metrics_rows_dropped"] or undone["tmp_removed"]:
@@ -139,6 +253,6 @@ def open_run(directory: str | os.PathLike, resume: bool, overwrite: bool) -> tup
         raise RunError(f"{d} already holds a run ({', '.join(existing)}); pass --resume to continue it, "
                        f"--overwrite to replace it, or choose another --logdir")
     if existing:
-        clear_run(d)
+        set_aside(d)
     ckpt.remove_leftovers(d)
     return None, None

@@ -16,7 +16,8 @@ written so far resumes, so they are never renamed):
     agent (state_dict), optimizers {name: state_dict},
     counters {step (agent steps), updates, episodes, credit (fractional updates owed)},
     rng (`checkpoint.rng_state`),
-    replay {rng (bit generator state), total_added, episodes (listing), saved_at (time.time())}
+    replay {rng (bit generator state), total_added, episodes (listing), saved_at (time.time())},
+    checksum (added by `checkpoint.save_rotating`: SHA-256 of the rest; older files have none)
 `offline.fit` writes the same keys (counting updates as steps) plus `offline_data`; its
 `agent` holds the world model's `wm.*` keys alone (`load_weights` loads either kind).
 
@@ -94,7 +95,7 @@ def restore(state: dict, cfg: Config, agent, replay: Replay, image_shape: tuple,
         load_optimizer_state(opt, state["optimizers"][name])
     ckpt.set_rng_state(state["rng"])
     r = state["replay"]
-    replay.load(r.get("episodes"), r.get("saved_at"), image_shape)
+    replay.load(r.get("episodes"), r.get("saved_at"), image_shape, getattr(agent, "action_dim", None))
     replay.rng.bit_generator.state = r["rng"]
     replay.total_added = r["total_added"]
     return dict(state["counters"])

@@ -37,14 +37,30 @@ ROOT/_logs/<job>.log. A job whose run exits 130 / 143 (SIGINT / SIGTERM, checkpo
 interrupted, not done: it is left out of the report, its dependants wait, and a rerun
 resumes it. A rerun skips done jobs, retries failed ones and resumes interrupted runs from their checkpoints;
 a failed job is reported with its log and only the jobs that depend on it are skipped.
+
+Signals (`--local`): each job runs in its own session (process group), so a terminal's Ctrl-C
+reaches the sweep only, and the sweep forwards SIGTERM and SIGINT (SIGHUP as SIGTERM) to the
+running job's group. The job stops as after a direct signal (a checkpoint, exit 143 / 130); the
+sweep waits for it, records it `interrupted`, starts no further job, prints one line on stderr
+(rerun the same command to resume: done jobs are skipped) and exits 128 + the signal (143 /
+130 / 129; `SweepInterrupted`). A second signal is forwarded too, and the job takes it as a run
+in a terminal does (it stops at once, perhaps before its final checkpoint; a rerun resumes from
+the last one it has); a third kills the job's group (SIGKILL). The sweep never exits before its
+job is gone, so no job is left running on its own; a signal the sweep was started ignoring
+(nohup, `&` in a script) stays ignored. On Ray (no --local) signals are not forwarded.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import select
+import shlex
+import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -94,42 +110,139 @@ def shipped_grids() -> list[str]:
 
 
 def load_grid(path: Path) -> dict:
+    """The grid in `path`, checked: its keys, the types of their values (`check_types`), its
+    phases and the names its sections refer to. A bad grid raises ConfigError naming the file
+    and the key (the CLI prints it as one line)."""
     grid = yaml.safe_load(Path(path).read_text()) or {}
+    if not isinstance(grid, dict):
+        raise ConfigError(f"grid {path}: expected a mapping of keys ({', '.join(sorted(GRID_KEYS))}), "
+                          f"got {type(grid).__name__} {grid!r:.60}")
     unknown = set(grid) - GRID_KEYS
     if unknown:
-        raise ConfigError(f"unknown grid keys {sorted(unknown)}; valid: {sorted(GRID_KEYS)}")
+        raise ConfigError(f"grid {path}: unknown grid keys {sorted(unknown)}; valid: {sorted(GRID_KEYS)}")
+    check_types(grid, path)
     for key in ("tasks", "methods", "seeds"):
         if not grid.get(key):
-            raise ConfigError(f"grid {path} needs a non-empty '{key}'")
+            raise ConfigError(f"grid {path}: needs a non-empty '{key}'")
     bad = set(grid.get("phases", ONLINE)) - set(PHASES)
     if bad:
-        raise ConfigError(f"unknown phases {sorted(bad)}; valid: {list(PHASES)}")
+        raise ConfigError(f"grid {path}: unknown phases {sorted(bad)}; valid: {list(PHASES)}")
     phases = set(grid.get("phases", ONLINE))
     if phases & OFFLINE and phases & {"pretrain", "finetune", "train"}:
-        raise ConfigError("a grid is either online (pretrain / finetune / train) or offline (collect / fit / "
-                         f"adapt), not both; phases: {sorted(phases)}")
+        raise ConfigError(f"grid {path}: a grid is either online (pretrain / finetune / train) or offline "
+                          f"(collect / fit / adapt), not both; phases: {sorted(phases)}")
     stray = set((grid.get("adapt") or {}).get("tasks") or []) - set(grid["tasks"])
     if stray:
-        raise ConfigError(f"adapt.tasks names {sorted(stray)}, not among the grid's tasks {grid['tasks']}")
+        raise ConfigError(f"grid {path}: adapt.tasks names {sorted(stray)}, not among the grid's tasks "
+                          f"{grid['tasks']}")
     for label, modes in ((grid.get("adapt") or {}).get("methods") or {}).items():
         if label not in grid["methods"]:
-            raise ConfigError(f"adapt.methods names {label!r}, which is not one of the grid's methods")
+            raise ConfigError(f"grid {path}: adapt.methods names {label!r}, which is not one of the grid's methods")
         if set(modes) - set(FINETUNE_MODES):
-            raise ConfigError(f"adapt.methods[{label!r}]: modes {modes}; valid: {', '.join(FINETUNE_MODES)}")
+            raise ConfigError(f"grid {path}: adapt.methods[{label!r}]: modes {modes}; "
+                              f"valid: {', '.join(FINETUNE_MODES)}")
     for label, m in grid["methods"].items():
         if set(m) - METHOD_KEYS or "method" not in m:
-            raise ConfigError(f"method {label!r}: keys {sorted(m)}; needs 'method', may have {sorted(METHOD_KEYS)}")
+            raise ConfigError(f"grid {path}: method {label!r}: keys {sorted(m)}; needs 'method', "
+                              f"may have {sorted(METHOD_KEYS)}")
         for i, st in enumerate(m.get("stages") or []):
             if not isinstance(st, dict) or set(st) - STAGE_KEYS or st.get("mode") not in FINETUNE_MODES:
-                raise ConfigError(f"method {label!r}: stages[{i}] is {st!r}; each stage is "
+                raise ConfigError(f"grid {path}: method {label!r}: stages[{i}] is {st!r}; each stage is "
                                   f"{{mode: {' | '.join(FINETUNE_MODES)}, set: [...]}}")
         for key in ("stages", "preset"):
             if m.get(key) and not phases & OFFLINE:
-                raise ConfigError(f"method {label!r}: '{key}' is for offline grids (phases collect / fit / evaluate "
-                                  "/ adapt)")
+                raise ConfigError(f"grid {path}: method {label!r}: '{key}' is for offline grids (phases collect / "
+                                  "fit / evaluate / adapt)")
         if not isinstance(m.get("preset", []), list) or not all(isinstance(x, str) for x in m.get("preset", [])):
-            raise ConfigError(f"method {label!r}: 'preset' is a list of preset names, got {m['preset']!r}")
+            raise ConfigError(f"grid {path}: method {label!r}: 'preset' is a list of preset names, got {m['preset']!r}")
     return grid
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def check_types(grid: dict, path: Path) -> None:
+    """Each value of a grid has the type expansion reads it as: names and `set` overrides are
+    strings, lists are lists (a bare string would be read one character at a time), seeds and
+    counts are integers (`seeds: [zero]`, `cpus_per_job: two` are refused). Raises ConfigError
+    naming `path` and the key, e.g. "grid g.yaml: 'seeds' must be a list of integers >= 0"."""
+
+    def need(ok: bool, key: str, value, want: str) -> None:
+        if not ok:
+            raise ConfigError(f"grid {path}: '{key}' must be {want}, got {value!r}")
+
+    def strs(v) -> bool:
+        return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+    def scalars(v) -> bool:
+        return isinstance(v, list) and all(isinstance(x, (str, int, float)) for x in v)
+
+    def count(key: str, value, least: int) -> None:
+        need(_is_int(value) and value >= least, key, value, f"an integer >= {least}")
+
+    for key in ("name", "root"):
+        if key in grid:
+            need(isinstance(grid[key], str) and grid[key] != "", key, grid[key], "a non-empty string")
+    for key in ("preset", "set", "tasks", "phases"):
+        if key in grid:
+            need(strs(grid[key]), key, grid[key], "a list of strings, e.g. [a, b]")
+    if "tasks" in grid:
+        need(all(grid["tasks"]), "tasks", grid["tasks"], "a list of task names")
+    if "seeds" in grid:
+        seeds = grid["seeds"]
+        need(isinstance(seeds, list) and all(_is_int(x) and x >= 0 for x in seeds), "seeds", seeds,
+             "a list of integers >= 0, e.g. [0, 1, 2]")
+    if "variants" in grid:
+        v = grid["variants"]
+        need(strs(v) or (isinstance(v, dict) and all(isinstance(t, str) and strs(x) for t, x in v.items())),
+             "variants", v, 'a list of variant names ("" = the plain task) or {task: [variants]}')
+    if "cpus_per_job" in grid:
+        count("cpus_per_job", grid["cpus_per_job"], 1)
+    for section in ("pretrain", "finetune", "train", "fit", "evaluate", "collect", "adapt"):
+        sec = grid.get(section)
+        if sec is None:
+            continue
+        need(isinstance(sec, dict), section, sec, "a mapping, e.g. {set: [...]}")
+        if "set" in sec:
+            need(strs(sec["set"]), f"{section}.set", sec["set"], "a list of KEY=VALUE strings")
+    if "mode" in (grid.get("finetune") or {}):
+        need(isinstance(grid["finetune"]["mode"], str), "finetune.mode", grid["finetune"]["mode"], "a mode name")
+    if "args" in (grid.get("evaluate") or {}):
+        need(scalars(grid["evaluate"]["args"]), "evaluate.args", grid["evaluate"]["args"],
+             "a list of `dreamsac evaluate` arguments")
+    col = grid.get("collect") or {}
+    for key, least in (("episodes", 1), ("seed", 0), ("size", 1), ("steps", 1)):
+        if key in col:
+            count(f"collect.{key}", col[key], least)
+    if "policy" in col:
+        need(isinstance(col["policy"], str), "collect.policy", col["policy"], "a policy name")
+    ad = grid.get("adapt") or {}
+    if "tasks" in ad:
+        need(strs(ad["tasks"]), "adapt.tasks", ad["tasks"], "a list of the grid's tasks")
+    if "variant" in ad:
+        need(isinstance(ad["variant"], str) and ad["variant"] != "", "adapt.variant", ad["variant"],
+             "a variant name")
+    if "methods" in ad:
+        need(isinstance(ad["methods"], dict) and all(strs(x) for x in ad["methods"].values()), "adapt.methods",
+             ad["methods"], "a mapping {method label: [modes]}")
+    if "methods" in grid:
+        methods = grid["methods"]
+        need(isinstance(methods, dict), "methods", methods, "a mapping {label: {method: ..., ...}}")
+        for label, m in methods.items():
+            need(isinstance(m, dict), f"methods[{label!r}]", m, "a mapping, e.g. {method: dreamsac}")
+            for key in ("method", "explore", "mode", "share"):
+                if key in m:
+                    need(isinstance(m[key], str) and m[key] != "", f"methods[{label!r}].{key}", m[key],
+                         "a non-empty string")
+            if "set" in m:
+                need(strs(m["set"]), f"methods[{label!r}].set", m["set"], "a list of KEY=VALUE strings")
+            if "stages" in m:
+                need(isinstance(m["stages"], list), f"methods[{label!r}].stages", m["stages"], "a list of stages")
+                for i, st in enumerate(m["stages"]):
+                    if isinstance(st, dict) and "set" in st:
+                        need(strs(st["set"]), f"methods[{label!r}].stages[{i}].set", st["set"],
+                             "a list of KEY=VALUE strings")
 
 
 def _slug(text: str) -> str:
@@ -335,8 +448,100 @@ def _normal_priority() -> None:
 INTERRUPTED = (128 + 2, 128 + 15)  # a run stopped by SIGINT / SIGTERM (checkpointed; resumed next time)
 
 
-def run_job(job: Job, root: str, cpus: int) -> dict:
-    """Run one job as a `dreamsac` subprocess (here or on a Ray worker); returns its record."""
+class SweepInterrupted(SystemExit):
+    """`sweep --local` stopped by a signal, after its running job stopped and was recorded
+    `interrupted`. A SystemExit with code 128 + `signum`, so that `cli.main` lets it through and
+    the shell sees 143 / 130 / 129; `result` holds run_sweep's counts."""
+
+    def __init__(self, signum: int, result: dict):
+        super().__init__(128 + int(signum))
+        self.signum = int(signum)
+        self.result = result
+
+
+class _StopSignals:
+    """SIGTERM, SIGINT and SIGHUP while `sweep --local` runs (installed in the main thread only;
+    a signal the process was started ignoring, as under nohup, stays ignored). The first one is
+    remembered in `signum` (the sweep starts no further job) and each one is forwarded to the
+    running job's process group: SIGTERM and SIGINT as they are, SIGHUP as SIGTERM; the third
+    and later ones kill the group (SIGKILL), for a job that does not stop.
+
+    The job's pid: `run_job` starts the job through `subprocess.call` (which does not tell it)
+    with `job_setup()` as its preexec_fn; that runs in the job's process after the fork and
+    writes the process's pid into a pipe, read here when a signal comes. A signal that comes
+    while the job is being forked waits up to a second for the pid; one that came before the
+    fork is seen by the job's process itself, which then exits 128 + it before it execs."""
+
+    NAMES = ("SIGTERM", "SIGINT", "SIGHUP")
+
+    def __init__(self):
+        self.signum: int | None = None   # the first signal: the sweep stops and exits 128 + it
+        self.count = 0                   # signals so far
+        self._old: dict = {}
+        self._pid: int | None = None     # the running job's pid (the leader of its process group)
+        self._pipe: tuple[int, int] | None = None
+
+    def __enter__(self) -> "_StopSignals":
+        for name in self.NAMES:
+            sig = getattr(signal, name, None)
+            if sig is None or signal.getsignal(sig) is signal.SIG_IGN:
+                continue
+            self._old[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name if self.signum else ""
+
+    def _on_signal(self, signum: int, _frame) -> None:
+        self.count += 1
+        if self.signum is None:
+            self.signum = signum
+        pid = self._job_pid()
+        if pid is None:
+            return  # no job running: the sweep stops before it starts the next one
+        forward = signal.SIGKILL if self.count >= 3 else signal.SIGTERM if signum == getattr(signal, "SIGHUP", -1) \
+            else signum
+        try:
+            os.killpg(pid, forward)
+        except (ProcessLookupError, PermissionError):
+            pass  # it has exited already
+
+    def _job_pid(self) -> int | None:
+        if self._pid is None and self._pipe is not None:
+            if select.select([self._pipe[0]], [], [], 1.0)[0]:
+                text = os.read(self._pipe[0], 32).decode(errors="replace").strip()
+                self._pid = int(text) if text.isdigit() else None
+        return self._pid
+
+    @contextlib.contextmanager
+    def job(self):
+        """While `run_job` runs one job: -> the job process's preexec_fn (see the class)."""
+        read, write = os.pipe()
+
+        def job_setup() -> None:  # in the job's process, between fork and exec
+            _normal_priority()
+            if self.signum is not None:  # a signal came before the fork: do not start the job
+                os._exit(128 + self.signum)
+            os.write(write, str(os.getpid()).encode())
+
+        self._pipe, self._pid = (read, write), None
+        try:
+            yield job_setup
+        finally:
+            self._pipe, self._pid = None, None
+            os.close(read)
+            os.close(write)
+
+
+def run_job(job: Job, root: str, cpus: int, signals: _StopSignals | None = None) -> dict:
+    """Run one job as a `dreamsac` subprocess (here or on a Ray worker); returns its record.
+    With `signals` (`sweep --local`) the job runs in its own session and the sweep's signals are
+    forwarded to it (`_StopSignals`); a job that then exits other than 0 is `interrupted`."""
     root = Path(root)
     argv = list(job.argv)
     if argv[0] == "collect" and job.run.is_dir() and any(job.run.glob("*.npz")):
@@ -360,13 +565,21 @@ def run_job(job: Job, root: str, cpus: int) -> dict:
     with open(log, "a") as fh:
         fh.write(f"$ dreamsac {' '.join(argv)}\n")
         fh.flush()
-        rc = subprocess.call([sys.executable, "-m", "dreamsac.cli", *argv], stdout=fh, stderr=subprocess.STDOUT,
-                             env=env, preexec_fn=_normal_priority)
+        cmd = [sys.executable, "-m", "dreamsac.cli", *argv]
+        if signals is None:  # a Ray worker: the job stays in the worker's process group
+            rc = subprocess.call(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, preexec_fn=_normal_priority)
+        else:  # its own session: a terminal's Ctrl-C reaches the sweep, which forwards it once
+            with signals.job() as job_setup:
+                rc = subprocess.call(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                                     preexec_fn=job_setup)
     if rc == 0 and job.resumable:
         atomic_write_text(job.run / "job.json", json.dumps(job.meta, indent=2) + "\n")
-    state = "done" if rc == 0 else "interrupted" if rc in INTERRUPTED else "failed"
+    stopped = signals is not None and signals.signum is not None  # the sweep's signal, forwarded to the job
+    state = "done" if rc == 0 else "interrupted" if rc in INTERRUPTED or stopped else "failed"
     record = {"job": job.id, "status": state, "rc": rc, "log": str(log),
               "seconds": round(time.time() - start, 1), "argv": argv}
+    if stopped and rc != 0:
+        record["signal"] = signals.signum
     f = _status_file(root, job)
     f.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(f, json.dumps(record, indent=2) + "\n")
@@ -382,8 +595,12 @@ def _tail(path: str, n: int = 15) -> str:
 
 def run_sweep(grid_path: str | Path, root: Path | None = None, local: bool = False, address: str | None = None,
               dry_run: bool = False, echo=print) -> dict:
-    """Run every job of the grid not yet done; returns counts and the failed records."""
-    grid_path = find_grid(str(grid_path))
+    """Run every job of the grid not yet done; returns counts and the failed records. With
+    `local`, SIGTERM / SIGINT / SIGHUP stop the sweep after its running job has stopped (the
+    module docstring): it raises `SweepInterrupted` (exit 128 + the signal) after one line on
+    stderr."""
+    grid_arg = str(grid_path)
+    grid_path = find_grid(grid_arg)
     grid = load_grid(grid_path)
     root = Path(root or grid.get("root") or f"runs/sweep_{grid.get('name', grid_path.stem)}").resolve()
     jobs = expand(grid, root)
@@ -407,7 +624,8 @@ def run_sweep(grid_path: str | Path, root: Path | None = None, local: bool = Fal
             echo(f"  done    {rec['job']} ({rec['seconds']} s)")
         elif rec["status"] == "interrupted":
             failed.append(rec)
-            echo(f"  INTERRUPTED {rec['job']} (exit {rec['rc']}); checkpointed, a rerun of the sweep resumes it")
+            echo(f"  INTERRUPTED {rec['job']} (exit {rec['rc']}); a rerun of the sweep resumes it from its last "
+                 "checkpoint (or runs it again if it has none)")
         else:
             failed.append(rec)
             echo(f"  FAILED  {rec['job']} (exit {rec['rc']}); log {rec['log']}:\n{_tail(rec['log'])}")
@@ -428,16 +646,36 @@ def run_sweep(grid_path: str | Path, root: Path | None = None, local: bool = Fal
         return out
 
     if local:
-        while pending:
-            ready = ready_jobs()
-            if not ready:
-                break
-            for j in ready:
-                pending.remove(j)
-                rec = run_job(j, str(root), cpus)
-                finished(rec)
-                if rec["status"] != "done":
-                    bad.add(j.id)
+        # signals are handled in the main thread only (signal.signal's rule); elsewhere a job runs as on Ray
+        main = threading.current_thread() is threading.main_thread()
+        signals = _StopSignals() if main else None
+        with signals or contextlib.nullcontext():
+            while pending and not (signals and signals.signum):
+                ready = ready_jobs()
+                if not ready:
+                    break
+                for j in ready:
+                    if signals and signals.signum:
+                        break
+                    pending.remove(j)
+                    rec = run_job(j, str(root), cpus, signals)
+                    finished(rec)
+                    if rec["status"] != "done":
+                        bad.add(j.id)
+            if signals and signals.signum:
+                stopped = [r["job"] for r in failed if r.get("signal")]
+                result = {"jobs": len(jobs), "skipped": len(jobs) - len(todo), "ran": ran, "failed": failed,
+                          "blocked": [j.id for j in pending], "root": str(root), "offline": offline}
+                echo(f"sweep stopped by {signals.name}: {ran} ran, {len(done)} done in all, {len(failed)} failed "
+                     f"or interrupted, {len(pending)} not started")
+                again = f"dreamsac sweep {shlex.quote(grid_arg)} --local --root {shlex.quote(str(root))}"
+                try:
+                    print(f"dreamsac sweep: interrupted by {signals.name}"
+                          f"{' (' + ', '.join(stopped) + ' stopped, recorded interrupted)' if stopped else ''}; "
+                          f"to resume, rerun the same command (done jobs are skipped): {again}", file=sys.stderr)
+                except OSError:  # e.g. the terminal hung up (SIGHUP)
+                    pass
+                raise SweepInterrupted(signals.signum, result)
     else:
         try:
             import ray

@@ -39,7 +39,7 @@ from dreamsac.envs import action_repeat, from_config
 from dreamsac.errors import NonFiniteError
 from dreamsac.logger import Logger
 from dreamsac.replay import Replay
-from dreamsac.rundir import RunLock, clear_run, open_run
+from dreamsac.rundir import RunLock, abandon_start, check_own_paths, open_run, started, starting
 from dreamsac.schedules import Every, Ratio
 from dreamsac.visualize import prediction_strip, save_png
 
@@ -61,12 +61,14 @@ class Trainer:
                  make_envs: EnvFactory = from_config, make_agent: AgentFactory = Agent):
         self.cfg, self.dir = runs.task_config(cfg), Path(logdir)   # explore.t_anneal: 0 -> the task's
         self.make_envs, self.make_agent = make_envs, make_agent
+        check_own_paths(self.dir)                # a planted .lock link is refused, not followed
         self.lock = RunLock(self.dir)            # before anything in the directory is touched
         try:
-            self._setup(resume, overwrite)
+            with starting():                     # SIGTERM / SIGINT now: undo the start, keep the old run
+                self._setup(resume, overwrite)
         except BaseException:
             if not resume and getattr(self, "_fresh", False):
-                clear_run(self.dir)  # a fresh run that could not start leaves nothing to refuse later
+                abandon_start(self.dir)  # nothing of a failed start stays; an overwritten run comes back
             if hasattr(self, "envs"):
                 self.envs.close()
             self.lock.release()
@@ -118,8 +120,9 @@ class Trainer:
             print(f"dreamsac: not saving a checkpoint at step {self.step}: {why}; {self.ckpt_path} keeps "
                   f"the last good state", flush=True)
             return False
-        self.replay.save_ongoing()  # the partial files of the episodes the listing counts
-        ckpt.save_rotating(self.ckpt_path, state)
+        with ckpt.saving(self.ckpt_path):
+            self.replay.save_ongoing()  # the partial files of the episodes the listing counts
+            ckpt.save_rotating(self.ckpt_path, state)
         return True
 
     def load(self, state: dict) -> None:
@@ -149,6 +152,7 @@ class Trainer:
         try:
             driver = Driver(self.envs)
             self._record(driver.reset(seed=cfg.seed + self.step))
+            started(self.dir)  # the new run runs: an old one set aside by --overwrite is deleted now
             behavior = AgentPolicy(self.agent, n)
             noise = uniform(np.random, (n, self.action_dim))
             since = self._since()

@@ -580,6 +580,334 @@ def _(tmp):
     return rc == 0 and ok and sorted(p.name for p in (tmp / "d").iterdir()) == before, detail
 
 
+# ----------------------------------------------------------------------------- issue 42: nothing deleted first
+def tree(d: Path) -> dict:
+    """{relative path: sha256} of every file under d but the lock: what a user would lose."""
+    return {p.relative_to(d).as_posix(): digest(p) for p in sorted(d.rglob("*")) if p.is_file() and p.name != ".lock"}
+
+
+def dataset(tmp: Path, name: str = "d", episodes: int = 2) -> Path:
+    out = tmp / name
+    rc, _, err = cli("collect", "--env", "probe:pendulum", "--out", str(out), "--episodes", str(episodes),
+                     "--steps", "30")
+    if rc != 0:
+        raise RuntimeError(f"collect failed: {err}")
+    return out
+
+
+def fitted(tmp: Path, data: Path) -> Path:
+    run = tmp / "fitted"
+    rc, _, err = cli("fit", "--data", str(data), "--logdir", str(run), "--preset", "tiny", "--set", *FAST,
+                     "replay.length=8", "train.updates=4", "train.log_every=2", "train.save_every=2")
+    if rc != 0:
+        raise RuntimeError(f"fit failed: {err}")
+    return run
+
+
+@case("data loss", "`train --overwrite --set model.units=1000000000000` (the new model cannot be built)")
+def _(tmp):
+    run = base_run(tmp)
+    before = tree(run)
+    ok, detail = refused(*cli("train", "--preset", "tiny", "--logdir", str(run), "--overwrite", "--set", *FAST,
+                              "model.units=1000000000000")[::2])
+    return ok and tree(run) == before, detail + ("" if tree(run) == before else "; the old run changed")
+
+
+@case("data loss", "`fit --overwrite --data /nonexistent` into a fitted run")
+def _(tmp):
+    run = fitted(tmp, dataset(tmp))
+    before = tree(run)
+    ok, detail = refused(*cli("fit", "--data", str(tmp / "nonexistent"), "--logdir", str(run), "--overwrite",
+                              "--preset", "tiny", "--set", *FAST)[::2], "no episodes")
+    return ok and tree(run) == before, detail
+
+
+@case("data loss", "`finetune --from R --logdir R --overwrite` (source = destination)")
+def _(tmp):
+    run = base_run(tmp, 60, "method=dreamsac")
+    before = tree(run)
+    ok, detail = refused(*cli("finetune", "--from", str(run), "--logdir", str(run), "--mode", "finetune",
+                              "--overwrite")[::2], "--from")
+    return ok and tree(run) == before, detail
+
+
+@case("data loss", "`collect --out ds` beside a user's own folder `ds.partial/`")
+def _(tmp):
+    mine = tmp / "ds.partial"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("precious")
+    ok, detail = refused(*cli("collect", "--env", "probe:pendulum", "--out", str(tmp / "ds"), "--episodes", "1",
+                              "--steps", "5")[::2], "not made by")
+    return ok and (mine / "thesis.tex").read_text() == "precious", detail
+
+
+@case("data loss", "a planted symlink `RUN/.lock -> ../precious.txt`, then `train --logdir RUN`")
+def _(tmp):
+    (tmp / "precious.txt").write_text("my notes")
+    (tmp / "RUN").mkdir()
+    (tmp / "RUN" / ".lock").symlink_to("../precious.txt")
+    ok, detail = refused(*train(tmp / "RUN")[::2], "symbolic link")
+    return ok and (tmp / "precious.txt").read_text() == "my notes", detail
+
+
+@case("data loss", "SIGTERM while an `--overwrite` run starts: the old run is kept")
+def _(tmp):
+    run = base_run(tmp)
+    before = tree(run)
+    argv = [sys.executable, "-m", "dreamsac.cli", "train", "--logdir", str(run), "--overwrite", "--preset", "tiny",
+            "--set", *FAST, "train.steps=60"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True)
+    wait_for(lambda: (run / ".overwritten").exists() or proc.poll() is not None, timeout=120)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    kept = tree(run) == before and not (run / ".overwritten").exists()
+    return proc.returncode == 143 and one_line(err) and kept, \
+        f"exit {proc.returncode}: {err.strip()[-160:]}; old run {'kept' if kept else 'CHANGED'}"
+
+
+@case("data loss", "SIGTERM during a fresh run's start-up: nothing to --overwrite afterwards")
+def _(tmp):
+    run = tmp / "run"
+    argv = [sys.executable, "-m", "dreamsac.cli", "train", "--logdir", str(run), "--preset", "tiny",
+            "--set", *FAST, "train.steps=60"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True)
+    wait_for(lambda: (run / "config.yaml").exists() or proc.poll() is not None, timeout=120)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    from dreamsac.rundir import holds_run
+
+    left = holds_run(run)
+    again = train(run)[0] if not left or (run / "checkpoint.pt").exists() is False else -1
+    ok = proc.returncode == 143 and one_line(err) and (not left or (run / "checkpoint.pt").exists()) and again in (0,)
+    return ok, f"exit {proc.returncode}: {err.strip()[-120:]}; left {left or 'nothing'}; a new train then exits {again}"
+
+
+# ----------------------------------------------------------------------------- issue 42: no path escapes
+@case("paths", "a checkpoint whose replay listing names episode `../../victim`")
+def _(tmp):
+    run = base_run(tmp)
+    np.savez(tmp / "victim.npz", image=np.zeros((2, 64, 64, 3), np.uint8))
+    before = digest(tmp / "victim.npz")
+    state = ckpt.load_checkpoint(run / "checkpoint.pt")
+    state["replay"]["episodes"][0][0] = "../../victim"
+    ckpt.save_rotating(run / "checkpoint.pt", state)   # a valid checksum: only the name is hostile
+    ok, detail = refused(*resume(run, "train.steps=80")[::2], "not a plain file name")
+    return ok and digest(tmp / "victim.npz") == before and not list(tmp.glob("victim.partial*")), detail
+
+
+@case("paths", "a planted symlink `RUN/eval -> ../mine`, then `evaluate RUN`")
+def _(tmp):
+    run = base_run(tmp)
+    (tmp / "mine").mkdir()
+    (run / "eval").symlink_to("../mine")
+    ok, detail = refused(*cli("evaluate", str(run), "--episodes", "1", "--max-steps", "20", "--no-tsne")[::2],
+                         "symbolic link")
+    return ok and not list((tmp / "mine").iterdir()), detail
+
+
+@case("paths", "`--overwrite` with a symlinked `replay/`")
+def _(tmp):
+    run = base_run(tmp)
+    (tmp / "elsewhere").mkdir()
+    (tmp / "elsewhere" / "keep.npz").write_text("x")
+    shutil.rmtree(run / "replay")
+    (run / "replay").symlink_to("../elsewhere")
+    ok, detail = refused(*cli("train", "--preset", "tiny", "--logdir", str(run), "--overwrite", "--set", *FAST)[::2],
+                         "replay is a symbolic link")
+    return ok and (tmp / "elsewhere" / "keep.npz").exists(), detail
+
+
+# ----------------------------------------------------------------------------- issue 42: checksums
+@case("checksum", "4 KiB overwritten in the middle of checkpoint.pt: resume falls back, and the next save keeps prev")
+def _(tmp):
+    run = base_run(tmp)
+    prev = digest(run / "checkpoint.prev.pt")
+    data = bytearray((run / "checkpoint.pt").read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 4096] = bytes(min(4096, len(data) - mid))
+    (run / "checkpoint.pt").write_bytes(bytes(data))
+    rc, out, err = resume(run, "train.steps=80")
+    fell_back = "previous checkpoint" in out + err
+    ok = rc == 0 and fell_back and digest(run / "checkpoint.prev.pt") == prev and consistent(run)[0]
+    return ok, (f"exit {rc}; fell back: {fell_back}; prev kept: {digest(run / 'checkpoint.prev.pt') == prev}; "
+                f"{consistent(run)[1] if rc == 0 else err.strip()}")
+
+
+@case("checksum", "a NaN in a tensor outside the weights (the optimiser's state) of checkpoint.pt")
+def _(tmp):
+    run = base_run(tmp)
+    state = ckpt.load_checkpoint(run / "checkpoint.pt")
+    opt = next(iter(state["optimizers"].values()))["state"]
+    next(t for t in next(iter(opt.values())).values() if t.is_floating_point() and t.numel() > 1).fill_(float("nan"))
+    ckpt.save_rotating(run / "checkpoint.pt", state)
+    rc, out, err = resume(run, "train.steps=80")
+    return rc == 0 and "non-finite" in out + err and consistent(run)[0], f"exit {rc}; {(out + err).strip()[:160]}"
+
+
+# ----------------------------------------------------------------------------- issue 42: signals to a sweep
+def _sweep_signal(tmp, sig: int, code: int):
+    grid = tmp / "grid.yaml"
+    grid.write_text(json.dumps({"root": str(tmp / "root"), "tasks": ["probe:pendulum"], "methods": ["dreamerv3"],
+                                "seeds": [0], "stages": [{"kind": "train", "steps": 100000}],
+                                "preset": ["tiny"], "set": FAST}))
+    argv = [sys.executable, "-m", "dreamsac.cli", "sweep", str(grid), "--local"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True)
+    wait_for(lambda: any(len(rows(m.parent)) >= 1 for m in (tmp / "root").rglob("metrics.jsonl"))
+             or proc.poll() is not None, timeout=300)
+    os.kill(proc.pid, sig)                            # the parent alone, not its group
+    _, err = proc.communicate(timeout=300)
+    status = [json.loads(f.read_text()).get("status") for f in (tmp / "root").rglob("*.json") if "_status" in str(f)]
+    orphans = subprocess.run(["pgrep", "-f", str(tmp / "root")], capture_output=True, text=True).stdout.split()
+    ok = proc.returncode == code and "interrupted" in status and not orphans and "Traceback" not in err
+    return ok, f"exit {proc.returncode}; status {status}; orphans {len(orphans)}; {err.strip()[-120:]}"
+
+
+case("signals", "SIGTERM to the `sweep --local` parent alone")(lambda tmp: _sweep_signal(tmp, signal.SIGTERM, 143))
+case("signals", "SIGINT to the `sweep --local` parent alone")(lambda tmp: _sweep_signal(tmp, signal.SIGINT, 130))
+
+
+@case("signals", "a double Ctrl-C (two SIGINTs to the group) during a run")
+def _(tmp):
+    run = tmp / "run"
+    proc = spawn(run, "train.steps=100000")
+    wait_for(lambda: len(rows(run)) >= 1 or proc.poll() is not None)
+    os.killpg(proc.pid, signal.SIGINT)
+    time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    return proc.returncode == 130 and "Traceback" not in err, f"exit {proc.returncode}: {err.strip()[-160:]}"
+
+
+# ----------------------------------------------------------------------------- issue 42: untidy -> one line
+UNTIDY = [("`--set train.steps=5 train.steps.x=1`", ["train", "--set", "train.steps=5", "train.steps.x=1"], "train.steps"),
+          ("`--seed 2**70`", ["train", "--seed", str(2 ** 70)], "seed"),
+          ("`--seed -1`", ["train", "--seed", "-1"], "seed"),
+          ("`--device tpu9`", ["train", "--device", "tpu9"], "device"),
+          ("`--set model.units=1e12`", ["train", "--set", "model.units=1e12"], "model"),
+          ("`config --set env.name=probe:nope`", ["config", "--set", "env.name=probe:nope"], "probe:nope")]
+for _text, _argv, _word in UNTIDY:
+    def _untidy(tmp, argv=_argv, word=_word):
+        if argv[0] == "train":
+            argv = [*argv[:1], "--preset", "tiny", "--logdir", str(tmp / "r"), *argv[1:]]
+        rc, _, err = cli(*argv)
+        ok, detail = refused(rc, err, word)
+        return ok and rc == 2 and not (tmp / "r" / "checkpoint.pt").exists(), detail
+    case("untidy", _text)(_untidy)
+
+
+@case("untidy", "`--device cuda` on a machine without CUDA")
+def _(tmp):
+    if torch.cuda.is_available():
+        return None, "skipped: this machine has CUDA"
+    rc, _, err = cli("train", "--preset", "tiny", "--logdir", str(tmp / "r"), "--device", "cuda")
+    ok, detail = refused(rc, err, "cuda")
+    return ok and rc == 2, detail
+
+
+for _what, _args in (("`--episodes 0`", ["--episodes", "0"]), ("`--episodes -1`", ["--episodes", "-1"]),
+                     ("`--size 0`", ["--size", "0"]), ("`--size 10`", ["--size", "10"]), ("`--steps 0`", ["--steps", "0"])):
+    def _collect_range(tmp, args=_args):
+        rc, _, err = cli("collect", "--env", "probe:pendulum", "--out", str(tmp / "d"), *args)
+        ok, detail = refused(rc, err, args[0])
+        return ok and rc == 2 and not (tmp / "d").exists(), detail
+    case("untidy", f"`collect` {_what}")(_collect_range)
+
+
+@case("untidy", "`evaluate --horizons 0 -5`")
+def _(tmp):
+    run = base_run(tmp)
+    ok, detail = refused(*cli("evaluate", str(run), "--horizons", "0", "-5")[::2], "horizons")
+    return ok and not (run / "eval").exists(), detail
+
+
+def _fit_data_damage(tmp, how: str):
+    data = dataset(tmp)
+    f = sorted(data.glob("*.npz"))[-1]
+    steps = dict(np.load(f))
+    if how == "string actions":
+        steps["action"] = steps["action"].astype(str)
+    elif how == "mixed action sizes":
+        steps["action"] = np.zeros((len(steps["action"]), 3), np.float32)
+    else:
+        steps["is_first"] = steps["is_first"].astype(str)
+    np.savez(f, **steps)
+    return refused(*cli("fit", "--data", str(data), "--logdir", str(tmp / "r"), "--preset", "tiny",
+                        "--set", *FAST, "replay.length=8", "train.updates=2")[::2], f.name)
+
+
+for _how in ("string actions", "mixed action sizes", "string is_first"):
+    case("untidy", f"`fit` data with {_how}")(lambda tmp, how=_how: _fit_data_damage(tmp, how))
+
+
+@case("untidy", "`fit --resume` with a garbage offline.json")
+def _(tmp):
+    run = fitted(tmp, dataset(tmp))
+    (run / "offline.json").write_text("{not json")
+    return refused(*cli("fit", "--logdir", str(run), "--resume")[::2], "offline.json")
+
+
+@case("untidy", "a grid with `seeds: [zero]`")
+def _(tmp):
+    grid = tmp / "grid.yaml"
+    grid.write_text("root: out\ntasks: [probe:pendulum]\nmethods: [dreamerv3]\nseeds: [zero]\n"
+                    "stages: [{kind: train, steps: 10}]\n")
+    rc, _, err = cli("sweep", str(grid), "--local", "--dry-run")
+    ok, detail = refused(rc, err, "seeds")
+    return ok and "grid.yaml" in err, detail
+
+
+@case("untidy", "`--resume` with a replay file whose actions have the wrong size")
+def _(tmp):
+    run = base_run(tmp)
+    f = next((run / "replay").glob("*.npz"))
+    steps = dict(np.load(f))
+    steps["action"] = np.zeros((len(steps["action"]), 4), np.float32)
+    np.savez(f, **steps)
+    return refused(*resume(run, "train.steps=80")[::2], f.name.split(".")[0])
+
+
+@case("untidy", "a bad value in config.yaml (`train.steps: banana`) names config.yaml")
+def _(tmp):
+    run = base_run(tmp)
+    text = (run / "config.yaml").read_text().replace("steps: 60", "steps: banana", 1)
+    (run / "config.yaml").write_text(text)
+    return refused(*resume(run)[::2], "config.yaml", "train.steps")
+
+
+@case("untidy", "`--resume` of a running run that has no checkpoint yet says 'in use'")
+def _(tmp):
+    run = tmp / "run"
+    proc = spawn(run, "train.steps=100000", "train.save_every=0")
+    try:
+        wait_for(lambda: (run / "config.yaml").exists() or proc.poll() is not None)
+        return refused(*resume(run)[::2], "in use")
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+@case("untidy", "the disk fills up before the first checkpoint: the message does not say resume")
+def _(tmp):
+    mnt = tmp / "small"
+    mnt.mkdir()
+    if os.geteuid() != 0 or subprocess.call(["mount", "-t", "tmpfs", "-o", "size=40m", "tmpfs", str(mnt)],
+                                            stderr=subprocess.DEVNULL):
+        return None, "skipped: needs root to mount a small tmpfs"
+    try:
+        run = mnt / "run"
+        run.mkdir()
+        free = shutil.disk_usage(mnt).free
+        (mnt / "filler").write_bytes(b"\0" * max(free - 300_000, 0))
+        rc, _, err = train(run, "train.save_every=0")
+        ok, detail = refused(rc, err, "disk full")
+        return ok and "overwrite" in err and "and resume" not in err, detail
+    finally:
+        subprocess.call(["umount", "-l", str(mnt)])
+
+
 # ----------------------------------------------------------------------------- main
 def main_(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])

@@ -130,7 +130,8 @@ def test_loop_counts_steps_updates_and_keeps_its_schedules(tmp_path):
     state = ckpt.load_checkpoint(tmp_path / "checkpoint.pt")
     assert state["counters"] == {"step": 38, "updates": 11, "episodes": 4, "credit": 0.25}
     assert list(state) == ["format", "method", "config", "explore", "agent", "optimizers", "counters", "rng",
-                           "replay"]
+                           "replay", "checksum"]
+    assert state["checksum"] == ckpt.payload_checksum(state)
 
 
 def test_resume_carries_the_fractional_update_credit(tmp_path):

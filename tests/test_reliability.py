@@ -335,3 +335,184 @@ def test_report_stays_under_out_escapes_names_and_skips_bad_runs(tmp_path, capsy
     assert "<script>" not in md and "&lt;script&gt;" in md
     err = capsys.readouterr().err
     assert "skipping" in err and "broken" in err
+
+
+# ----------------------------------------------------------------------------- issue 42: nothing deleted first
+def _run_digests(d: Path) -> dict:
+    return {p.relative_to(d).as_posix(): digest(p) for p in sorted(d.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
+
+
+def test_overwrite_keeps_the_old_run_when_the_new_one_cannot_start(tmp_path):
+    Trainer(cfg("train.steps=45"), tmp_path).run()
+    before = _run_digests(tmp_path)
+
+    def boom(*_a, **_k):
+        raise RuntimeError("the model does not fit in memory")
+
+    with pytest.raises(RuntimeError, match="does not fit"):
+        Trainer(cfg("train.steps=45"), tmp_path, overwrite=True, make_agent=boom)
+    assert _run_digests(tmp_path) == before and not (tmp_path / ".overwritten").exists()
+
+    def stopped(*_a, **_k):                                         # SIGTERM while the new run starts
+        from dreamsac.errors import Interrupted
+        raise Interrupted(signal.SIGTERM)
+
+    with pytest.raises(BaseException, match="signal 15"):
+        Trainer(cfg("train.steps=45"), tmp_path, overwrite=True, make_agent=stopped)
+    assert _run_digests(tmp_path) == before
+    trainer = Trainer(cfg("train.steps=45", "env.name=probe:spring"), tmp_path, overwrite=True)
+    assert (tmp_path / ".overwritten").is_dir()                     # set aside, not yet deleted
+    trainer.run()
+    assert not (tmp_path / ".overwritten").exists()                 # deleted once the new run ran
+    assert ckpt.load_checkpoint(tmp_path / "checkpoint.pt")["config"]["env"]["name"] == "probe:spring"
+
+
+def test_a_kill_during_an_overwrite_start_brings_the_old_run_back(tmp_path, capsys):
+    from dreamsac.rundir import open_run, set_aside
+
+    Trainer(cfg("train.steps=45"), tmp_path).run()
+    before = _run_digests(tmp_path)
+    set_aside(tmp_path)                                             # what --overwrite does first ...
+    (tmp_path / "config.yaml").write_text("the new run's\n")        # ... then kill -9 before a checkpoint
+    with RunLock(tmp_path):
+        open_run(tmp_path, resume=True, overwrite=False)
+    assert "old run is back" in capsys.readouterr().out
+    assert _run_digests(tmp_path) == before
+
+
+def test_fit_overwrite_checks_the_data_before_touching_the_run(tmp_path):
+    from dreamsac.offline import fit
+
+    run = tmp_path / "fitted"
+    run.mkdir()
+    for name in ("config.yaml", "checkpoint.pt", "metrics.jsonl"):
+        (run / name).write_text(f"the user's {name}\n")
+    before = _run_digests(run)
+    with pytest.raises(ReplayError, match="holds no episodes"):
+        fit(cfg(), tmp_path / "nonexistent", run, overwrite=True)
+    assert _run_digests(run) == before
+
+
+def test_finetune_and_fit_refuse_a_source_that_is_the_destination(tmp_path, capsys):
+    Trainer(cfg("train.steps=45"), tmp_path / "R").run()
+    before = _run_digests(tmp_path / "R")
+    for argv in (["finetune", "--from", str(tmp_path / "R"), "--logdir", str(tmp_path / "R"), "--mode",
+                  "finetune", "--overwrite"],
+                 ["finetune", "--from", str(tmp_path / "R" / "checkpoint.pt"), "--logdir", str(tmp_path / "R" / "."),
+                  "--mode", "finetune", "--overwrite"],
+                 ["fit", "--from", str(tmp_path / "R"), "--logdir", str(tmp_path / "R"), "--mode", "finetune",
+                  "--data", str(tmp_path), "--overwrite"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and "--from" in err
+    assert _run_digests(tmp_path / "R") == before
+
+
+def test_collect_never_deletes_a_partial_folder_it_did_not_make(tmp_path):
+    from dreamsac.offline import collect
+
+    mine = tmp_path / "ds.partial"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("precious")
+    with pytest.raises(RunError, match=r"ds\.partial.*not made by `dreamsac collect`"):
+        collect("probe:pendulum", tmp_path / "ds", episodes=1, steps=5)
+    assert (mine / "thesis.tex").read_text() == "precious" and not (tmp_path / "ds").exists()
+    (mine / "thesis.tex").unlink()
+    mine.rmdir()
+    left = tmp_path / "ds.partial"                                  # collect's own leftover is reused
+    left.mkdir()
+    (left / ".dreamsac-collect").write_text("x")
+    (left / "stale.npz").write_bytes(b"half")
+    res = collect("probe:pendulum", tmp_path / "ds", episodes=1, steps=5)
+    names = sorted(p.name for p in (tmp_path / "ds").iterdir())
+    assert res["episodes"] == 1 and "stale.npz" not in names and ".lock" not in names
+    assert ".dreamsac-collect" not in names and not left.exists()
+
+
+def test_a_planted_lock_symlink_is_refused_not_followed(tmp_path, capsys):
+    precious = tmp_path / "precious.txt"
+    precious.write_text("my notes")
+    run = tmp_path / "RUN"
+    run.mkdir()
+    (run / ".lock").symlink_to("../precious.txt")
+    with pytest.raises(RunError, match=r"\.lock is a symbolic link"):
+        RunLock(run)
+    assert main(["train", "--logdir", str(run), "--preset", "tiny", "--set", *FAST, "train.steps=45"]) == 2
+    assert ".lock" in capsys.readouterr().err
+    assert precious.read_text() == "my notes"
+
+
+# ----------------------------------------------------------------------------- issue 42: no path escapes
+def test_a_listing_id_that_is_a_path_is_refused_before_any_file_is_touched(tmp_path):
+    run = tmp_path / "run"
+    Trainer(cfg("train.steps=45"), run).run()
+    victim = tmp_path / "victim.npz"
+    np.savez(victim, image=np.zeros((2, 64, 64, 3), np.uint8))
+    victim_digest = digest(victim)
+    state = ckpt.load_checkpoint(run / "checkpoint.pt")
+    state["replay"]["episodes"][0][0] = "../../victim"
+    ckpt.save_rotating(run / "checkpoint.pt", state)               # a valid checksum: only the id is bad
+    with pytest.raises(ReplayError, match="not a plain file name"):
+        Trainer(cfg("train.steps=60"), run, resume=True)
+    assert not list(tmp_path.glob("victim.partial*")) and digest(victim) == victim_digest
+
+
+def test_evaluate_refuses_a_symlinked_eval_folder(tmp_path, capsys):
+    run = tmp_path / "run"
+    Trainer(cfg("train.steps=45"), run).run()
+    (tmp_path / "mine").mkdir()
+    (run / "eval").symlink_to("../mine")
+    assert main(["evaluate", str(run), "--episodes", "1", "--max-steps", "20", "--no-tsne"]) == 2
+    err = capsys.readouterr().err
+    assert "eval is a symbolic link" in err and len(err.strip().splitlines()) == 1
+    assert not list((tmp_path / "mine").iterdir())
+
+
+def test_overwrite_with_a_symlinked_replay_is_refused_naming_it(tmp_path):
+    run = tmp_path / "run"
+    Trainer(cfg("train.steps=45"), run).run()
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "elsewhere" / "keep.npz").write_text("x")
+    os.rename(run / "replay", tmp_path / "old_replay")
+    (run / "replay").symlink_to("../elsewhere")
+    with pytest.raises(RunError, match=r"run/replay is a symbolic link"):
+        Trainer(cfg("train.steps=45"), run, overwrite=True)
+    assert (tmp_path / "elsewhere" / "keep.npz").exists() and (run / "checkpoint.pt").exists()
+
+
+# ----------------------------------------------------------------------------- issue 42: checksums
+def test_a_changed_payload_fails_its_checksum_and_resume_falls_back(tmp_path, capsys):
+    ckpt.save_rotating(tmp_path / "c.pt", {"w": torch.ones(3), "n": [1, (2, 3)], "s": "x"})
+    assert ckpt.load_checkpoint(tmp_path / "c.pt")["w"].sum() == 3   # loads, checksum verified
+    state = torch.load(tmp_path / "c.pt", weights_only=True)
+    state["w"][1] = 0.5                                             # a changed value that still unzips
+    torch.save(state, tmp_path / "c.pt")
+    with pytest.raises(ckpt.CorruptCheckpoint, match="fails its checksum"):
+        ckpt.load_checkpoint(tmp_path / "c.pt")
+
+    run = tmp_path / "run"
+    Trainer(cfg("train.steps=45", "train.save_every=20"), run).run()
+    good_prev = ckpt.load_checkpoint(run / "checkpoint.prev.pt")["counters"]["step"]
+    prev_digest = digest(run / "checkpoint.prev.pt")
+    data = bytearray((run / "checkpoint.pt").read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 4096] = os.urandom(min(4096, len(data) - mid))  # 4 KiB overwritten in the middle
+    (run / "checkpoint.pt").write_bytes(bytes(data))
+    again = Trainer(cfg("train.steps=60"), run, resume=True)
+    out = capsys.readouterr().out
+    assert again.step == good_prev and "previous checkpoint" in out and "checkpoint.corrupt.pt" in out
+    again.run()
+    assert digest(run / "checkpoint.prev.pt") == prev_digest       # the bad file never became the fallback
+    assert ckpt.load_checkpoint(run / "checkpoint.pt")["counters"]["step"] == 60
+
+
+def test_the_finiteness_check_covers_every_tensor_of_the_payload(tmp_path, capsys):
+    good = {"agent": {"w": torch.ones(2)}, "counters": {"step": 1}}
+    ckpt.save_rotating(tmp_path / "checkpoint.pt", good)
+    bad = {"agent": {"w": torch.ones(2)}, "counters": {"step": 2}, "extra": {"x": torch.tensor([float("nan")])}}
+    assert "extra.x" in ckpt.nonfinite_message(bad)
+    ckpt.save_rotating(tmp_path / "checkpoint.pt", bad)
+    state, source = ckpt.load_latest(tmp_path / "checkpoint.pt")
+    assert source.name == "checkpoint.prev.pt" and state["counters"]["step"] == 1
+    assert "non-finite" in capsys.readouterr().out

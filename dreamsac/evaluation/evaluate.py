@@ -41,6 +41,7 @@ from dreamsac.evaluation import metrics as M
 from dreamsac.evaluation import plots
 from dreamsac.evaluation.report import safe_name
 from dreamsac.replay import windows
+from dreamsac.rundir import check_own_paths
 from dreamsac.runs import load_run
 
 HORIZONS = {"dmc:humanoid": (5, 10, 16), "dmc": (16, 100), "fetch": (8, 16), "probe": (16, 100)}
@@ -537,9 +538,10 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
     if opts.vpt_steps < 1 or opts.vpt_sequences < 1 or opts.h_drift_steps < 1 or not opts.vpt_threshold > 0:
         raise ConfigError("vpt_steps, vpt_sequences and h_drift_steps must be >= 1 and vpt_threshold > 0")
     run = Path(run)
+    out = opts.out_dir(run)
+    check_own_paths(run, (out.name,))  # RUN/eval -> elsewhere is refused, never written through
     cfg, agent, counters = load_run(run, overrides=opts.overrides)
     wm = agent.wm
-    out = opts.out_dir(run)
     out.mkdir(exist_ok=True)
     horizons = tuple(opts.horizons) or default_horizons(cfg.env.name)
     torch.manual_seed(opts.seed)
