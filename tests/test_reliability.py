@@ -403,7 +403,9 @@ def test_finetune_and_fit_refuse_a_source_that_is_the_destination(tmp_path, caps
                   "--mode", "finetune", "--overwrite"],
                  ["fit", "--from", str(tmp_path / "R"), "--logdir", str(tmp_path / "R"), "--mode", "finetune",
                   "--data", str(tmp_path), "--overwrite"]):
-        assert main(argv) == 2
+        with pytest.raises(SystemExit) as refused:              # a usage error: exit 2, as argparse's
+            main(argv)
+        assert refused.value.code == 2
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and "--from" in err
     assert _run_digests(tmp_path / "R") == before
