@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from dreamsac.config import CHOICES
-from dreamsac.errors import ConfigError
+from dreamsac.errors import ConfigError, NonFiniteError
 from dreamsac.nets import TanhNormal, TwoHot, activation, mlp, to_autocast_dtype, zero_init_last
 from dreamsac.optim import adamw_factory, clipped_step, frozen, phase
 
@@ -182,11 +182,23 @@ class ActorCritic(nn.Module):
         with torch.set_grad_enabled(grad and torch.is_grad_enabled()):  # REINFORCE needs no graph
             for _ in range(horizon):
                 dist = self.actor(feats[-1])
-                action = dist.rsample() if grad else dist.sample()
+                try:
+                    action = dist.rsample() if grad else dist.sample()
+                except RuntimeError:  # e.g. "normal expects all elements of std >= 0": NaN parameters
+                    self._raise_if_diverged(feats[-1])
+                    raise
                 state = wm.dynamics.img_step(state, action)
                 feats.append(wm.dynamics.feat(state))
                 actions.append(action)
         return {"feat": torch.stack(feats), "action": torch.stack(actions)}
+
+    def _raise_if_diverged(self, feat: torch.Tensor) -> None:
+        """After sampling the actor failed: a NonFiniteError (one line, the checkpoint kept) when
+        its input or its weights are non-finite, as a learning rate far too large makes them."""
+        if not torch.isfinite(feat).all() or not all(torch.isfinite(p).all() for p in self.actor.parameters()):
+            raise NonFiniteError("the actor's weights or its imagined inputs are non-finite: training has "
+                                 "diverged (learning rates too large?); the last good checkpoint is kept, fix "
+                                 "the settings and resume from it") from None
 
     def loss(self, wm, start: dict, start_cont: torch.Tensor, reward_fn=None):
         """Actor and critic losses on an imagined trajectory from `start` (N, ...) states.

@@ -728,7 +728,7 @@ def _(tmp):
     mid = len(data) // 2
     data[mid:mid + 4096] = bytes(min(4096, len(data) - mid))
     (run / "checkpoint.pt").write_bytes(bytes(data))
-    rc, out, err = resume(run, "train.steps=80")
+    rc, out, err = resume(run, "train.steps=80", "train.save_every=0")  # one save, at the end: the rotation
     fell_back = "previous checkpoint" in out + err
     ok = rc == 0 and fell_back and digest(run / "checkpoint.prev.pt") == prev and consistent(run)[0]
     return ok, (f"exit {rc}; fell back: {fell_back}; prev kept: {digest(run / 'checkpoint.prev.pt') == prev}; "
@@ -749,14 +749,16 @@ def _(tmp):
 # ----------------------------------------------------------------------------- issue 42: signals to a sweep
 def _sweep_signal(tmp, sig: int, code: int):
     grid = tmp / "grid.yaml"
-    grid.write_text(json.dumps({"root": str(tmp / "root"), "tasks": ["probe:pendulum"], "methods": ["dreamerv3"],
-                                "seeds": [0], "stages": [{"kind": "train", "steps": 100000}],
-                                "preset": ["tiny"], "set": FAST}))
+    grid.write_text(json.dumps({"name": "signals", "root": str(tmp / "root"), "tasks": ["probe:pendulum"],
+                                "seeds": [0], "phases": ["train"], "preset": ["tiny"],
+                                "set": [*FAST, "train.steps=100000"], "methods": {"A": {"method": "dreamerv3"}}}))
     argv = [sys.executable, "-m", "dreamsac.cli", "sweep", str(grid), "--local"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True)
     wait_for(lambda: any(len(rows(m.parent)) >= 1 for m in (tmp / "root").rglob("metrics.jsonl"))
              or proc.poll() is not None, timeout=300)
+    if proc.poll() is not None:
+        return False, f"the sweep ended before the signal: exit {proc.returncode}: {proc.stderr.read()[-200:]}"
     os.kill(proc.pid, sig)                            # the parent alone, not its group
     _, err = proc.communicate(timeout=300)
     status = [json.loads(f.read_text()).get("status") for f in (tmp / "root").rglob("*.json") if "_status" in str(f)]

@@ -518,3 +518,12 @@ def test_the_finiteness_check_covers_every_tensor_of_the_payload(tmp_path, capsy
     state, source = ckpt.load_latest(tmp_path / "checkpoint.pt")
     assert source.name == "checkpoint.prev.pt" and state["counters"]["step"] == 1
     assert "non-finite" in capsys.readouterr().out
+
+
+def test_a_diverged_actor_stops_the_run_in_one_line_not_a_sampling_traceback(tmp_path, capsys):
+    """model.lr=1e30: a finite gradient step makes the actor's weights non-finite, and sampling
+    its Normal then fails inside torch; the run stops with one NonFiniteError line instead."""
+    rc = main(["train", "--logdir", str(tmp_path / "div"), "--preset", "tiny", "--set", *FAST, "model.lr=1e30",
+               "train.steps=400", "train.save_every=0"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "non-finite" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
