@@ -445,14 +445,29 @@ def _(tmp):
     return ok and state_ok and digest(run / "checkpoint.pt") == before, detail
 
 
-@case("disk", "the disk fills up at a checkpoint")
-def _(tmp):
+@contextlib.contextmanager
+def small_disk(tmp: Path):
+    """A 40 MB tmpfs at tmp/small (None where this user cannot mount one), unmounted after."""
     mnt = tmp / "small"
     mnt.mkdir()
     if os.geteuid() != 0 or subprocess.call(["mount", "-t", "tmpfs", "-o", "size=40m", "tmpfs", str(mnt)],
                                             stderr=subprocess.DEVNULL):
-        return None, "skipped: needs root to mount a small tmpfs"
+        yield None
+        return
     try:
+        yield mnt
+    finally:
+        subprocess.call(["umount", "-l", str(mnt)])
+
+
+NO_TMPFS = (None, "skipped: needs root to mount a small tmpfs")
+
+
+@case("disk", "the disk fills up at a checkpoint")
+def _(tmp):
+    with small_disk(tmp) as mnt:
+        if mnt is None:
+            return NO_TMPFS
         run = mnt / "run"
         rc, _, err = train(run, "train.save_every=20")
         good = digest(run / "checkpoint.pt")
@@ -464,8 +479,6 @@ def _(tmp):
         kept = digest(run / "checkpoint.pt") == good or not ckpt.nonfinite_tensors(
             ckpt.load_latest(run / "checkpoint.pt", echo=lambda *_: None)[0]["agent"])
         return ok and kept, detail
-    finally:
-        subprocess.call(["umount", "-l", str(mnt)])
 
 
 @case("files", "run files are 0644 under umask 022 (not 0600)")
@@ -650,38 +663,40 @@ def _(tmp):
     return ok and (tmp / "precious.txt").read_text() == "my notes", detail
 
 
+def _sigterm_at_start(run: Path, marker: str, *flags: str) -> tuple[int, str]:
+    """Start `train` in a subprocess, send SIGTERM as soon as RUN/marker exists (during its
+    start-up), and return (exit code, stderr)."""
+    argv = [sys.executable, "-m", "dreamsac.cli", "train", "--logdir", str(run), *flags, "--preset", "tiny",
+            "--set", *FAST, "train.steps=60"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True)
+    wait_for(lambda: (run / marker).exists() or proc.poll() is not None, timeout=120)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
 @case("data loss", "SIGTERM while an `--overwrite` run starts: the old run is kept")
 def _(tmp):
     run = base_run(tmp)
     before = tree(run)
-    argv = [sys.executable, "-m", "dreamsac.cli", "train", "--logdir", str(run), "--overwrite", "--preset", "tiny",
-            "--set", *FAST, "train.steps=60"]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True)
-    wait_for(lambda: (run / ".overwritten").exists() or proc.poll() is not None, timeout=120)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
+    rc, err = _sigterm_at_start(run, ".overwritten", "--overwrite")
     kept = tree(run) == before and not (run / ".overwritten").exists()
-    return proc.returncode == 143 and one_line(err) and kept, \
-        f"exit {proc.returncode}: {err.strip()[-160:]}; old run {'kept' if kept else 'CHANGED'}"
+    return rc == 143 and one_line(err) and kept, f"exit {rc}: {err.strip()[-160:]}; old run {'kept' if kept else 'CHANGED'}"
 
 
 @case("data loss", "SIGTERM during a fresh run's start-up: nothing to --overwrite afterwards")
 def _(tmp):
-    run = tmp / "run"
-    argv = [sys.executable, "-m", "dreamsac.cli", "train", "--logdir", str(run), "--preset", "tiny",
-            "--set", *FAST, "train.steps=60"]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True)
-    wait_for(lambda: (run / "config.yaml").exists() or proc.poll() is not None, timeout=120)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
     from dreamsac.rundir import holds_run
 
+    run = tmp / "run"
+    rc, err = _sigterm_at_start(run, "config.yaml")
+    if (run / "checkpoint.pt").exists():
+        return None, f"skipped: the signal came after the start (exit {rc}, a checkpoint was written)"
     left = holds_run(run)
-    again = train(run)[0] if not left or (run / "checkpoint.pt").exists() is False else -1
-    ok = proc.returncode == 143 and one_line(err) and (not left or (run / "checkpoint.pt").exists()) and again in (0,)
-    return ok, f"exit {proc.returncode}: {err.strip()[-120:]}; left {left or 'nothing'}; a new train then exits {again}"
+    again = train(run)[0]                             # a fresh train into it, without --overwrite
+    ok = rc == 143 and one_line(err) and not left and again == 0
+    return ok, f"exit {rc}: {err.strip()[-120:]}; left {left or 'nothing'}; a new train then exits {again}"
 
 
 # ----------------------------------------------------------------------------- issue 42: no path escapes
@@ -893,12 +908,9 @@ def _(tmp):
 
 @case("untidy", "the disk fills up before the first checkpoint: the message does not say resume")
 def _(tmp):
-    mnt = tmp / "small"
-    mnt.mkdir()
-    if os.geteuid() != 0 or subprocess.call(["mount", "-t", "tmpfs", "-o", "size=40m", "tmpfs", str(mnt)],
-                                            stderr=subprocess.DEVNULL):
-        return None, "skipped: needs root to mount a small tmpfs"
-    try:
+    with small_disk(tmp) as mnt:
+        if mnt is None:
+            return NO_TMPFS
         run = mnt / "run"
         run.mkdir()
         free = shutil.disk_usage(mnt).free
@@ -906,8 +918,6 @@ def _(tmp):
         rc, _, err = train(run, "train.save_every=0")
         ok, detail = refused(rc, err, "disk full")
         return ok and "overwrite" in err and "and resume" not in err, detail
-    finally:
-        subprocess.call(["umount", "-l", str(mnt)])
 
 
 # ----------------------------------------------------------------------------- main
