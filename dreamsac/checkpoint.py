@@ -151,7 +151,7 @@ def payload_checksum(state: Any) -> str:
         if isinstance(x, torch.Tensor):
             t = x.detach().cpu().contiguous().reshape(-1)
             h.update(f"T{t.dtype}{tuple(x.shape)}".encode())
-            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+            h.update(t.view(torch.uint8).numpy() if t.numel() else b"")
         elif isinstance(x, dict):
             items = [(k, v) for k, v in x.items() if not (x is state and k == CHECKSUM)]
             h.update(f"D{len(items)}".encode())

@@ -44,7 +44,7 @@ from dreamsac.evaluation.probe_report import build_probe_report
 from dreamsac.evaluation.report import build_report
 from dreamsac.explore import EXPLORATIONS
 from dreamsac.offline import collect, fit
-from dreamsac.rundir import RunLock
+from dreamsac.rundir import RunLock, recover, set_aside_pending
 from dreamsac.sweep import run_sweep, shipped_grids
 from dreamsac.train import Trainer
 
@@ -288,10 +288,12 @@ def _run_config(args) -> Config:
 def _check_not_in_use(logdir: Path) -> None:
     """--resume: a run directory another process runs in (it holds DIR/.lock) is refused as in
     use (RunInUse, one line), also before that run's first checkpoint, when resume_config would
-    say there is nothing to resume. Creates nothing where there is no lock file."""
-    if (logdir / ".lock").is_file():
+    say there is nothing to resume; an --overwrite that a kill interrupted is undone first
+    (`rundir.recover`), so the run to resume is in place. Creates nothing where there is no
+    lock file."""
+    if (logdir / ".lock").is_file() or set_aside_pending(logdir):
         with RunLock(logdir):
-            pass
+            recover(logdir)  # an --overwrite that a kill interrupted: the old run comes back first
 
 
 def _check_source_is_not_logdir(args) -> None:

@@ -53,7 +53,8 @@ from dreamsac.evaluation import evaluate as E
 from dreamsac.logger import Logger
 from dreamsac.optim import load_optimizer_state
 from dreamsac.replay import KEYS, Replay, ReplayError, read_episode, windows
-from dreamsac.rundir import RunError, RunLock, abandon_start, check_own_paths, open_run, started, starting
+from dreamsac.rundir import (RunError, RunLock, abandon_start, check_own_paths, open_run, set_aside_pending,
+                             started, starting)
 from dreamsac.runs import load_run
 
 
@@ -97,7 +98,7 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
                 fresh = state is None
                 model, replay, updates = _start_fit(cfg, data_dir, logdir, state, obs, action_dim)
         except BaseException:
-            if fresh:
+            if not resume and (fresh or set_aside_pending(logdir)):
                 abandon_start(logdir)
             raise
         logger = Logger(logdir, purge_step=updates + 1 if resume else None)
@@ -115,6 +116,7 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
                 return
             with ckpt.saving(logdir / "checkpoint.pt"):
                 ckpt.save_rotating(logdir / "checkpoint.pt", state)
+            started(logdir)  # a checkpoint of the new fit: an old run set aside by --overwrite goes
 
         stop: dict = {"signal": None}
         old = {s: signal.signal(s, lambda signum, _f: stop.__setitem__("signal", signum))
@@ -312,18 +314,27 @@ def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps:
     # a partial dataset under `out`; a leftover .partial folder is reused only if it carries
     # collect's own marker (a user's folder of that name is refused, never deleted)
     partial = out.with_name(out.name + ".partial")
+    if out.is_symlink():
+        raise RunError(f"--out {out} is a symbolic link; give the dataset's own folder (a new name)")
     lock = _claim_partial(partial)
     try:
-        env = make_env(env_name, seed=seed, **(env_kwargs or {}))
-    except BaseException:
+        return _collect_into(partial, out, env_name, episodes, seed, steps, policy, agent, env_kwargs)
+    finally:
         lock.release()
-        raise
+
+
+def _collect_into(partial: Path, out: Path, env_name: str, episodes: int, seed: int, steps: int | None,
+                  policy: str | Path, agent, env_kwargs: dict | None) -> dict:
+    """collect's episodes into its claimed (locked) `partial` folder, renamed to `out` when
+    complete; collect's own marker and lock file leave only after the rename, so a second
+    collect of the same --out meets either the lock or a finished dataset."""
+    env = make_env(env_name, seed=seed, **(env_kwargs or {}))
     rng = np.random.default_rng(seed)
     shape = (1, *env.action_space.shape)
-    replay = Replay(partial, capacity=10**9, seed=seed)
-    driver = Driver(single(env), info_keys=("state",))
     total = 0
     try:
+        replay = Replay(partial, capacity=10**9, seed=seed)
+        driver = Driver(single(env), info_keys=("state",))
         for e in range(episodes):
             if agent is not None:
                 act = AgentPolicy(agent, 1)
@@ -346,10 +357,9 @@ def collect(env_name: str, out: str | Path, episodes: int, seed: int = 0, steps:
         ckpt.atomic_write_text(partial / DATASET_META, json.dumps(meta, indent=1) + "\n")
     finally:
         env.close()
-        lock.release()
-    for own in (PARTIAL_MARK, ".lock"):  # collect's own files, not the dataset's
-        (partial / own).unlink(missing_ok=True)
     if out.exists():  # an empty folder (checked above): replaced by the complete dataset
         out.rmdir()
     partial.rename(out)
+    for own in (PARTIAL_MARK, ".lock"):  # collect's own files, not the dataset's
+        (out / own).unlink(missing_ok=True)
     return {"episodes": episodes, "steps": total, "out": str(out), "policy": name}

@@ -235,6 +235,9 @@ class Replay:
 
     def _drop(self, path: Path) -> None:
         """Move a file the checkpoint does not count to DIR/dropped/ (kept for inspection)."""
+        if (self.dir / "dropped").is_symlink():
+            raise ReplayError(f"{self.dir / 'dropped'} is a symbolic link; a run's files are never moved through "
+                              f"links: replace it with a plain folder (or remove it) and resume")
         (self.dir / "dropped").mkdir(exist_ok=True)
         shutil.move(str(path), str(self.dir / "dropped" / path.name))
 

@@ -13,11 +13,11 @@
                         start is undone (`abandon_start`) instead of leaving half a run
 
 Nothing is deleted before the new run can start. `--overwrite` moves the old run's files into
-DIR/.overwritten/ (renames inside DIR: nothing is copied, nothing is lost); the new run calls
-`started(dir)` after its first step (train) or update (fit), which deletes them. A start that
-fails, or is stopped by a signal, calls `abandon_start(dir)`: the new run's files go and the
-old run's come back. After a kill -9 in between, the next `open_run` finishes the job: the
-old run comes back unless the new one reached a checkpoint.
+DIR/.overwritten/ (renames inside DIR, staged in .overwritten.new/ and committed by one rename:
+nothing is copied, nothing is lost); the new run calls `started(dir)` after its first update
+or checkpoint, which deletes them (as .overwritten.trash/). A start that fails, or is stopped
+by a signal, calls `abandon_start(dir)`: the new run's files go and the old run's come back.
+After a kill -9 anywhere in between, the next `open_run` (or `recover`) finishes the job.
 
 No path escapes the run. The run's own files and folders (RUN_FILES, RUN_FOLDERS, eval_*/,
 .lock) are refused when they are symbolic links (`check_own_paths`), the lock is opened with
@@ -45,6 +45,8 @@ RUN_FILES = ("config.yaml", "checkpoint.pt", "checkpoint.prev.pt", "checkpoint.c
 RUN_FOLDERS = ("replay", "tb", "predictions", "eval", "curve")
 LOCK = ".lock"
 ASIDE = ".overwritten"  # the old run's files while an --overwrite starts
+STAGED = ".overwritten.new"    # ... while they move into ASIDE or back out of it
+TRASH = ".overwritten.trash"   # ... while they are deleted, once the new run has started
 
 
 class RunError(DreamsacError, RuntimeError):
@@ -70,6 +72,10 @@ class RunLock:
                 raise RunError(f"{self.path} is a symbolic link; a run's lock is never opened through a link: "
                                f"remove it (rm {self.path}) and start again") from None
             raise
+        if os.fstat(fd).st_nlink > 1:  # a hard link: truncating it would change another file
+            os.close(fd)
+            raise RunError(f"{self.path} has other hard links; a run's lock must be its own file: remove it "
+                           f"(rm {self.path}) and start again")
         self._fh = os.fdopen(fd, "r+")
         try:
             fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -106,7 +112,7 @@ def check_own_paths(directory: str | os.PathLike, names: tuple[str, ...] = ()) -
     link: the run never reads or writes through one (it could point anywhere). `names`:
     extra entries to check (e.g. an eval_<name>/ folder about to be written)."""
     d = Path(directory)
-    for name in (*RUN_FILES, *RUN_FOLDERS, LOCK, ASIDE, *names, *(f.name for f in d.glob("eval_*"))):
+    for name in (*RUN_FILES, *RUN_FOLDERS, LOCK, ASIDE, STAGED, TRASH, *names, *(f.name for f in d.glob("eval_*"))):
         if os.path.islink(d / name):
             raise RunError(f"{d / name} is a symbolic link; a run's own files and folders are never used through "
                            f"links: replace it with a plain {'folder' if '.' not in name else 'file'} (or remove "
@@ -138,45 +144,96 @@ def clear_run(directory: str | os.PathLike) -> None:
     ckpt.remove_leftovers(d)
 
 
+@contextlib.contextmanager
+def _signals_held():
+    """SIGINT and SIGTERM wait (blocked, then delivered) while the old run's files move, so no
+    signal stops a move half-way."""
+    held = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _move_all(src: Path, dst: Path) -> None:
+    for f in os.listdir(src):
+        os.rename(src / f, dst / f)
+
+
 def set_aside(directory: str | os.PathLike) -> None:
     """`--overwrite`: move the old run's files and folders into DIR/.overwritten/ (renames in
-    DIR; nothing is deleted yet). `started` deletes them, `abandon_start` puts them back."""
+    DIR; nothing is deleted yet). `started` deletes them, `abandon_start` puts them back.
+
+    The move is staged in DIR/.overwritten.new/ and committed by renaming that folder, so a
+    crash half-way leaves a state `recover` undoes exactly; a rename that fails puts back what
+    had moved and re-raises."""
     d = Path(directory)
-    aside = d / ASIDE
-    aside.mkdir()
-    for f in _run_entries(d):
-        os.rename(d / f, aside / f)
+    staged = d / STAGED
+    with _signals_held():
+        staged.mkdir()
+        try:
+            for f in _run_entries(d):
+                os.rename(d / f, staged / f)
+            os.rename(staged, d / ASIDE)
+        except BaseException:
+            _move_all(staged, d)
+            staged.rmdir()
+            raise
 
 
 def started(directory: str | os.PathLike) -> None:
-    """The new run has taken its first step: delete the old run set aside by --overwrite."""
-    aside = Path(directory) / ASIDE
-    if aside.is_dir() and not aside.is_symlink():
-        shutil.rmtree(aside)
+    """The new run has started for real (its first update or checkpoint): delete the old run
+    set aside by --overwrite (renamed to .overwritten.trash/ first, so a kill during the
+    deletion never leaves half an old run that looks whole)."""
+    d = Path(directory)
+    if (d / ASIDE).is_dir() and not (d / ASIDE).is_symlink():
+        os.rename(d / ASIDE, d / TRASH)
+    if (d / TRASH).is_dir() and not (d / TRASH).is_symlink():
+        shutil.rmtree(d / TRASH)
 
 
 def abandon_start(directory: str | os.PathLike) -> None:
     """A fresh start failed or was stopped: remove what it wrote and bring back the old run it
-    was replacing (if --overwrite set one aside), as the directory was before the command."""
+    was replacing (if --overwrite set one aside), as the directory was before the command.
+    Each step leaves a state `recover` finishes: the new files go first, then the aside folder
+    becomes .overwritten.new/ and its entries move back."""
     d = Path(directory)
-    clear_run(d)
-    aside = d / ASIDE
-    if aside.is_dir() and not aside.is_symlink():
-        for f in os.listdir(aside):
-            os.rename(aside / f, d / f)
-        aside.rmdir()
+    with _signals_held():
+        clear_run(d)
+        if (d / ASIDE).is_dir() and not (d / ASIDE).is_symlink():
+            os.rename(d / ASIDE, d / STAGED)
+        if (d / STAGED).is_dir() and not (d / STAGED).is_symlink():
+            _move_all(d / STAGED, d)
+            (d / STAGED).rmdir()
 
 
-def _recover(d: Path) -> None:
-    """Finish an --overwrite that a kill -9 interrupted: the new run reached a checkpoint ->
-    drop the old run; otherwise -> the old run comes back (the new one never really started)."""
-    aside = d / ASIDE
-    if not aside.is_dir():
-        return
-    if (d / "checkpoint.pt").exists():
-        started(d)
-    else:
-        abandon_start(d)
+def set_aside_pending(directory: str | os.PathLike) -> bool:
+    """An old run is set aside in DIR and waits for `started` or `abandon_start`."""
+    d = Path(directory)
+    return (d / ASIDE).is_dir() or (d / STAGED).is_dir()
+
+
+def recover(directory: str | os.PathLike) -> None:
+    """Finish an --overwrite that a kill -9 (or a failed rename) interrupted; call while
+    holding the run's lock. .overwritten.trash/ (an old run being deleted) is deleted;
+    .overwritten.new/ (a set-aside or a restore half done: nothing new was written since) moves
+    back; .overwritten/ (the new run never got to its first update) means the new run's files
+    go and the old run comes back."""
+    d = Path(directory)
+    for name in (ASIDE, STAGED, TRASH):
+        if os.path.lexists(d / name) and not ((d / name).is_dir() and not (d / name).is_symlink()):
+            raise RunError(f"{d / name} is not a folder dreamsac made (it keeps an old run there during "
+                           f"--overwrite); move it out of {d} and start again")
+    if (d / TRASH).exists():
+        shutil.rmtree(d / TRASH)
+    if (d / ASIDE).exists() or (d / STAGED).exists():
+        with _signals_held():
+            if (d / STAGED).exists():
+                _move_all(d / STAGED, d)
+                (d / STAGED).rmdir()
+            if (d / ASIDE).exists():
+                abandon_start(d)
         print(f"dreamsac: an --overwrite of {d} was interrupted before the new run started; the old run "
               f"is back in place")
 
@@ -197,8 +254,9 @@ def starting():
     try:
         yield
     finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
+        with _signals_held():  # a signal now waits for the old handler instead of escaping the finally
+            for s, handler in old.items():
+                signal.signal(s, handler)
 
 
 def rollback(directory: str | os.PathLike, step: int) -> dict:
@@ -235,7 +293,7 @@ def open_run(directory: str | os.PathLike, resume: bool, overwrite: bool) -> tup
     run file that is a symbolic link is refused first."""
     d = Path(directory)
     check_own_paths(d)
-    _recover(d)
+    recover(d)
     if resume:
         state, source = ckpt.load_latest(d / "checkpoint.pt")
         newest = d / "checkpoint.pt"

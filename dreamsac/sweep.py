@@ -69,6 +69,7 @@ import yaml
 
 from dreamsac.adaptation import FINETUNE_MODES
 from dreamsac.checkpoint import atomic_write_text
+from dreamsac.config import SEED_MAX
 from dreamsac.envs import variants_for
 from dreamsac.errors import ConfigError
 from dreamsac.rundir import holds_run
@@ -191,8 +192,8 @@ def check_types(grid: dict, path: Path) -> None:
         need(all(grid["tasks"]), "tasks", grid["tasks"], "a list of task names")
     if "seeds" in grid:
         seeds = grid["seeds"]
-        need(isinstance(seeds, list) and all(_is_int(x) and x >= 0 for x in seeds), "seeds", seeds,
-             "a list of integers >= 0, e.g. [0, 1, 2]")
+        need(isinstance(seeds, list) and all(_is_int(x) and 0 <= x <= SEED_MAX for x in seeds), "seeds", seeds,
+             f"a list of integers from 0 to {SEED_MAX}, e.g. [0, 1, 2]")
     if "variants" in grid:
         v = grid["variants"]
         need(strs(v) or (isinstance(v, dict) and all(isinstance(t, str) and strs(x) for t, x in v.items())),

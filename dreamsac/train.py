@@ -39,7 +39,7 @@ from dreamsac.envs import action_repeat, from_config
 from dreamsac.errors import NonFiniteError
 from dreamsac.logger import Logger
 from dreamsac.replay import Replay
-from dreamsac.rundir import RunLock, abandon_start, check_own_paths, open_run, started, starting
+from dreamsac.rundir import RunLock, abandon_start, check_own_paths, open_run, set_aside_pending, started, starting
 from dreamsac.schedules import Every, Ratio
 from dreamsac.visualize import prediction_strip, save_png
 
@@ -67,7 +67,7 @@ class Trainer:
             with starting():                     # SIGTERM / SIGINT now: undo the start, keep the old run
                 self._setup(resume, overwrite)
         except BaseException:
-            if not resume and getattr(self, "_fresh", False):
+            if not resume and (getattr(self, "_fresh", False) or set_aside_pending(self.dir)):
                 abandon_start(self.dir)  # nothing of a failed start stays; an overwritten run comes back
             if hasattr(self, "envs"):
                 self.envs.close()
@@ -123,7 +123,13 @@ class Trainer:
         with ckpt.saving(self.ckpt_path):
             self.replay.save_ongoing()  # the partial files of the episodes the listing counts
             ckpt.save_rotating(self.ckpt_path, state)
+        if self._fresh:  # a checkpoint of the new run: the old one set aside by --overwrite goes
+            self._started()
         return True
+
+    def _started(self) -> None:
+        started(self.dir)
+        self._fresh = False
 
     def load(self, state: dict) -> None:
         c = runs.restore(state, self.cfg, self.agent, self.replay, self.image_shape, self.ckpt_path)
@@ -152,7 +158,6 @@ class Trainer:
         try:
             driver = Driver(self.envs)
             self._record(driver.reset(seed=cfg.seed + self.step))
-            started(self.dir)  # the new run runs: an old one set aside by --overwrite is deleted now
             behavior = AgentPolicy(self.agent, n)
             noise = uniform(np.random, (n, self.action_dim))
             since = self._since()
@@ -205,6 +210,8 @@ class Trainer:
         metrics = self.agent.train_step(batch, self.step)
         self.logger.add(metrics)
         self.updates += 1
+        if self._fresh:  # the new run's first update: an old run set aside by --overwrite goes now
+            self._started()
         if metrics.get("train/nonfinite", 0.0) > 0:
             self.nonfinite_streak += 1
             limit = self.cfg.train.max_nonfinite

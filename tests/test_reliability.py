@@ -527,3 +527,64 @@ def test_a_diverged_actor_stops_the_run_in_one_line_not_a_sampling_traceback(tmp
                "train.steps=400", "train.save_every=0"])
     err = capsys.readouterr().err
     assert rc == 2 and "non-finite" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_overwrite_cut_at_any_rename_loses_nothing_of_the_old_run(tmp_path, monkeypatch, capsys):
+    """kill -9 (or a failing rename) at every point of setting the old run aside or bringing it
+    back: the next command in the directory restores the old run exactly."""
+    from dreamsac import rundir
+
+    run = tmp_path / "run"
+    Trainer(cfg("train.steps=45"), run).run()
+    before = _run_digests(run)
+    real = os.rename
+    renames = len(holds_run(run)) + 1                                # each entry, then the commit
+    for cut in range(1, renames + 1):
+        calls = {"n": 0}
+
+        def rename(src, dst, cut=cut):
+            calls["n"] += 1
+            if calls["n"] == cut:
+                raise OSError(16, "Device or resource busy (simulated)", str(src))
+            return real(src, dst)
+
+        monkeypatch.setattr(rundir.os, "rename", rename)
+        with pytest.raises(OSError, match="simulated"):
+            rundir.set_aside(run)                                   # a failed rename: moved back at once
+        monkeypatch.setattr(rundir.os, "rename", real)
+        assert _run_digests(run) == before, f"set_aside cut at rename {cut}"
+    # a kill -9 half-way through the set-aside: entries in .overwritten.new, the rest in place
+    (run / ".overwritten.new").mkdir()
+    real(run / "config.yaml", run / ".overwritten.new" / "config.yaml")
+    real(run / "replay", run / ".overwritten.new" / "replay")
+    with RunLock(run):
+        rundir.recover(run)
+    assert _run_digests(run) == before and "old run is back" in capsys.readouterr().out
+    # a kill -9 half-way through the restore, after the new run's files were removed
+    rundir.set_aside(run)
+    (run / "config.yaml").write_text("the new run's\n")
+    rundir.clear_run(run)
+    real(run / ".overwritten", run / ".overwritten.new")
+    real(run / ".overwritten.new" / "metrics.jsonl", run / "metrics.jsonl")
+    with RunLock(run):
+        rundir.recover(run)
+    assert _run_digests(run) == before
+    # a kill -9 while the old run was being deleted: the rest of it goes, the new run stays
+    rundir.set_aside(run)
+    (run / "config.yaml").write_text("the new run's\n")
+    real(run / ".overwritten", run / ".overwritten.trash")
+    with RunLock(run):
+        rundir.recover(run)
+    assert not (run / ".overwritten.trash").exists() and (run / "config.yaml").read_text() == "the new run's\n"
+
+
+def test_resume_after_a_killed_overwrite_finds_the_old_run(tmp_path, capsys):
+    from dreamsac import rundir
+
+    run = tmp_path / "run"
+    Trainer(cfg("train.steps=45"), run).run()
+    rundir.set_aside(run)                                           # --overwrite's first move, then kill -9
+    (run / "config.yaml").write_text("method: dreamerv3\n")
+    assert main(["train", "--logdir", str(run), "--resume", "--set", "train.steps=50"]) == 0
+    assert "old run is back" in capsys.readouterr().out
+    assert ckpt.load_checkpoint(run / "checkpoint.pt")["counters"]["step"] == 50
