@@ -65,7 +65,9 @@ def _config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", dest="overrides",
                    help="dotted overrides applied last, e.g. train.steps=1e6 model.size=12m")
     p.add_argument("--env", help="environment name, e.g. dmc:walker_walk or fetch:reach (= --set env.name=...)")
-    p.add_argument("--method", help="dreamerv3 | dreamsac (= --set method=...)")
+    p.add_argument("--method", help="dreamerv3 | dreamsac | hgn (= --set method=...; hgn: the HGN++-style "
+                                    "reference, method dreamsac with the hgn preset last, for `fit` and "
+                                    "`evaluate`)")
     p.add_argument("--seed", type=int, help=f"random seed, 0 to {SEED_MAX} (= --set seed=...)")
     p.add_argument("--device", help="auto | cpu | cuda | cuda:N | mps; a run checks that this machine has it "
                                     "(= --set device=...)")
@@ -98,6 +100,10 @@ def _variant(args) -> list[str]:
 
 
 def _resolve(args) -> Config:
+    if args.command in ("train", "pretrain") and (args.method == "hgn" or "method=hgn" in args.overrides):
+        raise UsageError(f"dreamsac {args.command}: --method hgn is a world-model reference that does not act "
+                         "(its filter is not trained); fit it with `dreamsac fit --method hgn --data DIR` and "
+                         "score it with `dreamsac evaluate` (docs/research.md)")
     extra = [f"{k}={v}" for k, v in (("env.name", args.env), ("method", args.method),
                                       ("seed", args.seed), ("device", args.device),
                                       ("explore.kind", _explore(args))) if v is not None]

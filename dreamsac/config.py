@@ -119,6 +119,12 @@ def parse_overrides(items: Iterable[str]) -> dict:
     return tree
 
 
+# Methods that are another method with a preset: `method: hgn` (`--method hgn`) resolves to
+# method dreamsac with the `hgn` preset merged after the other presets and before the overrides
+# (HGN++'s recipe from DreamSAC's parts, docs/research.md); the saved config says dreamsac.
+METHOD_ALIASES: dict[str, tuple[str, str]] = {"hgn": ("dreamsac", "hgn")}
+
+
 def load_config(
     presets: Iterable[str] = (),
     overrides: Iterable[str] | dict = (),
@@ -143,6 +149,12 @@ def load_config(
         for name in presets:
             cfg = merge(cfg, known[name])
         return merge(cfg, over)
+
+    alias = METHOD_ALIASES.get(layered(merge(defaults, base or {})).get("method"))
+    if alias is not None:  # method=hgn: method=dreamsac with the hgn preset after the others
+        method, preset = alias
+        presets = [*(n for n in presets if n != preset), preset]
+        over = merge(over, {"method": method})
 
     if base is not None:
         return Config(validate(layered(merge(defaults, base))))

@@ -230,6 +230,7 @@ presets:
   # System identification (docs/research.md), NOT the paper's method: DreamSAC's world model with
   # H fitted over a 30-step open loop from 5 context frames, decoded from q (add after `probe`).
   sysid:
+    method: dreamsac
     research: {variants: [sysid]}
     replay: {length: 35}
 
@@ -237,8 +238,10 @@ presets:
   # method: 5 frames stacked into one Gaussian over a 16 + 16 latent, H = K(p) + V(q) as two
   # 5 x 250 MLPs, leapfrog at latent dt 0.125 in training and imagination, decoded from q, KL
   # on the initial state at 1e-3, no L_vr; `dreamsac fit` / `evaluate` only (its filter is not
-  # trained, so it does not act). Add after a size preset: `--preset probe hgn`.
+  # trained, so it does not act). Add after a size preset: `--preset probe hgn`, or give
+  # `--method hgn`, which merges this preset after the others.
   hgn:
+    method: dreamsac
     model: {lr: 1.5e-4, loss_scales: {vr: 0.0}}
     dreamsac: {slots: 1, coord_dim: 16, encoder: cnn, dt: 0.125, h_layers: 5, h_width: 250,
                train_integrator: leapfrog, imag_integrator: leapfrog}

@@ -70,6 +70,23 @@ def data_shapes(data_dir: Path) -> tuple[dict[str, tuple], int]:
     return obs, int(steps["action"].shape[-1])
 
 
+def dataset_env(data_dir: Path) -> str | None:
+    """The env a dataset folder was collected from, as its dataset.json records it (None: the
+    folder has none, e.g. episodes copied from a run's replay/). A file that is not the
+    collector's JSON is one clear error."""
+    file = Path(data_dir) / DATASET_META
+    if not file.is_file():
+        return None
+    try:
+        meta = json.loads(file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ReplayError(f"{file} is not valid JSON ({e}); rewrite the folder with `dreamsac collect`") from None
+    env = meta.get("env") if isinstance(meta, dict) else None
+    if not isinstance(env, str):
+        raise ReplayError(f"{file} names no env (a string under \"env\"); rewrite the folder with `dreamsac collect`")
+    return env
+
+
 def fit_updates(cfg: Config) -> int:
     """The world-model updates a fit runs: `train.updates`, or `train.steps` where it is 0 (a
     run directory fitted before `train.updates` existed counted those)."""
@@ -89,6 +106,10 @@ def fit(cfg: Config, data_dir: str | Path, logdir: str | Path, resume: bool = Fa
     obs, action_dim = data_shapes(data_dir)  # the data is checked before the run directory is touched
     if obs["image"][0] != cfg.env.size:
         raise RunError(f"{data_dir} holds {obs['image'][0]}x{obs['image'][1]} images; set env.size={obs['image'][0]}")
+    source = dataset_env(data_dir)
+    if source is not None and source != cfg.env.name:  # evaluate would score the fit on another env
+        raise RunError(f"{data_dir / DATASET_META}: the episodes come from {source}, but env.name is "
+                       f"{cfg.env.name}; give --env {source}")
     check_own_paths(logdir)
     with RunLock(logdir):
         fresh = False

@@ -237,3 +237,41 @@ def test_help_texts_state_the_ranges(capsys):
             main([command, "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert f"random seed, 0 to {SEED_MAX}" in text and "cuda:N" in text and "episodes, >= 1" in text
+
+
+# ----------------------------------------------------------------------------- --method hgn, fit's data
+def test_method_hgn_is_dreamsac_with_the_hgn_preset_after_the_others_and_before_the_overrides():
+    """`--method hgn` (issue 41's HGN reference) = method dreamsac + the hgn preset merged last,
+    whichever route names it (--method, --set, a preset); a later --set still wins."""
+    want = load_config(["probe", "hgn"], ["model.lr=0.001"]).to_dict()
+    assert load_config(["probe"], ["method=hgn", "model.lr=0.001"]).to_dict() == want
+    assert load_config(["hgn", "probe"], ["method=hgn", "model.lr=0.001"]).to_dict() == want
+    assert want["method"] == "dreamsac" and want["research"]["sysid"]["initial_encoder"] == "stacked"
+    assert want["model"]["lr"] == 0.001 and want["dreamsac"]["h_width"] == 250
+    assert load_config(["probe"], ["method=hgn"]).to_dict() != load_config(["probe"], ["method=dreamsac"]).to_dict()
+
+
+def test_method_hgn_prints_the_resolved_config_and_is_refused_by_train(capsys):
+    code, lines, out = run(["config", "--preset", "probe", "--method", "hgn"], capsys)
+    assert code == 0 and not lines
+    printed = yaml.safe_load(out)
+    assert printed["method"] == "dreamsac" and printed["research"]["variants"] == ["separable_mlp", "sysid"]
+    for command in ("train", "pretrain"):
+        refused([command, "--logdir", "/nonexistent/run", *TINY, "--method", "hgn"], capsys, "does not act",
+                "dreamsac fit --method hgn")
+
+
+def test_fit_refuses_episodes_collected_from_another_env(tmp_path, capsys):
+    """A dataset from probe:pendulum fitted under the default env (dmc:walker_walk) would be
+    scored by `evaluate` on walker: one line naming dataset.json and the --env to give; a
+    dataset.json that is not the collector's is one line too. No run directory is made."""
+    data = tmp_path / "pend"
+    assert main(["collect", "--env", "probe:pendulum", "--out", str(data), "--episodes", "1", "--steps", "8"]) == 0
+    capsys.readouterr()
+    logdir = tmp_path / "fitted"
+    line = refused(["fit", "--data", str(data), "--logdir", str(logdir), "--preset", "tiny"], capsys,
+                   "dataset.json", "probe:pendulum", "dmc:walker_walk", "--env probe:pendulum")
+    assert str(data) in line and not logdir.exists()
+    (data / "dataset.json").write_text("{not json")
+    refused(["fit", "--data", str(data), "--logdir", str(logdir), *TINY], capsys, "dataset.json", "not valid JSON")
+    assert not logdir.exists()

@@ -80,16 +80,19 @@ def test_collect_policy_zero_records_autonomous_energy_conserving_episodes(tmp_p
 @slow
 def test_a_32x32_dataset_fits_and_evaluates_with_every_method(tmp_path):
     """collect --size 32 (zero policy, the DM setting) + fit --set env.size=32 + evaluate, for
-    DreamerV3 and DreamSAC: the 32 x 32 option of the HGN comparison."""
+    DreamerV3, DreamSAC and the HGN reference (`--method hgn`: DreamSAC's parts with the hgn
+    preset): the 32 x 32 option of the HGN comparison."""
     env, data = "probe:pendulum?params=dm", tmp_path / "d32"
     assert main(["collect", "--env", env, "--out", str(data), "--episodes", "2", "--steps", "70", "--size", "32",
                  "--policy", "zero"]) == 0
-    for method in ("dreamerv3", "dreamsac"):
+    for method in ("dreamerv3", "dreamsac", "hgn"):
         run = tmp_path / method
         assert main(["fit", "--data", str(data), "--env", env, "--method", method, "--logdir", str(run),
                      "--preset", "tiny", "--set", "env.size=32", "train.updates=2"]) == 0
         saved = load_saved(run / "config.yaml")
         assert saved.env.size == 32 and saved.env.name == env
+        if method == "hgn":
+            assert saved.method == "dreamsac" and saved.research.sysid.initial_encoder == "stacked"
         assert main(["evaluate", str(run), "--episodes", "1", "--max-steps", "50", "--horizons", "8", "--windows", "2",
                      "--no-tsne", "--view-states", "2", "--drift-steps", "10", "--vpt-steps", "10",
                      "--vpt-sequences", "1", "--h-drift-steps", "10"]) == 0
