@@ -6,7 +6,7 @@
 #   DreamSAC                     the paper's filter objective (known not to predict: results)
 #   DreamSAC sysid (Lie H)       research variant sysid with the paper's Lie-Transformer H
 #   DreamSAC sysid (separable)   sysid with HGN++'s H = K(p) + V(q) as two MLPs
-#   HGN reference                --preset hgn: an HGN++-style model from this package's parts
+#   HGN reference                --method hgn: an HGN++-style model from this package's parts
 # Cost on 2 cores (probe preset, one thread each): about 0.5 s per update for DreamerV3, 0.8 for
 # the HGN reference and 2.4 for DreamSAC sysid (measured beside other work), so the whole grid
 # (2 tasks x 3 seeds x 5 methods x 3000 updates) takes days here; it resumes, and `tasks`,
@@ -25,7 +25,7 @@ methods:
   DreamSAC: {method: dreamsac}
   DreamSAC sysid (Lie H): {method: dreamsac, preset: [sysid]}
   DreamSAC sysid (separable H): {method: dreamsac, preset: [sysid], set: ["research.variants=[separable_mlp,sysid]"]}
-  HGN reference: {method: dreamsac, preset: [hgn]}
+  HGN reference: {method: hgn}
 fit: {set: [train.updates=3000]}
 evaluate: {args: [--episodes, 8, --horizons, 16, 30, 100, --windows, 16, --no-tsne]}
 cpus_per_job: 1
