@@ -1081,6 +1081,27 @@ def test_sysid_stacked_encoder_kl_is_on_the_initial_state_only():
     assert torch.allclose(kl, diagonal_kl(start, unit))
 
 
+def test_sysid_stacked_episode_states_are_its_own_sliding_window_states():
+    """What the probes read (H against E, the read-outs) from a stacked-frame sysid model: Z_t
+    from frames t-C+1..t, from t = C - 1 on, which is what the model's open loops start from
+    (not its filter, which is never trained); the filter variant and the core keep the posterior."""
+    wm = build(["sysid"], [*SYSID, "research.sysid.initial_encoder=stacked"]).eval()
+    data = {k: torch.as_tensor(v) for k, v in batch(B=2, T=12).items()}
+    with torch.no_grad():
+        states, first = wm.episode_states(data)
+        assert first == 4 and states["stoch"].shape[:2] == (2, 8)
+        for t in (4, 9, 11):
+            mean, _ = wm.initial_encoder(data["image"][:, t - 4:t + 1])
+            assert torch.allclose(states["stoch"][:, t - 4], mean, atol=1e-5)
+        assert torch.allclose(states["stoch"][:, -1], wm.observe_context(data)["stoch"], atol=1e-5)
+        for other in (build(["sysid"], SYSID).eval(), build([], []).eval()):
+            torch.manual_seed(1)
+            post, first = other.episode_states(data)
+            torch.manual_seed(1)
+            want, _ = other.dynamics.observe(other.embed(data), data["action"], data["is_first"])
+            assert first == 0 and torch.equal(post["stoch"], want["stoch"])
+
+
 def test_sysid_time_reversal_only_where_it_is_the_same_physics():
     from dreamsac.research.sysid import time_reversed
 

@@ -201,15 +201,29 @@ def flow_r2(pred: torch.Tensor, seen: torch.Tensor, slots: int) -> dict:
     return {"drift_r2": drift_r2, "kick_r2": kick_r2}
 
 
-def episode_posterior(wm, ep: dict) -> dict:
-    """The posterior states (T, ...) along one recorded episode, from its first frame."""
+def _episode_batch(wm, ep: dict) -> dict:
+    """One recorded episode as a batch of one (1, T, ...), a_{t-1} at t, is_first at 0."""
     T = len(ep["image"])
     batch = {k: torch.as_tensor(v)[None] for k, v in ep.items() if k not in ("action", "energy", "state")}
-    action = torch.cat([torch.zeros(1, wm.action_dim), torch.as_tensor(ep["action"])])[None]
-    is_first = torch.zeros(1, T, dtype=torch.bool)
-    is_first[0, 0] = True
-    post, _ = wm.dynamics.observe(wm.embed(batch), action, is_first)
+    batch["action"] = torch.cat([torch.zeros(1, wm.action_dim), torch.as_tensor(ep["action"])])[None]
+    batch["is_first"] = torch.zeros(1, T, dtype=torch.bool)
+    batch["is_first"][0, 0] = True
+    return batch
+
+
+def episode_posterior(wm, ep: dict) -> dict:
+    """The filter's posterior states (T, ...) along one recorded episode, from its first frame."""
+    batch = _episode_batch(wm, ep)
+    post, _ = wm.dynamics.observe(wm.embed(batch), batch["action"], batch["is_first"])
     return {k: v[0] for k, v in post.items()}
+
+
+def episode_states(wm, ep: dict) -> tuple[dict, int]:
+    """The states the world model infers along one recorded episode (`WorldModel.episode_states`:
+    the filter's posterior, or a sysid model's stacked-frame states), (T', ...), and the first
+    frame they cover (T' = T - first)."""
+    states, first = wm.episode_states(_episode_batch(wm, ep))
+    return {k: v[0] for k, v in states.items()}, first
 
 
 def true_positions(env, states: np.ndarray) -> np.ndarray:
@@ -391,20 +405,23 @@ def evaluate_invariance(wm, env, opts: EvalOptions, out: Path, keys: list[str]) 
 
 
 def evaluate_probe(wm, episodes: list[dict], out: Path) -> dict:
-    """Learned H_phi along the posterior of each real episode vs the true energy: H_phi of the
-    filtered states (the posterior's mode, `StateSpaceModel.mode`: DreamSAC's slot means) at
-    every frame of the recorded (true) trajectories, against `info["energy"]` of those frames."""
+    """Learned H_phi along each real episode vs the true energy: H_phi of the inferred states'
+    mode (`episode_states`: the filter's posterior, DreamSAC's slot means; a stacked-frame
+    sysid model's own states from frame C - 1 on) at every frame of the recorded (true)
+    trajectories, against `info["energy"]` of those frames."""
     dyn = wm.dynamics
     learned, true = [], []
     for ep in episodes:
-        learned.append(dyn.energy(dyn.mode(episode_posterior(wm, ep))["stoch"]).numpy())
-        true.append(ep["energy"])
+        states, first = episode_states(wm, ep)
+        learned.append(dyn.energy(dyn.mode(states)["stoch"]).numpy())
+        true.append(ep["energy"][first:])
     per_episode = [M.pearson(a, b) for a, b in zip(learned, true)]
     plots.scatter_png(out / "probe_energy.png", np.concatenate(true), np.concatenate(learned),
                       "true energy", "learned H_phi")
     return {"pearson": M.pearson(np.concatenate(learned), np.concatenate(true)),
             "pearson_per_episode_mean": float(np.nanmean(per_episode)), "frames": int(sum(map(len, true))),
-            "states": "filtered: the posterior mode at every frame of the recorded episodes"}
+            "states": "inferred (WorldModel.episode_states, the filter's posterior unless a variant infers "
+                      "otherwise): their mode at every frame of the recorded episodes"}
 
 
 def _start_state(wm, win: dict, use_context: bool) -> dict:
@@ -501,15 +518,16 @@ def evaluate_h_drift(wm, win: dict, steps: int, use_context: bool = False) -> di
 def evaluate_poly_readout(wm, env, episodes: list[dict], degree: int = 3, max_dims: int = 16) -> dict:
     """A polynomial read-out (`metrics.poly_readout`: standardised latent, PCA to <= max_dims,
     monomials up to `degree`, ridge with a cross-validated alpha) from the latent summary of the
-    filtered states (`StateSpaceModel.latent` of the posterior mode, as the linear read-outs)
+    inferred states (`StateSpaceModel.latent` of the mode of `episode_states`)
     to the bodies' positions and momenta (`readout_target`), fit on the frames of the first half
     of the episodes and scored as held-out R^2 on the second half, positions and momenta apart;
     `degree_1` is the same pipeline with degree 1 (what the polynomial adds)."""
     dyn = wm.dynamics
     xs, ys = [], []
     for ep in episodes:
-        xs.append(dyn.latent(dyn.mode(episode_posterior(wm, ep))).numpy().astype(np.float64))
-        ys.append(readout_target(env, ep["state"]))
+        states, first = episode_states(wm, ep)
+        xs.append(dyn.latent(dyn.mode(states)).numpy().astype(np.float64))
+        ys.append(readout_target(env, ep["state"][first:]))
     half = max(1, len(episodes) // 2)
     test = slice(half, None) if len(episodes) > 1 else slice(0, 1)
     x_fit, y_fit = np.concatenate(xs[:half]), np.concatenate(ys[:half])
@@ -524,7 +542,8 @@ def evaluate_poly_readout(wm, env, episodes: list[dict], degree: int = 3, max_di
     if len(episodes) < 2:
         out["poly"]["note"] = "one episode: fit and scored on the same frames"
     return {**out["poly"], "degree_1": out["degree_1"],
-            "target": "body positions (world units) and momenta p", "latent": "StateSpaceModel.latent(mode(posterior))"}
+            "target": "body positions (world units) and momenta p",
+            "latent": "StateSpaceModel.latent(mode(WorldModel.episode_states))"}
 
 
 @torch.no_grad()

@@ -118,6 +118,23 @@ class SystemIdentification(WorldModel):
                              f"(evaluate with --context >= {self.context})")
         return {k: v[:, n - self.context:] for k, v in batch.items()}
 
+    def episode_states(self, batch: dict[str, torch.Tensor]) -> tuple[State, int]:
+        """With `stacked`, Z_t from the C frames x_{t-C+1..t} stacked, at every t >= C - 1 (the
+        filter is never trained there, so its posterior says nothing): (B, T - C + 1, ...) and
+        C - 1, the first frame covered. With `filter`, the core's."""
+        if self.init_kind != "stacked":
+            return super().episode_states(batch)
+        image = batch["image"]                                                 # (B, T, H, W, 3)
+        B, T = image.shape[:2]
+        if T < self.context:
+            raise ValueError(f"research.sysid infers a state from {self.context} frames; the episode has {T}")
+        frames = image.unfold(1, self.context, 1).permute(0, 1, 5, 2, 3, 4)  # (B, T', C, H, W, 3)
+        n = T - self.context + 1
+        mean, std = self.initial_encoder(frames.reshape(B * n, *frames.shape[2:]))   # (B T', N, Z) each
+        deter = self.dynamics.initial(B * n)["deter"]
+        states = {"deter": deter, "mean": mean, "std": std, "stoch": mean}
+        return {k: v.reshape(B, n, *v.shape[1:]) for k, v in states.items()}, self.context - 1
+
     def observe_context(self, batch: dict[str, torch.Tensor]) -> State:
         """The open loop's start from the last C context frames (B, n >= C, ...), its mode (evaluation)."""
         return self.dynamics.mode(self.infer_start(self.last_context(batch))[1])

@@ -240,6 +240,14 @@ class WorldModel(nn.Module):
         return prior["mean"].expand(n, -1, -1), prior["deter"].expand(n, -1)
 
     # ------------------------------------------------------------------ open-loop prediction
+    def episode_states(self, batch: dict[str, torch.Tensor]) -> tuple[State, int]:
+        """The states this model infers along recorded episodes (B, T, ...: image, action with
+        a_{t-1} at t, is_first), for the probes that read its latent (H against E, the
+        read-outs): the filter's posterior at every frame, and 0, the first frame it covers.
+        A model that infers its states otherwise overrides this."""
+        post, _ = self.dynamics.observe(self.embed(batch), batch["action"], batch["is_first"])
+        return post, 0
+
     def observe_context(self, batch: dict[str, torch.Tensor]) -> State:
         """The state an open loop starts from after C context frames (B, C, ...): the filter's
         posterior at the last, its mode (evaluation's open loops). is_first of the first
