@@ -420,8 +420,9 @@ def evaluate_probe(wm, episodes: list[dict], out: Path) -> dict:
                       "true energy", "learned H_phi")
     return {"pearson": M.pearson(np.concatenate(learned), np.concatenate(true)),
             "pearson_per_episode_mean": float(np.nanmean(per_episode)), "frames": int(sum(map(len, true))),
-            "states": "inferred (WorldModel.episode_states, the filter's posterior unless a variant infers "
-                      "otherwise): their mode at every frame of the recorded episodes"}
+            "states": ("filtered: the posterior mode at every frame of the recorded episodes" if first == 0 else
+                       f"stacked: the mode of the state inferred from the {first + 1} frames up to each frame "
+                       f"(WorldModel.episode_states), at every frame from frame {first} on")}
 
 
 def _start_state(wm, win: dict, use_context: bool) -> dict:
