@@ -102,12 +102,16 @@ class SystemIdentification(WorldModel):
         if self.init_kind == "filter":
             post, prior = dyn.observe(self.embed(batch), batch["action"], batch["is_first"])
             return post, {k: v[:, -1] for k, v in post.items()}, dyn.kl(post, prior).sum(1)
-        mean, std = self.initial_encoder(batch["image"])                      # (B, N, Z) each
-        stoch = mean + std * torch.randn_like(std)
-        B = mean.shape[0]
-        start = {"deter": dyn.initial(B)["deter"], "mean": mean, "std": std, "stoch": stoch}
-        unit = {"mean": torch.zeros_like(mean), "std": torch.ones_like(std)}
+        start = self.stacked_state(batch["image"], sample=True)
+        unit = {"mean": torch.zeros_like(start["mean"]), "std": torch.ones_like(start["std"])}
         return {k: v[:, None] for k, v in start.items()}, start, diagonal_kl(start, unit)
+
+    def stacked_state(self, frames: torch.Tensor, sample: bool) -> State:
+        """`stacked`'s state from C frames (B, C, H, W, 3): the encoder's Gaussian over every
+        slot's z, with stoch a sample of it (training) or its mean; values (B, ...)."""
+        mean, std = self.initial_encoder(frames)                               # (B, N, Z) each
+        stoch = mean + std * torch.randn_like(std) if sample else mean
+        return {"deter": self.dynamics.initial(mean.shape[0])["deter"], "mean": mean, "std": std, "stoch": stoch}
 
     def last_context(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """The last C (= context) of the frames given (B, n, ...): what the objective infers its
@@ -130,9 +134,7 @@ class SystemIdentification(WorldModel):
             raise ValueError(f"research.sysid infers a state from {self.context} frames; the episode has {T}")
         frames = image.unfold(1, self.context, 1).permute(0, 1, 5, 2, 3, 4)  # (B, T', C, H, W, 3)
         n = T - self.context + 1
-        mean, std = self.initial_encoder(frames.reshape(B * n, *frames.shape[2:]))   # (B T', N, Z) each
-        deter = self.dynamics.initial(B * n)["deter"]
-        states = {"deter": deter, "mean": mean, "std": std, "stoch": mean}
+        states = self.stacked_state(frames.reshape(B * n, *frames.shape[2:]), sample=False)   # (B T', ...)
         return {k: v.reshape(B, n, *v.shape[1:]) for k, v in states.items()}, self.context - 1
 
     def observe_context(self, batch: dict[str, torch.Tensor]) -> State:
