@@ -207,9 +207,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", nargs="+", type=Path, metavar="RUN", help="run directories")
     p.add_argument("--episodes", type=int, default=4, help="fresh episodes to collect (default 4)")
     p.add_argument("--max-steps", type=int, default=250, help="agent steps per episode at most (default 250)")
-    p.add_argument("--policy", choices=("random", "agent"), default="random",
+    p.add_argument("--policy", choices=("random", "zero", "agent"), default="random",
                    help="who acts in the fresh episodes: a uniform-random policy (default, the same "
-                        "data for every run of a task) or the run's behaviour policy")
+                        "data for every run of a task), a = 0 (zero: the autonomous system, for a "
+                        "model fitted on `collect --policy zero` data) or the run's behaviour policy")
     p.add_argument("--horizons", type=int, nargs="+", help="prediction horizons (default: the paper's "
                                                            "for the env: DMC 16 100, Fetch 8 16)")
     p.add_argument("--windows", type=int, default=16, help="prediction start frames (default 16)")

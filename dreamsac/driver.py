@@ -140,3 +140,8 @@ class AgentPolicy:
 def uniform(rng, shape: tuple[int, int]) -> Policy:
     """Uniform random actions (N, A) in [-1, 1] from `rng` (a Generator or `np.random`)."""
     return lambda obs: rng.uniform(-1, 1, shape).astype(np.float32)
+
+
+def zero(shape: tuple[int, int]) -> Policy:
+    """a = 0 (N, A) at every step: the autonomous system, its energy conserved on the probes."""
+    return lambda obs: np.zeros(shape, np.float32)

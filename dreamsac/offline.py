@@ -46,7 +46,7 @@ from dreamsac import checkpoint as ckpt
 from dreamsac.adaptation import prepare
 from dreamsac.agent import WorldModelLearner, resolve_device
 from dreamsac.config import Config, save_config
-from dreamsac.driver import AgentPolicy, Driver, single, uniform
+from dreamsac.driver import AgentPolicy, Driver, single, uniform, zero
 from dreamsac.envs import env_kwargs, make_env
 from dreamsac.errors import ConfigError, NonFiniteError
 from dreamsac.evaluation import evaluate as E
@@ -360,7 +360,7 @@ def _collect_into(partial: Path, out: Path, env_name: str, episodes: int, seed: 
             if agent is not None:
                 act = AgentPolicy(agent, 1)
             elif policy == "zero":
-                act = lambda obs: np.zeros(shape, np.float32)  # noqa: E731
+                act = zero(shape)
             else:
                 act = uniform(rng, shape)
             episode, _ = driver.episode(act, seed=seed + e, max_steps=steps)

@@ -186,6 +186,8 @@ def test_evaluate_writes_every_applicable_metric(runs):
     # issue 41: VPT on long episodes of its own (70 steps, past the runs' env.time_limit of 60),
     # the relative H drift (DreamSAC only) and the polynomial read-out (both methods)
     assert sac["probe"]["states"].startswith("filtered")
+    assert 0 <= sac["probe"]["energy_within_share"] <= 1 and sac["probe"]["episodes"] == 2
+    assert 0 <= sac["probe"]["references"]["random_direction"]["median_abs"] <= 1
     for res in (sac, v3):
         vpt = res["vpt"]
         assert vpt["cap"] == vpt["requested_steps"] == 70 and vpt["sequences"] == 3 and vpt["context"] == 5
@@ -198,6 +200,9 @@ def test_evaluate_writes_every_applicable_metric(runs):
         assert poly["degree"] == 3 and set(poly["degree_1"]) >= {"position", "momentum"}
         assert poly["position"] <= 1 and poly["momentum"] <= 1 and poly["features"] <= poly["fit_rows"] // 2
         assert poly["fit_rows"] == poly["test_rows"] == 41
+        refs = poly["references"]
+        assert refs["pixels"]["frames"] == 5 and refs["pixels"]["position"] <= 1
+        assert refs["noise"]["position"] < 0.2 and refs["noise"]["momentum"] < 0.2   # noise reads nothing out
     drift = sac["h_drift"]
     assert drift["steps"] == 20 and drift["starts"] == 4 and drift["spread"] > 0
     assert drift["ratio"] == pytest.approx(drift["drift"] / drift["spread"])
@@ -425,6 +430,51 @@ def test_poly_readout_recovers_a_nonlinear_target_that_a_linear_one_cannot():
     assert info["test_clipped"] == pytest.approx(0.5, abs=0.05) and np.abs(pred).max() < 3 * np.abs(y[fit]).max()
     lin, _ = M.poly_readout(x[fit], s[fit, :1], far, 1, groups=groups)       # a linear read-out is not clipped
     np.testing.assert_allclose(lin[400:], 20 * lin[:400], rtol=0.05, atol=0.05)
+
+
+def test_trivial_energy_and_readout_references_rank_below_a_good_answer():
+    """The references `evaluate_probe` and `evaluate_poly_readout` report beside a model:
+    a latent with E along one direction gets |Pearson| 1 there, while random directions of it
+    get little (many episodes) or a lot (few episodes of one energy each: why the reference is
+    needed); one energy per group has no within-group variance; the stacked-pixel latent holds
+    the frames up to t, the first repeated."""
+    rng = np.random.default_rng(0)
+    e = rng.uniform(1, 2, 600)
+    x = np.concatenate([e[:, None], rng.normal(size=(600, 31))], 1)             # E is coordinate 0
+    many = M.random_direction_pearson(x, e)
+    assert M.pearson(x[:, 0], e) == pytest.approx(1.0) and many["median_abs"] < 0.3 < many["max_abs"]
+    levels = np.repeat(rng.uniform(1, 2, 3), 200)                               # 3 episodes, one energy each
+    x3 = rng.normal(size=(3, 32))[np.repeat(np.arange(3), 200)] + 0.01 * rng.normal(size=(600, 32))
+    few = M.random_direction_pearson(x3, levels)
+    assert few["median_abs"] > 0.5 > many["median_abs"]
+    assert M.within_share([np.full(5, 1.0), np.full(7, 2.0)]) == 0.0
+    assert M.within_share([np.array([0.0, 1.0]), np.array([0.0, 1.0])]) == pytest.approx(1.0)
+    imgs = rng.integers(0, 256, (4, 2, 2, 3), dtype=np.uint8)
+    st = M.stacked_pixels(imgs, 3).reshape(4, 3, 2, 2, 3)
+    np.testing.assert_allclose(st[0], np.stack([imgs[0]] * 3) / 255.0, rtol=1e-6)
+    np.testing.assert_allclose(st[3], imgs[1:4] / 255.0, rtol=1e-6)
+
+
+def test_evaluate_zero_policy_acts_zero_and_keeps_each_episode_one_energy():
+    """`dreamsac evaluate --policy zero`: the fresh episodes are the autonomous system, a = 0, so
+    each probe episode has one energy; random actions change it within the episode."""
+    from types import SimpleNamespace
+
+    from dreamsac.envs import make_env
+    from dreamsac.evaluation import evaluate as E
+
+    agent = SimpleNamespace(wm=SimpleNamespace(vector_keys=()))                # collect reads only its keys
+    share = {}
+    for policy in ("zero", "random"):
+        env = make_env("probe:pendulum", seed=0, size=16)
+        eps = E.collect(env, agent, E.EvalOptions(policy=policy, episodes=3, max_steps=40))
+        env.close()
+        share[policy] = M.within_share([ep["energy"] for ep in eps])
+        if policy == "zero":
+            assert all(not ep["action"].any() for ep in eps) and all(len(ep["action"]) == 40 for ep in eps)
+    assert share["zero"] < 1e-4 < share["random"]
+    with pytest.raises(Exception, match="valid: random, zero, agent"):
+        E.evaluate_run(Path("nowhere"), E.EvalOptions(policy="greedy"))
 
 
 def test_evaluate_vpt_scores_a_perfect_decoder_at_the_cap_and_copy_at_zero(one_thread):

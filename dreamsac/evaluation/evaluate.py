@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from dreamsac.checkpoint import atomic_write_text
-from dreamsac.driver import AgentPolicy, Driver, single, uniform
+from dreamsac.driver import AgentPolicy, Driver, single, uniform, zero
 from dreamsac.envs import env_kwargs, make_env, variants_for
 from dreamsac.errors import ConfigError
 from dreamsac.evaluation import metrics as M
@@ -44,6 +44,7 @@ from dreamsac.replay import windows
 from dreamsac.rundir import check_own_paths
 from dreamsac.runs import load_run
 
+POLICIES = ("random", "zero", "agent")   # who acts in evaluate's fresh episodes
 HORIZONS = {"dmc:humanoid": (5, 10, 16), "dmc": (16, 100), "fetch": (8, 16), "probe": (16, 100)}
 
 
@@ -59,7 +60,7 @@ def default_horizons(env_name: str) -> tuple[int, ...]:
 class EvalOptions:
     episodes: int = 4                      # fresh episodes collected for prediction and probes
     max_steps: int = 250                   # agent steps per episode at most
-    policy: str = "random"                 # random | agent (the run's behaviour policy)
+    policy: str = "random"                 # random | zero (a = 0) | agent (the run's behaviour policy)
     horizons: tuple[int, ...] = ()         # () = the paper's for the env
     windows: int = 16                      # prediction windows (start frames)
     drift_steps: int = 100                 # zero-action rollout length for sigma_H
@@ -92,14 +93,17 @@ def collect(env, agent, opts: EvalOptions, episodes: int | None = None, max_step
     state (T+1, d)?}, action[t] leading from frame t to t+1; episode e starts from
     `env.reset(seed=seed + e)` and runs at most `max_steps` agent steps (by default
     `opts.episodes` episodes of at most `opts.max_steps` steps from seed `opts.seed`; the
-    random policy draws from a generator seeded with the same seed)."""
+    random policy draws from a generator seeded with the same seed; `zero` acts a = 0, the
+    autonomous system a model fitted on `collect --policy zero` data was trained on)."""
     seed = opts.seed if seed is None else seed
     rng = np.random.default_rng(seed)
     driver = Driver(single(env), info_keys=("energy", "state"))
     keys = ["image", *(k for k in agent.wm.vector_keys if k in env.observation_space.spaces)]
     out_episodes = []
     for e in range(opts.episodes if episodes is None else episodes):
-        policy = AgentPolicy(agent, 1) if opts.policy == "agent" else uniform(rng, (1, *env.action_space.shape))
+        shape = (1, *env.action_space.shape)
+        policy = (AgentPolicy(agent, 1) if opts.policy == "agent" else zero(shape) if opts.policy == "zero"
+                  else uniform(rng, shape))
         steps, _ = driver.episode(policy, seed=seed + e, max_steps=opts.max_steps if max_steps is None else max_steps)
         out = {k: np.stack([s[k] for s in steps]) for k in keys}
         out["action"] = np.stack([s["action"] for s in steps[1:]])
@@ -408,18 +412,29 @@ def evaluate_probe(wm, episodes: list[dict], out: Path) -> dict:
     """Learned H_phi along each real episode vs the true energy: H_phi of the inferred states'
     mode (`episode_states`: the filter's posterior, DreamSAC's slot means; a stacked-frame
     sysid model's own states from frame C - 1 on) at every frame of the recorded (true)
-    trajectories, against `info["energy"]` of those frames."""
+    trajectories, against `info["energy"]` of those frames. Pooled over the episodes and per
+    episode; `energy_within_share` says how much of E varies within an episode (0 with zero
+    actions: each episode is one energy, the per-episode correlation ranks noise and the pooled
+    one ranks `episodes` energy levels); the reference `random_direction` is |Pearson| of random
+    linear functions of the same latent (`metrics.random_direction_pearson`), the trivial answer
+    a learned H must beat."""
     dyn = wm.dynamics
-    learned, true = [], []
+    learned, true, latents = [], [], []
     for ep in episodes:
         states, first = episode_states(wm, ep)
-        learned.append(dyn.energy(dyn.mode(states)["stoch"]).numpy())
+        mode = dyn.mode(states)
+        learned.append(dyn.energy(mode["stoch"]).numpy())
+        latents.append(dyn.latent(mode).numpy())
         true.append(ep["energy"][first:])
     per_episode = [M.pearson(a, b) for a, b in zip(learned, true)]
     plots.scatter_png(out / "probe_energy.png", np.concatenate(true), np.concatenate(learned),
                       "true energy", "learned H_phi")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per_episode_mean = float(np.nanmean(per_episode)) if np.isfinite(per_episode).any() else float("nan")
     return {"pearson": M.pearson(np.concatenate(learned), np.concatenate(true)),
-            "pearson_per_episode_mean": float(np.nanmean(per_episode)), "frames": int(sum(map(len, true))),
+            "pearson_per_episode_mean": per_episode_mean, "frames": int(sum(map(len, true))),
+            "episodes": len(true), "energy_within_share": M.within_share(true),
+            "references": {"random_direction": M.random_direction_pearson(np.concatenate(latents), np.concatenate(true))},
             "states": ("filtered: the posterior mode at every frame of the recorded episodes" if first == 0 else
                        f"stacked: the mode of the state inferred from the {first + 1} frames up to each frame "
                        f"(WorldModel.episode_states), at every frame from frame {first} on")}
@@ -516,19 +531,24 @@ def evaluate_h_drift(wm, win: dict, steps: int, use_context: bool = False) -> di
             "context": int(win["context"]["obs"]["image"].shape[1]) if use_context else 1}
 
 
-def evaluate_poly_readout(wm, env, episodes: list[dict], degree: int = 3, max_dims: int = 16) -> dict:
+def evaluate_poly_readout(wm, env, episodes: list[dict], degree: int = 3, max_dims: int = 16,
+                          context: int = 5) -> dict:
     """A polynomial read-out (`metrics.poly_readout`: standardised latent, PCA to <= max_dims,
     monomials up to `degree`, ridge with a cross-validated alpha) from the latent summary of the
     inferred states (`StateSpaceModel.latent` of the mode of `episode_states`)
     to the bodies' positions and momenta (`readout_target`), fit on the frames of the first half
     of the episodes and scored as held-out R^2 on the second half, positions and momenta apart;
-    `degree_1` is the same pipeline with degree 1 (what the polynomial adds)."""
+    `degree_1` is the same pipeline with degree 1 (what the polynomial adds). `references`: the
+    same read-out from trivial latents on the same frames, `pixels` (the `context` frames up to
+    each frame, stacked: the input with nothing learned, `metrics.stacked_pixels`) and `noise`
+    (Gaussian, the latent's size: the floor)."""
     dyn = wm.dynamics
-    xs, ys = [], []
+    xs, ys, pix = [], [], []
     for ep in episodes:
         states, first = episode_states(wm, ep)
         xs.append(dyn.latent(dyn.mode(states)).numpy().astype(np.float64))
         ys.append(readout_target(env, ep["state"][first:]))
+        pix.append(M.stacked_pixels(ep["image"], context)[first:])
     half = max(1, len(episodes) // 2)
     test = slice(half, None) if len(episodes) > 1 else slice(0, 1)
     x_fit, y_fit = np.concatenate(xs[:half]), np.concatenate(ys[:half])
@@ -536,13 +556,19 @@ def evaluate_poly_readout(wm, env, episodes: list[dict], degree: int = 3, max_di
     groups = np.concatenate([np.full(len(x), i) for i, x in enumerate(xs[:half])])
     npos = y_fit.shape[-1] - env.unwrapped.dim                               # positions first, then momenta
     sl = {"position": slice(0, npos), "momentum": slice(npos, None)}
-    out = {}
-    for name, d in (("poly", degree), ("degree_1", 1)):
+    def score(x_fit, x_test, d):
         pred, info = M.poly_readout(x_fit, y_fit, x_test, d, max_dims, groups=groups)
-        out[name] = {**{g: M.r_squared(pred[:, s], y_test[:, s]) for g, s in sl.items()}, **info}
+        return {**{g: M.r_squared(pred[:, s], y_test[:, s]) for g, s in sl.items()}, **info}
+
+    out = {"poly": score(x_fit, x_test, degree), "degree_1": score(x_fit, x_test, 1)}
     if len(episodes) < 2:
         out["poly"]["note"] = "one episode: fit and scored on the same frames"
+    noise = np.random.default_rng(0).standard_normal((len(x_fit) + len(x_test), x_fit.shape[1]))
+    refs = {"pixels": {**score(np.concatenate(pix[:half]), np.concatenate(pix[test]), degree), "frames": int(context)},
+            "noise": score(noise[: len(x_fit)], noise[len(x_fit):], degree)}
     return {**out["poly"], "degree_1": out["degree_1"],
+            "references": {k: {m: v[m] for m in ("position", "momentum", "pca_dims", "frames") if m in v}
+                           for k, v in refs.items()},
             "target": "body positions (world units) and momenta p",
             "latent": "StateSpaceModel.latent(mode(WorldModel.episode_states))"}
 
@@ -551,8 +577,8 @@ def evaluate_poly_readout(wm, env, episodes: list[dict], degree: int = 3, max_di
 def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
     """Evaluate RUN (a run directory) and write RUN/eval/metrics.json and the PNGs."""
     opts = opts or EvalOptions()
-    if opts.policy not in ("random", "agent"):
-        raise ConfigError(f"unknown policy {opts.policy!r}; valid: random, agent")
+    if opts.policy not in POLICIES:
+        raise ConfigError(f"unknown policy {opts.policy!r}; valid: {', '.join(POLICIES)}")
     if not 1 <= opts.poly_degree <= 5:
         raise ConfigError(f"poly_degree must be 1 to 5 (SyMetric's orders), got {opts.poly_degree}")
     if opts.vpt_steps < 1 or opts.vpt_sequences < 1 or opts.h_drift_steps < 1 or not opts.vpt_threshold > 0:
@@ -598,7 +624,8 @@ def evaluate_run(run: str | Path, opts: EvalOptions | None = None) -> dict:
         result["one_step"] = evaluate_one_step(wm, episodes, env if cfg.env.name.startswith("probe:") else None)
         # after it, for the same reason: long-horizon and latent-structure metrics (issue 41)
         if cfg.env.name.startswith("probe:"):
-            result["poly_readout"] = evaluate_poly_readout(wm, env, episodes, opts.poly_degree, opts.poly_max_dims)
+            result["poly_readout"] = evaluate_poly_readout(wm, env, episodes, opts.poly_degree, opts.poly_max_dims,
+                                                           context=context)
         if has_h:
             result["h_drift"] = evaluate_h_drift(wm, win, opts.h_drift_steps, use_context=context > 1)
         else:

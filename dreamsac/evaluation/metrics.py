@@ -162,6 +162,42 @@ def pearson(x: np.ndarray, y: np.ndarray) -> float:
     return float((x * y).sum() / denom) if denom > 0 else float("nan")
 
 
+def random_direction_pearson(x: np.ndarray, y: np.ndarray, directions: int = 256, seed: int = 0) -> dict:
+    """The trivial answer to "does H track E": |Pearson(x u, y)| for random directions u ~ N(0, I)
+    of the standardised latent x (N, D), against y (N,). A learned H whose |Pearson| is within
+    this spread ranks the energies no better than an arbitrary linear function of the same
+    latent does (with few episodes of one energy each, that can be high). Returns the median,
+    the 90th percentile and the largest |r| over the directions."""
+    x = np.asarray(x, float).reshape(len(x), -1)
+    z = (x - x.mean(0)) / (x.std(0) + 1e-12)
+    u = np.random.default_rng(seed).standard_normal((z.shape[1], directions))
+    r = np.abs([pearson(z @ u[:, j], y) for j in range(directions)])
+    r = r[np.isfinite(r)]
+    if not len(r):
+        return {"median_abs": float("nan"), "q90_abs": float("nan"), "max_abs": float("nan"), "directions": 0}
+    return {"median_abs": float(np.median(r)), "q90_abs": float(np.percentile(r, 90)), "max_abs": float(r.max()),
+            "directions": int(len(r))}
+
+
+def within_share(groups: list[np.ndarray]) -> float:
+    """The share of the variance of the pooled values that lies within the groups (mean
+    within-group variance over the pooled variance): 0 where each group is one constant (one
+    energy per zero-action episode), so a per-group correlation has nothing to rank."""
+    pooled = np.concatenate([np.asarray(g, float) for g in groups])
+    total = pooled.var()
+    within = np.average([np.asarray(g, float).var() for g in groups], weights=[len(g) for g in groups])
+    return float(within / total) if total > 0 else float("nan")
+
+
+def stacked_pixels(images: np.ndarray, frames: int) -> np.ndarray:
+    """images (T, h, w, C) uint8 -> (T, frames * h * w * C) float32 in [0, 1]: at each t the
+    `frames` frames up to t, the first repeated before the start. The trivial latent of a
+    read-out: what a stacked-frame encoder sees, with nothing learned."""
+    x = np.asarray(images, np.float32).reshape(len(images), -1) / 255.0
+    idx = np.clip(np.arange(len(x))[:, None] + np.arange(1 - frames, 1)[None], 0, None)     # (T, frames)
+    return x[idx].reshape(len(x), -1)
+
+
 # ----------------------------------------------------------------------------- long horizons
 VPT_THRESHOLD = 0.025   # Botev et al. 2021, `evaluation_vpt.vpt_threshold`
 
