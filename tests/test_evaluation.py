@@ -534,3 +534,14 @@ def test_demo_verdict_says_whether_the_open_loop_beats_copy(tmp_path, capsys):
     bad = {**base, "prediction_context": {"position_error": {"16": 0.95}, "references": refs}}
     assert "PREDICTS" in mod.verdict(good)[-1] and "NOT" in mod.verdict(bad)[-1]
     assert mod.main([str(tmp_path)]) == 2 and "dreamsac evaluate" in capsys.readouterr().err
+    # Not predicting, the demo shows the closest committed variant from that run's own files.
+    folder = tmp_path / "closest"
+    folder.mkdir()
+    (folder / "config.yaml").write_text("research:\n  variants: [separable_mlp, sysid]\n")
+    scores = {"horizons": {"30": 0.00322}, "position_lost": {"16": 0.25},
+              "references": {"copy": {"mse": {"30": 0.012}}, "mean_frame": {"mse": {"30": 0.0064}}}}
+    (folder / "metrics.json").write_text(json.dumps({**base, "counters": {"updates": 9000}, "prediction_context": scores}))
+    shown = "\n".join(mod.closest(folder))
+    assert "3.22e-03" in shown and "1.20e-02" in shown and "25%" in shown and "9000 updates" in shown
+    assert "sysid" in shown and "missing" in "\n".join(mod.closest(tmp_path / "nothing"))
+    assert (mod.CLOSEST / "metrics.json").exists()  # the committed run the demo points to
