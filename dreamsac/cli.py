@@ -43,7 +43,7 @@ from dreamsac.evaluation.evaluate import EvalOptions, evaluate_run
 from dreamsac.evaluation.probe_report import build_probe_report
 from dreamsac.evaluation.report import build_report
 from dreamsac.explore import EXPLORATIONS
-from dreamsac.offline import collect, fit
+from dreamsac.offline import collect, dataset_policy, fit
 from dreamsac.rundir import RunLock, recover, set_aside_pending
 from dreamsac.sweep import run_sweep, shipped_grids
 from dreamsac.train import Trainer
@@ -207,10 +207,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", nargs="+", type=Path, metavar="RUN", help="run directories")
     p.add_argument("--episodes", type=int, default=4, help="fresh episodes to collect (default 4)")
     p.add_argument("--max-steps", type=int, default=250, help="agent steps per episode at most (default 250)")
-    p.add_argument("--policy", choices=("random", "zero", "agent"), default="random",
-                   help="who acts in the fresh episodes: a uniform-random policy (default, the same "
-                        "data for every run of a task), a = 0 (zero: the autonomous system, for a "
-                        "model fitted on `collect --policy zero` data) or the run's behaviour policy")
+    p.add_argument("--policy", choices=("auto", "random", "zero", "agent"), default="auto",
+                   help="who acts in the fresh episodes: a uniform-random policy (random: the same "
+                        "data for every run of a task), a = 0 (zero: the autonomous system) or the "
+                        "run's behaviour policy; default auto: zero for a `dreamsac fit` on "
+                        "`collect --policy zero` data (the system it was trained on), random otherwise")
     p.add_argument("--horizons", type=int, nargs="+", help="prediction horizons (default: the paper's "
                                                            "for the env: DMC 16 100, Fetch 8 16)")
     p.add_argument("--windows", type=int, default=16, help="prediction start frames (default 16)")
@@ -381,6 +382,20 @@ def _recorded_data(record: Path) -> Path:
     return Path(data)
 
 
+def _fitted_policy(run: Path) -> str:
+    """`evaluate --policy auto`: zero where RUN is a fit on zero-action data (RUN/offline.json
+    names the dataset, whose dataset.json records the policy), random otherwise."""
+    try:
+        data = json.loads((run / "offline.json").read_text())["data"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return "random"
+    if isinstance(data, str) and dataset_policy(Path(data)) == "zero":
+        print(f"dreamsac evaluate: {run} was fitted on zero-action data ({data}); scoring it on zero-action "
+              f"episodes (--policy random to score it on random actions)")
+        return "zero"
+    return "random"
+
+
 def cmd_fit(args) -> int:
     cfg = _run_config(args)
     _check_runnable(cfg)
@@ -438,7 +453,8 @@ def cmd_evaluate(args) -> int:
         if not (run / "checkpoint.pt").exists():
             raise FileNotFoundError(f"{run} is not a run directory (no checkpoint.pt)")
     for run in args.runs:
-        opts = EvalOptions(episodes=args.episodes, max_steps=args.max_steps, policy=args.policy,
+        policy = _fitted_policy(run) if args.policy == "auto" else args.policy
+        opts = EvalOptions(episodes=args.episodes, max_steps=args.max_steps, policy=policy,
                            horizons=tuple(args.horizons or ()), windows=args.windows,
                            drift_steps=args.drift_steps, view_states=args.view_states, context=args.context,
                            tsne=not args.no_tsne, seed=args.seed, overrides=tuple(args.overrides),

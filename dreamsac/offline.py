@@ -87,6 +87,17 @@ def dataset_env(data_dir: Path) -> str | None:
     return env
 
 
+def dataset_policy(data_dir: Path) -> str | None:
+    """The policy a dataset folder was collected with, as its dataset.json records it: random,
+    zero, or a run directory's path (None: no readable record)."""
+    try:
+        meta = json.loads((Path(data_dir) / DATASET_META).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    policy = meta.get("policy") if isinstance(meta, dict) else None
+    return policy if isinstance(policy, str) else None
+
+
 def fit_updates(cfg: Config) -> int:
     """The world-model updates a fit runs: `train.updates`, or `train.steps` where it is 0 (a
     run directory fitted before `train.updates` existed counted those)."""

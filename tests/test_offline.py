@@ -98,6 +98,34 @@ def test_a_32x32_dataset_fits_and_evaluates_with_every_method(tmp_path):
                      "--vpt-sequences", "1", "--h-drift-steps", "10"]) == 0
         metrics = json.loads((run / "eval" / "metrics.json").read_text())
         assert metrics["env"] == env and "8" in metrics["prediction"]["horizons"]
+        # --policy auto: a fit on zero-action data is scored on zero-action episodes
+        assert metrics["options"]["policy"] == "zero" and metrics["vpt"]["policy"] == "zero"
+
+
+def test_evaluate_policy_auto_scores_a_fit_on_the_policy_of_its_data(tmp_path, capsys):
+    """`evaluate --policy auto` (the default): zero for a fit whose dataset.json records the zero
+    policy, random for a random-action dataset, a trained run (no offline.json), a moved dataset
+    or an unreadable record."""
+    from dreamsac.cli import _fitted_policy
+
+    def fit_on(policy, name):
+        data, run = tmp_path / f"data_{name}", tmp_path / f"run_{name}"
+        data.mkdir(), run.mkdir()
+        if policy is not None:
+            (data / "dataset.json").write_text(json.dumps({"env": "probe:pendulum", "policy": policy}))
+        (run / "offline.json").write_text(json.dumps({"data": str(data)}))
+        return run
+
+    assert _fitted_policy(fit_on("zero", "z")) == "zero"
+    assert "zero-action data" in capsys.readouterr().out
+    assert _fitted_policy(fit_on("random", "r")) == "random"
+    assert _fitted_policy(fit_on("runs/p_sym", "a")) == "random"     # a run's policy: not zero
+    assert _fitted_policy(fit_on(None, "n")) == "random"             # no dataset.json
+    (tmp_path / "trained").mkdir()
+    assert _fitted_policy(tmp_path / "trained") == "random"          # no offline.json
+    bad = fit_on("zero", "b")
+    (bad / "offline.json").write_text("not json")
+    assert _fitted_policy(bad) == "random"
 
 
 def test_collect_rejects_bad_probe_options_and_sizes_in_one_line(tmp_path, capsys):

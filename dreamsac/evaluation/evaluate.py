@@ -19,7 +19,8 @@
 
 Data: fresh episodes of the run's environment (its variant and split), with a uniform-random
 policy by default, so that every run of a task is scored on the same trajectories (the seed
-is fixed); `--policy agent` uses the run's own behaviour policy instead. Whatever does not
+is fixed); `zero` acts a = 0 (the CLI's default for a fit on zero-action data) and `agent` uses
+the run's own behaviour policy. Whatever does not
 apply to a run (no H for DreamerV3, no camera for an env without the `view` variant) is
 skipped with a note in metrics.json.
 """

@@ -27,5 +27,7 @@ methods:
   DreamSAC sysid (separable H): {method: dreamsac, preset: [sysid], set: ["research.variants=[separable_mlp,sysid]"]}
   HGN reference: {method: hgn}
 fit: {set: [train.updates=3000]}
-evaluate: {args: [--episodes, 8, --horizons, 16, 30, 100, --windows, 16, --no-tsne]}
+# the fits saw zero actions, so `evaluate` (its --policy auto) scores them on zero-action episodes;
+# 24 episodes and windows: with 6 and 12 the position error's ranking against copy flipped
+evaluate: {args: [--episodes, 24, --horizons, 16, 30, 100, --windows, 24, --no-tsne]}
 cpus_per_job: 1
