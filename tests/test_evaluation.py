@@ -545,3 +545,20 @@ def test_demo_verdict_says_whether_the_open_loop_beats_copy(tmp_path, capsys):
     assert "3.22e-03" in shown and "1.20e-02" in shown and "25%" in shown and "9000 updates" in shown
     assert "sysid" in shown and "missing" in "\n".join(mod.closest(tmp_path / "nothing"))
     assert (mod.CLOSEST / "metrics.json").exists()  # the committed run the demo points to
+
+
+def test_probe_targets_read_a_probe_with_options_as_its_probe():
+    """The probe report's targets key on the probe, so `probe:spring?params=dm` (the DM setting)
+    is judged by the spring's bounds, and a probe the grid lacks is "not measured", not dropped."""
+    from dreamsac.evaluation.probe_report import check_targets
+    from dreamsac.evaluation.report import Run
+
+    scores = {"position_error": {"16": 0.1}, "foreground_mse": {"16": 0.02}}
+    refs = {"copy": {"position_error": {"16": 0.2}, "foreground_mse": {"16": 0.1}},
+            "mean_frame": {"position_error": {"16": 2.8}, "foreground_mse": {"16": 0.09}}}
+    ev = {"prediction": {**scores, "references": refs}, "probe": {"pearson": -0.95}}
+    runs = [Run(Path(f"r{i}"), "DreamSAC", "train", "probe:spring?params=dm", "", i, ev) for i in range(2)]
+    by_name = {t["target"]: t for t in check_targets(runs, {})}
+    assert by_name["|Pearson(H_phi, E)| >= 0.9 on probe:spring?params=dm (DreamSAC)"]["met"] is True
+    assert by_name["DreamSAC beats copy and mean frame at H=16 on probe:spring?params=dm (1 frame context)"]["met"]
+    assert by_name["|Pearson(H_phi, E)| >= 0.8 on probe:pendulum (DreamSAC)"]["met"] is None

@@ -289,7 +289,8 @@ def check_targets(runs: list[Run], reach: dict, key: str = "prediction_context")
     out = []
     tasks = sorted({r.task for r in fits})
     pick = lambda k, score, h: (lambda r: r.eval.get(k, {}).get(score, {}).get(h))  # noqa: E731
-    for task in [t for t in tasks if t in ("probe:pendulum", "probe:spring")]:
+    base = lambda t: t.partition("?")[0]  # noqa: E731  (probe:spring?params=dm is the spring)
+    for task in [t for t in tasks if base(t) in ("probe:pendulum", "probe:spring")]:
         for label in ("DreamerV3", "DreamSAC"):
             for k in ("prediction_context", "prediction"):
                 sel = [r for r in fits if r.task == task and r.label == label and k in r.eval]
@@ -321,10 +322,11 @@ def check_targets(runs: list[Run], reach: dict, key: str = "prediction_context")
                 parts.append(f"{score} {a:.3f} vs {b:.3f}")
             out.append({"target": f"DreamSAC below DreamerV3 at H={h} on {task}", "met": bool(ok) if have else None,
                         "detail": "; ".join(parts)})
-    for task, bound in (("probe:spring", 0.9), ("probe:pendulum", 0.8)):
-        p = _mean(fits, "DreamSAC", task, lambda r: r.eval.get("probe", {}).get("pearson"))
-        out.append({"target": f"|Pearson(H_phi, E)| >= {bound} on {task} (DreamSAC)",
-                    "met": None if math.isnan(p) else abs(p) >= bound, "detail": f"{p:.3f}"})
+    for name, bound in (("probe:spring", 0.9), ("probe:pendulum", 0.8)):
+        for task in [t for t in tasks if base(t) == name] or [name]:
+            p = _mean(fits, "DreamSAC", task, lambda r: r.eval.get("probe", {}).get("pearson"))
+            out.append({"target": f"|Pearson(H_phi, E)| >= {bound} on {task} (DreamSAC)",
+                        "met": None if math.isnan(p) else abs(p) >= bound, "detail": f"{p:.3f}"})
     for task in tasks:
         sel = [r for r in fits if r.task == task and r.label == "DreamSAC" and "energy" in r.eval]
         if sel:
