@@ -385,11 +385,12 @@ def _recorded_data(record: Path) -> Path:
 def _fitted_policy(run: Path) -> str:
     """`evaluate --policy auto`: zero where RUN is a fit on zero-action data (RUN/offline.json
     names the dataset, whose dataset.json records the policy), random otherwise."""
+    record = run / "offline.json"
     try:
-        data = json.loads((run / "offline.json").read_text())["data"]
-    except (OSError, ValueError, KeyError, TypeError):
+        data = _recorded_data(record) if record.is_file() else None
+    except (OSError, UsageError):
         return "random"
-    if isinstance(data, str) and dataset_policy(Path(data)) == "zero":
+    if data is not None and dataset_policy(data) == "zero":
         print(f"dreamsac evaluate: {run} was fitted on zero-action data ({data}); scoring it on zero-action "
               f"episodes (--policy random to score it on random actions)")
         return "zero"

@@ -70,10 +70,9 @@ def data_shapes(data_dir: Path) -> tuple[dict[str, tuple], int]:
     return obs, int(steps["action"].shape[-1])
 
 
-def dataset_env(data_dir: Path) -> str | None:
-    """The env a dataset folder was collected from, as its dataset.json records it (None: the
-    folder has none, e.g. episodes copied from a run's replay/). A file that is not the
-    collector's JSON is one clear error."""
+def dataset_meta(data_dir: Path) -> dict | None:
+    """A dataset folder's dataset.json, as the collector wrote it (None: the folder has none,
+    e.g. episodes copied from a run's replay/). A file that is not JSON is one clear error."""
     file = Path(data_dir) / DATASET_META
     if not file.is_file():
         return None
@@ -81,7 +80,16 @@ def dataset_env(data_dir: Path) -> str | None:
         meta = json.loads(file.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ReplayError(f"{file} is not valid JSON ({e}); rewrite the folder with `dreamsac collect`") from None
-    env = meta.get("env") if isinstance(meta, dict) else None
+    return meta if isinstance(meta, dict) else {}
+
+
+def dataset_env(data_dir: Path) -> str | None:
+    """The env a dataset folder was collected from, as its dataset.json records it (None: the
+    folder has none). A file that is not the collector's JSON is one clear error."""
+    meta = dataset_meta(data_dir)
+    if meta is None:
+        return None
+    env = meta.get("env")
     if not isinstance(env, str):
         raise ReplayError(f"{file} names no env (a string under \"env\"); rewrite the folder with `dreamsac collect`")
     return env
@@ -91,10 +99,10 @@ def dataset_policy(data_dir: Path) -> str | None:
     """The policy a dataset folder was collected with, as its dataset.json records it: random,
     zero, or a run directory's path (None: no readable record)."""
     try:
-        meta = json.loads((Path(data_dir) / DATASET_META).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        meta = dataset_meta(data_dir) or {}
+    except ReplayError:
         return None
-    policy = meta.get("policy") if isinstance(meta, dict) else None
+    policy = meta.get("policy")
     return policy if isinstance(policy, str) else None
 
 

@@ -55,7 +55,7 @@ def closest(folder: Path = CLOSEST, horizon: str = "30") -> list[str]:
     m = json.loads(path.read_text())
     pc = m.get("prediction_context") or m["prediction"]
     refs = pc["references"]
-    policy = (m.get("vpt") or {}).get("policy", "random")
+    policy = (m.get("options") or m.get("vpt") or {}).get("policy", "random")   # what acted in its test episodes
     strip = folder / "context_prediction.png"
     cfg = yaml.safe_load((folder / "config.yaml").read_text()) if (folder / "config.yaml").exists() else {}
     variants = ((cfg or {}).get("research") or {}).get("variants") or []
